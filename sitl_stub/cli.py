@@ -1,0 +1,254 @@
+"""The ``sitl-stub`` command: run vehicles, score a map, list the bundled worlds."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from .faults import FaultConfig
+from .sensors import NoiseConfig, RangeSensorConfig
+from .server import NetConfig, RunResult, parse_signing_key, parse_udp_address, run
+from .sim import SimConfig, Simulation, TruthLog
+from .world import WorldError, bundled_worlds, load_world
+
+
+def _probability(text: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= p <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability in [0, 1]")
+    return p
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return v
+
+
+def _kill(text: str) -> tuple[int, float]:
+    sysid, sep, t = text.partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        return int(sysid), float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--kill {text!r}: expected SYSID@T, e.g. 2@60 (sysid 2 at 60 s)") from None
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=VALUE, e.g. SIM_TURN_RAD=50") from None
+
+
+def run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sitl-stub",
+        description="Simulated MAVLink 2 vehicles with a hidden world of obstacles. "
+                    "Other commands: 'sitl-stub score WORLD MAP', 'sitl-stub worlds'.")
+    w = p.add_argument_group("world and vehicles")
+    w.add_argument("--world", default="default", help="world GeoJSON file or bundled world name (default: default)")
+    w.add_argument("--vehicles", type=_positive_int, default=1, help="number of vehicles, sysid 1..N (default 1)")
+    w.add_argument("--frame", choices=("plane", "copter"), default="plane")
+    w.add_argument("--autopilot", choices=("ardupilot", "px4"), default="px4",
+                   help="whose habits to copy (default px4)")
+    w.add_argument("--streams", choices=("auto", "on", "off"), default="auto",
+                   help="stream telemetry before being asked (auto: px4 yes, ardupilot no)")
+    w.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="initial parameter value, e.g. SIM_TURN_RAD=50 (repeatable)")
+    t = p.add_argument_group("time")
+    t.add_argument("--speedup", type=_nonneg, default=1.0, help="times faster than real time; 0 = flat out")
+    t.add_argument("--rate", type=_nonneg, default=50.0, help="physics step rate, Hz (default 50)")
+    t.add_argument("--duration", type=_nonneg, default=None, help="stop after this many simulated seconds")
+    t.add_argument("--seed", type=int, default=0, help="seed for noise and faults (default 0)")
+    n = p.add_argument_group("network")
+    where = n.add_mutually_exclusive_group()
+    where.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
+                       help="all vehicles send to this ground-station address (default udp:127.0.0.1:14550)")
+    where.add_argument("--base-port", type=int, default=None, metavar="P",
+                       help="vehicle sysid i listens on UDP port P+i-1 (like PX4 multi-vehicle SITL)")
+    n.add_argument("--bind", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
+    n.add_argument("--signing-key", default=None, metavar="KEY",
+                   help="MAVLink 2 signing: 64 hex digits, or a passphrase (SHA-256)")
+    f = p.add_argument_group("link faults (each direction, deterministic by --seed)")
+    f.add_argument("--loss", type=_probability, default=0.0)
+    f.add_argument("--dup", type=_probability, default=0.0)
+    f.add_argument("--reorder", type=_probability, default=0.0)
+    f.add_argument("--corrupt", type=_probability, default=0.0)
+    f.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="wall-clock milliseconds")
+    f.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS")
+    f.add_argument("--kill", type=_kill, action="append", default=[], metavar="SYSID@T",
+                   help="vehicle SYSID goes silent at simulated time T (repeatable)")
+    s = p.add_argument_group("sensors")
+    s.add_argument("--beams", type=_positive_int, default=16, help="range sensor beams (default 16)")
+    s.add_argument("--fov", type=_nonneg, default=360.0, help="range sensor field of view, deg (default 360)")
+    s.add_argument("--range", type=_nonneg, default=120.0, help="range sensor max range, m (default 120)")
+    s.add_argument("--scan-hz", type=_nonneg, default=10.0, help="scans per simulated second (default 10)")
+    s.add_argument("--no-noise", action="store_true", help="turn GPS, heading and range noise off")
+    o = p.add_argument_group("output")
+    o.add_argument("--truth-log", type=Path, default=None, help="JSON lines of true poses and hits (tests, scoring)")
+    o.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary as JSON")
+    o.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
+    noise = NoiseConfig.off() if args.no_noise else NoiseConfig()
+    sensor = dataclasses.replace(RangeSensorConfig(), beams=args.beams, fov_deg=args.fov, max_range_m=args.range,
+                                 scan_hz=args.scan_hz or 10.0)
+    streams = {"auto": None, "on": True, "off": False}[args.streams]
+    params = dict(args.param)
+    params.setdefault("RNG_MAX_M", args.range)
+    sim = SimConfig(vehicles=args.vehicles, frame=args.frame, autopilot=args.autopilot,
+                    rate_hz=args.rate or 50.0, seed=args.seed, noise=noise, sensor=sensor, streams=streams,
+                    params=params, kills=tuple(args.kill))
+    faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
+                         jitter_ms=args.jitter, corrupt=args.corrupt)
+    gcs = parse_udp_address(args.gcs) if args.gcs else (None if args.base_port is not None else ("127.0.0.1", 14550))
+    key = parse_signing_key(args.signing_key) if args.signing_key else None
+    net = NetConfig(gcs=gcs, base_port=args.base_port, bind=args.bind, faults=faults, signing_key=key,
+                    seed=args.seed)
+    return sim, net
+
+
+def summary_dict(r: RunResult) -> dict:
+    sim = r.sim
+    links = []
+    for ep in r.endpoints:
+        links.append({"name": ep.name, **dataclasses.asdict(ep.stats),
+                      "faults_out": dataclasses.asdict(ep.outbound.stats),
+                      "faults_in": dataclasses.asdict(ep.inbound.stats)})
+    vehicles = []
+    for v in sim.vehicles:
+        s = v.state
+        vehicles.append({
+            "sysid": v.sysid, "mode": v.profile.mode_name(v.autopilot.mode), "armed": v.autopilot.armed,
+            "crashed": s.crashed, "silent": v.silent, "distance_m": round(s.distance_flown, 1),
+            "mission_items": len(v.autopilot.items), "mission_seq": v.autopilot.cursor.seq,
+            "mission_done": v.autopilot.cursor.finished, "received": v.counters.received, "sent": v.counters.sent,
+            "uploads_ok": v.mission.counters.uploads_ok, "uploads_failed": v.mission.counters.uploads_failed,
+        })
+    return {
+        "sim_time_s": round(r.sim_time_s, 3), "wall_time_s": round(r.wall_time_s, 3),
+        "cpu_time_s": round(r.cpu_time_s, 3), "speedup": round(r.speedup, 2),
+        "crashes": sim.counters.crashes, "rays": sim.counters.rays, "hits": sim.counters.hits,
+        "messages": sim.counters.messages, "links": links, "vehicles": vehicles,
+    }
+
+
+def format_summary(d: dict) -> str:
+    lines = [f"sitl-stub: {d['sim_time_s']:.1f} s simulated in {d['wall_time_s']:.1f} s "
+             f"(x{d['speedup']:.1f}, cpu {d['cpu_time_s']:.1f} s), crashes {d['crashes']}, "
+             f"range rays {d['rays']} ({d['hits']} hits)"]
+    for link in d["links"]:
+        bad = link["rx_bad"] + link["rx_bad_signature"] + link["rx_unsigned_rejected"]
+        lines.append(f"  link {link['name']}: sent {link['tx_messages']} msgs, received {link['rx_messages']}, "
+                     f"rejected {bad} (bad {link['rx_bad']}, bad signature {link['rx_bad_signature']}, "
+                     f"unsigned {link['rx_unsigned_rejected']})")
+    for v in d["vehicles"]:
+        state = "CRASHED" if v["crashed"] else ("silent" if v["silent"] else ("armed" if v["armed"] else "disarmed"))
+        lines.append(f"  vehicle {v['sysid']}: {v['mode']:<12} {state:<8} flew {v['distance_m']:.0f} m, "
+                     f"mission {v['mission_seq']}/{v['mission_items']}{' done' if v['mission_done'] else ''}")
+    return "\n".join(lines)
+
+
+def cmd_run(argv: Sequence[str]) -> int:
+    parser = run_parser()
+    args = parser.parse_args(argv)
+    try:
+        world = load_world(args.world)
+        sim_cfg, net = configs_from_args(args)
+    except (WorldError, ValueError) as exc:
+        print(f"sitl-stub: {exc}", file=sys.stderr)
+        return 2
+    truth_file = open(args.truth_log, "w", buffering=1 << 16) if args.truth_log else None
+    truth = TruthLog(truth_file, world) if truth_file else None
+    sim = Simulation(world, sim_cfg, truth)
+    if net.base_port is not None:
+        where = f"vehicle i listens on udp {net.bind}:{net.base_port}+i-1 " \
+                f"(connect e.g. udpout:{net.bind}:{net.base_port})"
+    else:
+        where = f"sending to udp:{net.gcs[0]}:{net.gcs[1]} (connect e.g. udpin:{net.gcs[0]}:{net.gcs[1]})"
+    print(f"sitl-stub: world '{world.name}' ({len(world.obstacles)} obstacles), {sim_cfg.vehicles} "
+          f"{sim_cfg.autopilot} {sim_cfg.frame}(s), x{args.speedup or 'max'}; {where}", flush=True)
+
+    def progress(s: Simulation, wall: float) -> None:
+        if not args.quiet and int(wall) % 5 == 0:
+            print(f"  t={s.t:7.1f} s  msgs {s.counters.messages}  crashes {s.counters.crashes}", flush=True)
+
+    try:
+        result = asyncio.run(run(sim, net, speedup=args.speedup, duration=args.duration, progress=progress))
+    except OSError as exc:
+        print(f"sitl-stub: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if truth_file:
+            truth_file.close()
+    summary = summary_dict(result)
+    print(format_summary(summary), flush=True)
+    if args.summary_json:
+        args.summary_json.write_text(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_score(argv: Sequence[str]) -> int:
+    from .score import MapError, format_table, score_files
+
+    p = argparse.ArgumentParser(prog="sitl-stub score",
+                                description="Score a map file against a world's true obstacles.")
+    p.add_argument("world", help="world GeoJSON file or bundled world name")
+    p.add_argument("map", type=Path, help="map.geojson written by the ground station")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    args = p.parse_args(argv)
+    try:
+        report = score_files(args.world, args.map)
+    except (WorldError, MapError, OSError, ValueError) as exc:
+        print(f"sitl-stub score: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "score":
+        return cmd_score(argv[1:])
+    if argv and argv[0] == "worlds":
+        for name in bundled_worlds():
+            w = load_world(name)
+            print(f"{name}: {len(w.obstacles)} obstacles, area {w.area.area / 1e6:.2f} km^2")
+        return 0
+    if argv and argv[0] == "run":
+        argv = argv[1:]
+    return cmd_run(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,350 @@
+"""The stub on the network: UDP endpoints, fault injection, signing and the run loop.
+
+Two ways to put vehicles on the network (README "Connecting"):
+
+* ``--gcs udp:HOST:PORT``: every vehicle talks through one socket to one
+  ground-station address, like a radio network; incoming frames are routed
+  by ``target_system`` (0 = every vehicle).
+* ``--base-port P``: vehicle *i* (sysid i) listens on its own port P+i-1,
+  like PX4 multi-vehicle SITL, and answers whoever last sent to it.
+
+The flight runs in simulated time (K times faster than the wall clock at
+``--speedup K``); the radio runs on the wall clock: fault latencies and the
+mission protocol's timeouts are real milliseconds, so a ground station's
+retries behave the same at any speed-up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import math
+import signal
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .faults import FaultConfig, FaultyChannel
+from .mavlink_ext import mavlink
+from .sim import Simulation
+from .vehicle import COMPONENT_ID, SimVehicle
+
+M = mavlink
+MAX_DATAGRAM = 1200  # bytes of frames packed into one datagram
+MAX_TICKS_PER_TURN = 25  # physics steps between two looks at the sockets
+SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamps count from here
+
+
+def signing_timestamp_now() -> int:
+    return int((time.time() - SIGNING_EPOCH) * 1e5)  # 10 microsecond units
+
+
+def parse_signing_key(text: str) -> bytes:
+    """64 hex digits are the key itself; anything else is a passphrase (SHA-256, as MAVProxy does)."""
+    t = text.strip()
+    if len(t) == 64:
+        try:
+            return bytes.fromhex(t)
+        except ValueError:
+            pass
+    return hashlib.sha256(t.encode()).digest()
+
+
+def parse_udp_address(text: str) -> tuple[str, int]:
+    """``udp:HOST:PORT`` (also ``udpout:``/``udp://HOST:PORT``) to a socket address."""
+    t = text.strip()
+    for prefix in ("udp://", "udpout://", "udp:", "udpout:"):
+        if t.startswith(prefix):
+            t = t[len(prefix):]
+            break
+    host, sep, port = t.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"bad ground-station address {text!r}: expected udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
+    return host, int(port)
+
+
+@dataclass
+class LinkStats:
+    rx_datagrams: int = 0
+    rx_bytes: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0  # bad CRC, bad length, garbage
+    rx_unknown: int = 0
+    rx_bad_signature: int = 0
+    rx_unsigned_rejected: int = 0
+    tx_messages: int = 0
+    tx_datagrams: int = 0
+    tx_bytes: int = 0
+    tx_no_peer: int = 0  # messages dropped because nobody has spoken to a listening port yet
+    send_errors: int = 0
+
+
+class Endpoint(asyncio.DatagramProtocol):
+    """One UDP socket and the vehicles behind it."""
+
+    def __init__(self, name: str, vehicles: list[SimVehicle], remote: tuple[str, int] | None,
+                 faults: FaultConfig, seed: int, signing_key: bytes | None, clock: "Clock") -> None:
+        self.name = name
+        self.vehicles = {v.sysid: v for v in vehicles}
+        self.remote = remote
+        self.peer = remote
+        self.stats = LinkStats()
+        self.clock = clock
+        ss = np.random.SeedSequence([seed, 0x11C, min(self.vehicles)])
+        rin, rout = ss.spawn(2)
+        self.inbound = FaultyChannel(faults, np.random.default_rng(rin))
+        self.outbound = FaultyChannel(faults, np.random.default_rng(rout))
+        self.parser = M.MAVLink(None, 0, 0)
+        self.parser.robust_parsing = True
+        self.encoders = {v.sysid: M.MAVLink(None, v.sysid, COMPONENT_ID) for v in vehicles}
+        self.transport: asyncio.DatagramTransport | None = None
+        self._ready: list[bytes] = []
+        self.set_signing_key(signing_key)
+
+    # -- signing -------------------------------------------------------------
+    def set_signing_key(self, key: bytes | None, initial_timestamp: int = 0) -> None:
+        if key is not None and not any(key):
+            key = None  # an all-zero key switches signing off (ArduPilot's convention)
+        ts = max(signing_timestamp_now(), initial_timestamp)
+        self.signing_key = key
+        self.parser.signing.secret_key = key
+        self.parser.signing.timestamp = ts
+        # Reject every unsigned frame; counting through the callback separates
+        # unsigned frames from badly signed ones.
+        self.parser.signing.allow_unsigned_callback = (lambda mav, msg_id: False) if key else None
+        for enc in self.encoders.values():
+            enc.signing.secret_key = key
+            enc.signing.sign_outgoing = key is not None
+            enc.signing.link_id = 0
+            enc.signing.timestamp = max(enc.signing.timestamp, ts)
+
+    # -- asyncio --------------------------------------------------------------
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while nobody listens yet: normal before a GCS starts.
+        self.stats.send_errors += 1
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.stats.rx_datagrams += 1
+        self.stats.rx_bytes += len(data)
+        if self.remote is None:
+            self.peer = addr
+        now = self.clock.wall()
+        self.inbound.submit(data, now)
+        self.deliver_inbound(now)
+        self.flush(now)
+
+    # -- incoming ---------------------------------------------------------------
+    def deliver_inbound(self, now: float) -> None:
+        for data in self.inbound.due(now):
+            self._ingest(data, now)
+
+    def _ingest(self, data: bytes, now: float) -> None:
+        sig = self.parser.signing
+        badsig0, reject0 = sig.badsig_count, sig.reject_count
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even in robust mode
+            self.stats.rx_bad += 1
+            self.parser.buf = bytearray()
+            self.parser.buf_index = 0
+            return
+        badsig = sig.badsig_count - badsig0
+        unsigned = (sig.reject_count - reject0) - badsig
+        self.stats.rx_bad_signature += badsig
+        self.stats.rx_unsigned_rejected += max(unsigned, 0)
+        t = self.clock.sim()
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                if "signature" not in str(getattr(msg, "reason", "")):
+                    self.stats.rx_bad += 1
+                continue
+            if kind.startswith("UNKNOWN"):
+                self.stats.rx_unknown += 1
+                continue
+            self.stats.rx_messages += 1
+            target = getattr(msg, "target_system", 0)
+            for v in (self.vehicles.values() if target == 0 else
+                      [self.vehicles[target]] if target in self.vehicles else []):
+                if v.silent:
+                    continue
+                if kind == "SETUP_SIGNING":
+                    self.set_signing_key(bytes(msg.secret_key), int(msg.initial_timestamp))
+                    continue
+                self.queue(v, v.handle(msg, now, t), now)
+
+    # -- outgoing ---------------------------------------------------------------
+    def queue(self, v: SimVehicle, msgs: list[M.MAVLink_message], now: float) -> None:
+        if not msgs or v.silent:
+            return
+        if self.peer is None:
+            self.stats.tx_no_peer += len(msgs)
+            return
+        enc = self.encoders[v.sysid]
+        out = self.outbound
+        for msg in msgs:
+            frame = msg.pack(enc)
+            enc.seq = (enc.seq + 1) % 256
+            out.submit(frame, now)
+        v.counters.sent += len(msgs)
+        self.stats.tx_messages += len(msgs)
+
+    def flush(self, now: float) -> None:
+        frames = self.outbound.due(now)
+        if not frames or self.transport is None or self.peer is None:
+            return
+        batch: list[bytes] = []
+        size = 0
+        for frame in frames:
+            if size + len(frame) > MAX_DATAGRAM and batch:
+                self._send(b"".join(batch))
+                batch, size = [], 0
+            batch.append(frame)
+            size += len(frame)
+        if batch:
+            self._send(b"".join(batch))
+
+    def _send(self, datagram: bytes) -> None:
+        assert self.transport is not None
+        self.stats.tx_datagrams += 1
+        self.stats.tx_bytes += len(datagram)
+        self.transport.sendto(datagram, self.peer)
+
+    def next_deadline(self) -> float | None:
+        ds = [d for d in (self.inbound.next_deadline(), self.outbound.next_deadline()) if d is not None]
+        return min(ds) if ds else None
+
+
+class Clock:
+    """Wall clock of the radio and the simulated time of the flight."""
+
+    def __init__(self, sim: Simulation) -> None:
+        self._sim = sim
+
+    @staticmethod
+    def wall() -> float:
+        return time.monotonic()
+
+    def sim(self) -> float:
+        return self._sim.t
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
+    base_port: int | None = None
+    bind: str = "127.0.0.1"
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    signing_key: bytes | None = None
+    seed: int = 0
+
+
+@dataclass
+class RunResult:
+    sim_time_s: float
+    wall_time_s: float
+    cpu_time_s: float
+    endpoints: list[Endpoint]
+    sim: Simulation
+
+    @property
+    def speedup(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+
+async def open_endpoints(sim: Simulation, net: NetConfig, clock: Clock) -> list[Endpoint]:
+    loop = asyncio.get_running_loop()
+    endpoints: list[Endpoint] = []
+    groups: list[tuple[str, list[SimVehicle], tuple[str, int] | None, tuple[str, int]]]
+    if net.base_port is not None:
+        groups = [(f"udpin:{net.bind}:{net.base_port + i}", [v], None, (net.bind, net.base_port + i))
+                  for i, v in enumerate(sim.vehicles)]
+    else:
+        assert net.gcs is not None
+        groups = [(f"udp:{net.gcs[0]}:{net.gcs[1]}", list(sim.vehicles), net.gcs, (net.bind, 0))]
+    for name, vehicles, remote, local in groups:
+        ep = Endpoint(name, vehicles, remote, net.faults, net.seed, net.signing_key, clock)
+        try:
+            await loop.create_datagram_endpoint(lambda ep=ep: ep, local_addr=local)
+        except OSError as exc:
+            for other in endpoints:
+                if other.transport:
+                    other.transport.close()
+            raise OSError(f"cannot open {name} (local {local[0]}:{local[1]}): {exc.strerror or exc}") from exc
+        endpoints.append(ep)
+    return endpoints
+
+
+async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration: float | None = None,
+              stop: asyncio.Event | None = None, progress: "callable | None" = None) -> RunResult:
+    """Run until ``duration`` simulated seconds, or until ``stop`` is set (SIGINT/SIGTERM set it too).
+
+    ``speedup`` 0 (or inf) runs as fast as the machine allows.
+    """
+    loop = asyncio.get_running_loop()
+    stop = stop or asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+    clock = Clock(sim)
+    endpoints = await open_endpoints(sim, net, clock)
+    ep_of = {sysid: ep for ep in endpoints for sysid in ep.vehicles}
+    flat_out = not speedup or math.isinf(speedup)
+    rate = 1.0 / sim.dt
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    t0 = sim.t
+    next_progress = wall0 + 1.0
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            target = sim.counters.ticks + MAX_TICKS_PER_TURN if flat_out else \
+                int((now - wall0) * speedup * rate) + int(t0 * rate)
+            n = 0
+            while sim.counters.ticks < target and n < MAX_TICKS_PER_TURN:
+                for v, msgs in sim.tick():
+                    ep_of[v.sysid].queue(v, msgs, now)
+                n += 1
+                if duration is not None and sim.t >= duration - 1e-9:
+                    stop.set()
+                    break
+            deadline = None
+            for v in sim.vehicles:
+                d = v.mission.next_deadline()
+                if d is not None:
+                    if d <= now:
+                        ep_of[v.sysid].queue(v, v.poll(now, sim.t), now)
+                        d = v.mission.next_deadline()
+                    if d is not None:
+                        deadline = d if deadline is None else min(deadline, d)
+            for ep in endpoints:
+                ep.deliver_inbound(now)
+                ep.flush(now)
+                d = ep.next_deadline()
+                if d is not None:
+                    deadline = d if deadline is None else min(deadline, d)
+            for v in sim.vehicles:
+                v.link_errors = ep_of[v.sysid].stats.rx_bad
+            if progress is not None and now >= next_progress:
+                progress(sim, now - wall0)
+                next_progress = now + 1.0
+            if flat_out or n >= MAX_TICKS_PER_TURN:
+                await asyncio.sleep(0)
+                continue
+            wake = wall0 + (sim.counters.ticks + 1 - int(t0 * rate)) / (rate * speedup)
+            if deadline is not None:
+                wake = min(wake, deadline)
+            await asyncio.sleep(max(0.0, wake - time.monotonic()))
+    finally:
+        for ep in endpoints:
+            ep.flush(time.monotonic() + 3600)  # what is still held back by latency goes out now
+            if ep.transport:
+                ep.transport.close()
+        if sim.truth:
+            sim.truth.flush()
+    return RunResult(sim.t - t0, time.monotonic() - wall0, time.process_time() - cpu0, endpoints, sim)

@@ -1,0 +1,194 @@
+"""The simulation proper: N vehicles in one world, stepped in simulated time.
+
+No sockets and no clock: `Simulation.tick()` advances one fixed step and
+returns, per vehicle, the messages it emits.  Collision checks and range
+scans are batched over all vehicles of a tick (one shapely/numpy call
+each), which is what lets one process carry many vehicles.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import IO
+
+import numpy as np
+
+from .mavlink_ext import mavlink
+from .profiles import Autopilot, Frame, Profile
+from .sensors import NoiseConfig, ObstacleContact, RangeSensorConfig, RayCaster
+from .vehicle import SimVehicle, VehicleConfig
+from .world import World
+
+M = mavlink
+START_SPACING_M = 5.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    vehicles: int = 1
+    frame: Frame = "plane"
+    autopilot: Autopilot = "px4"
+    rate_hz: float = 50.0
+    seed: int = 0
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    sensor: RangeSensorConfig = field(default_factory=RangeSensorConfig)
+    streams: bool | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    kills: tuple[tuple[int, float], ...] = ()  # (sysid, sim time)
+    truth_pose_hz: float = 10.0
+
+
+@dataclass
+class SimCounters:
+    ticks: int = 0
+    crashes: int = 0
+    rays: int = 0
+    hits: int = 0
+    messages: int = 0
+
+
+class TruthLog:
+    """JSON lines of true poses and true range hits, for tests and scoring only."""
+
+    def __init__(self, stream: IO[str], world: World) -> None:
+        self._f = stream
+        self._world = world
+
+    def poses(self, t: float, vehicles: list[SimVehicle]) -> None:
+        xs = np.array([v.state.x for v in vehicles])
+        ys = np.array([v.state.y for v in vehicles])
+        lon, lat = self._world.frame.to_lonlat(xs, ys)
+        lon, lat = np.atleast_1d(lon), np.atleast_1d(lat)
+        for i, v in enumerate(vehicles):
+            s = v.state
+            self._f.write(json.dumps({
+                "type": "pose", "t": round(t, 4), "sysid": v.sysid, "x": round(s.x, 4), "y": round(s.y, 4),
+                "alt": round(s.alt, 3), "yaw": round(s.yaw, 6), "lon": float(lon[i]), "lat": float(lat[i]),
+                "ve": round(s.ve, 4), "vn": round(s.vn, 4), "crashed": s.crashed}) + "\n")
+
+    def hits(self, t: float, sysids: np.ndarray, beams: np.ndarray, ranges: np.ndarray,
+             px: np.ndarray, py: np.ndarray, obstacle: np.ndarray) -> None:
+        if len(ranges) == 0:
+            return
+        lon, lat = self._world.frame.to_lonlat(px, py)
+        lon, lat = np.atleast_1d(lon), np.atleast_1d(lat)
+        for i in range(len(ranges)):
+            self._f.write(json.dumps({
+                "type": "hit", "t": round(t, 4), "sysid": int(sysids[i]), "beam": int(beams[i]),
+                "range": round(float(ranges[i]), 5), "x": round(float(px[i]), 4), "y": round(float(py[i]), 4),
+                "lon": float(lon[i]), "lat": float(lat[i]), "obstacle": int(obstacle[i])}) + "\n")
+
+    def event(self, t: float, kind: str, **fields: object) -> None:
+        self._f.write(json.dumps({"type": kind, "t": round(t, 4), **fields}) + "\n")
+
+    def flush(self) -> None:
+        self._f.flush()
+
+
+def start_poses(world: World, n: int) -> list[tuple[float, float, float]]:
+    """Vehicles start at home, a few metres apart, facing into the area."""
+    c = world.area.centroid
+    yaw = math.atan2(c.x, c.y)  # heading from home (the origin) to the area's centre
+    px, py = math.cos(yaw), -math.sin(yaw)  # to the left of the heading
+    out = []
+    for i in range(n):
+        off = (i - (n - 1) / 2.0) * START_SPACING_M
+        out.append((off * px, off * py, yaw))
+    return out
+
+
+class Simulation:
+    def __init__(self, world: World, config: SimConfig, truth: TruthLog | None = None) -> None:
+        self.world = world
+        self.config = config
+        self.dt = 1.0 / config.rate_hz
+        self.t = 0.0
+        self.counters = SimCounters()
+        self.truth = truth
+        profile = Profile(config.autopilot, config.frame)
+        self.vehicles = [
+            SimVehicle(VehicleConfig(sysid=i + 1, profile=profile, noise=config.noise, sensor=config.sensor,
+                                     streams=config.streams, params=config.params, start=pose, seed=config.seed),
+                       world.frame, world.home)
+            for i, pose in enumerate(start_poses(world, config.vehicles))
+        ]
+        polys = [o.polygon for o in world.obstacles]
+        self.caster = RayCaster(polys)
+        self.contact = ObstacleContact(polys)
+        self._kills = dict(config.kills)
+        self._pose_every = max(1, int(round(config.rate_hz / config.truth_pose_hz)))
+        self._beam_rad = np.asarray(config.sensor.beam_angles(), dtype=float)
+
+    def tick(self) -> list[tuple[SimVehicle, list[M.MAVLink_message]]]:
+        dt = self.dt
+        self.counters.ticks += 1
+        self.t = t = self.counters.ticks * dt  # no accumulated float drift
+        vehicles = self.vehicles
+        for v in vehicles:
+            v.step(t, dt)
+        self._collisions(t)
+        self._scans(t)
+        for sysid, kill_t in list(self._kills.items()):
+            if t >= kill_t:
+                for v in vehicles:
+                    if v.sysid == sysid:
+                        v.silent = True
+                if self.truth:
+                    self.truth.event(t, "killed", sysid=sysid)
+                del self._kills[sysid]
+        if self.truth and self.counters.ticks % self._pose_every == 0:
+            self.truth.poses(t, vehicles)
+        out = []
+        for v in vehicles:
+            msgs = v.telemetry(t)
+            if msgs and not v.silent:
+                out.append((v, msgs))
+                self.counters.messages += len(msgs)
+        return out
+
+    def _collisions(self, t: float) -> None:
+        live = [v for v in self.vehicles if not v.state.crashed]
+        if not live:
+            return
+        xs = np.fromiter((v.state.x for v in live), float, len(live))
+        ys = np.fromiter((v.state.y for v in live), float, len(live))
+        inside = self.contact.inside(xs, ys)
+        for v, idx in zip(live, inside):
+            if idx >= 0:
+                v.crash(t)
+                self.counters.crashes += 1
+                if self.truth:
+                    self.truth.event(t, "crash", sysid=v.sysid, obstacle=int(idx),
+                                     x=round(v.state.x, 3), y=round(v.state.y, 3))
+
+    def _scans(self, t: float) -> None:
+        due = [v for v in self.vehicles if not v.state.crashed and v.scan_due(t)]
+        if not due:
+            return
+        nb = len(self._beam_rad)
+        origins = np.repeat(np.array([[v.state.x, v.state.y] for v in due]), nb, axis=0)
+        yaws = np.repeat(np.array([v.state.yaw for v in due]), nb)
+        headings = yaws + np.tile(self._beam_rad, len(due))
+        max_range = np.repeat(np.array([v.range_max for v in due]), nb)
+        dist, obstacle = self.caster.cast(origins, headings, max_range)
+        self.counters.rays += len(dist)
+        hit = np.isfinite(dist) & (dist < max_range)
+        self.counters.hits += int(hit.sum())
+        for j, v in enumerate(due):
+            d = dist[j * nb:(j + 1) * nb].copy()
+            h = hit[j * nb:(j + 1) * nb]
+            sigma = v.range_sigma
+            if sigma > 0 and h.any():
+                d[h] += v.range_rng.normal(0.0, sigma, int(h.sum()))
+            d[~h] = np.inf
+            v.last_ranges = d.tolist()
+        if self.truth and hit.any():
+            idx = np.nonzero(hit)[0]
+            sysids = np.repeat(np.array([v.sysid for v in due]), nb)[idx]
+            beams = np.tile(np.arange(nb), len(due))[idx]
+            r = dist[idx]
+            px = origins[idx, 0] + r * np.sin(headings[idx])
+            py = origins[idx, 1] + r * np.cos(headings[idx])
+            self.truth.hits(t, sysids, beams, r, px, py, obstacle[idx])
