@@ -34,10 +34,12 @@ __all__ = [
     "FeatureError",
     "LocalFrame",
     "MAX_WORLD_SIZE_M",
+    "MIN_POLYGON_AREA_M2",
     "Obstacle",
     "World",
     "WorldError",
     "bundled_worlds",
+    "diameter",
     "load_world",
     "parse_world",
     "world_path",
@@ -49,6 +51,9 @@ FloatArray = npt.NDArray[np.float64]
 #: beyond a few tens of km the flat-earth physics of the stub stops being a
 #: fair model, and a larger "world" is nearly always a unit mistake.
 MAX_WORLD_SIZE_M = 50_000.0
+
+#: Anything smaller is a degenerate sliver, not an obstacle anyone can map.
+MIN_POLYGON_AREA_M2 = 1.0
 
 #: Coordinates this large cannot be degrees; they are almost surely metres
 #: of a projected CRS (UTM, Swiss LV95, Web Mercator) written by mistake.
@@ -420,6 +425,11 @@ def _to_enu_checked(
     # that is valid only by a hair could still flip, so check again.
     if not shapely.is_valid(geom):
         raise fail(f"polygon is not valid in the local frame: {shapely.is_valid_reason(geom)} (ENU m)")
+    # Collinear points in lon/lat are not quite collinear on the ellipsoid,
+    # so a degenerate sliver can pass the checks above with a few um^2.
+    smallest = float(shapely.area(shapely.get_parts(geom)).min())
+    if smallest < MIN_POLYGON_AREA_M2:
+        raise fail(f"polygon encloses {smallest:.3g} m2, less than {MIN_POLYGON_AREA_M2:g} m2 (degenerate)")
     return geom
 
 
@@ -553,7 +563,7 @@ def _check_lonlat(arr: FloatArray, where: str, fail: Fail) -> None:
     bad = (np.abs(arr[:, 0]) > 180.0) | (np.abs(arr[:, 1]) > 90.0)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        lon, lat = arr[k]
+        lon, lat = (float(v) for v in arr[k])
         if max(abs(lon), abs(lat)) > _PROJECTED_HINT_MAGNITUDE:
             why = "looks like projected metres; world and map files are lon/lat degrees (WGS84, RFC 7946)"
         elif abs(lat) > 90.0 and abs(lon) <= 90.0:
