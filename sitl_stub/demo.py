@@ -1,0 +1,208 @@
+"""The stub's demo: vehicles flying the bundled default world, driven over real MAVLink.
+
+A stand-in for the ground station until `gcs` can fly the whole mission:
+a small pymavlink `mavutil` client that knows only the search *area* (as
+any operator does, never the obstacles), splits it into one lawnmower
+strip per vehicle, uploads the missions with the raw mission protocol,
+arms, starts them, watches telemetry and range returns, and prints a
+summary.  It does no obstacle avoidance: that is the ground station's job.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+import shapely  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+from .world import World, load_world  # noqa: E402
+
+M = mavutil.mavlink
+
+
+def lawnmower(world: World, n: int, spacing: float, alt: float) -> list[list[tuple[float, float, float]]]:
+    """One boustrophedon strip per vehicle, in local metres, clipped to the area shrunk by 60 m."""
+    area = world.area.buffer(-60.0)
+    minx, miny, maxx, maxy = area.bounds
+    width = (maxx - minx) / n
+    plans = []
+    for i in range(n):
+        x0 = minx + i * width + spacing / 2
+        lanes = []
+        x = x0
+        while x < minx + (i + 1) * width:
+            seg = shapely.intersection(area, shapely.LineString([(x, miny - 1), (x, maxy + 1)]))
+            if not seg.is_empty:
+                coords = np.asarray(shapely.get_coordinates(seg))
+                lanes.append((float(coords[:, 1].min()), float(coords[:, 1].max()), x))
+            x += spacing
+        wps = []
+        for k, (y0, y1, lx) in enumerate(lanes):
+            ys = (y0, y1) if k % 2 == 0 else (y1, y0)
+            wps += [(lx, ys[0], alt), (lx, ys[1], alt)]
+        plans.append(wps)
+    return plans
+
+
+def mission_items(world: World, wps: list[tuple[float, float, float]], autopilot: str) -> list[tuple]:
+    """(frame, command, p1..p4, lat_e7, lon_e7, alt) rows: takeoff, the strip, RTL."""
+    xs = np.array([w[0] for w in wps])
+    ys = np.array([w[1] for w in wps])
+    lon, lat = world.frame.to_lonlat(xs, ys)
+    rows = []
+    if autopilot == "ardupilot":
+        rows.append((M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0.0))  # item 0: home
+    rows.append((M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, wps[0][2]))
+    for (x, y, alt), lo, la in zip(wps, np.atleast_1d(lon), np.atleast_1d(lat)):
+        rows.append((M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 10, 0, math.nan,
+                     int(round(la * 1e7)), int(round(lo * 1e7)), alt))
+    rows.append((M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0.0))
+    return rows
+
+
+class Client:
+    """Just enough of a ground station, on mavutil, for the demo."""
+
+    def __init__(self, url: str) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+        self.pos: dict[int, tuple[float, float, float]] = {}
+        self.current: dict[int, tuple[int, int, int]] = {}
+        self.returns: dict[int, int] = {}
+        self.texts: list[tuple[int, str]] = []
+
+    def pump(self, timeout: float = 0.05, want: list[str] | None = None, cond=None):
+        end = time.monotonic() + timeout
+        while True:
+            msg = self.conn.recv_match(blocking=True, timeout=max(0.0, end - time.monotonic()))
+            if msg is None:
+                return None
+            self._track(msg)
+            if want and msg.get_type() in want and (cond is None or cond(msg)):
+                return msg
+            if time.monotonic() >= end:
+                return None
+
+    def _track(self, msg) -> None:
+        kind, src = msg.get_type(), msg.get_srcSystem()
+        if kind == "GLOBAL_POSITION_INT":
+            self.pos[src] = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt / 1000.0)
+        elif kind == "MISSION_CURRENT":
+            self.current[src] = (msg.seq, msg.total, msg.mission_state)
+        elif kind == "DISTANCE_SENSOR" and msg.current_distance < msg.max_distance:
+            self.returns[src] = self.returns.get(src, 0) + 1
+        elif kind == "STATUSTEXT":
+            self.texts.append((src, msg.text))
+
+    def command(self, sysid: int, cmd: int, *params: float, tries: int = 20) -> int:
+        result = -1
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(tries):
+            self.conn.mav.command_long_send(sysid, 1, cmd, attempt, *p)
+            ack = self.pump(1.0, ["COMMAND_ACK"], lambda m: m.command == cmd and m.get_srcSystem() == sysid)
+            if ack is None:
+                continue
+            result = ack.result
+            if result == M.MAV_RESULT_ACCEPTED:
+                return result
+            time.sleep(0.3)  # e.g. ArduPilot's pre-arm checks: try again shortly
+        return result
+
+    def upload(self, sysid: int, rows: list[tuple]) -> bool:
+        self.conn.mav.mission_count_send(sysid, 1, len(rows), M.MAV_MISSION_TYPE_MISSION)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            msg = self.pump(1.5, ["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"],
+                            lambda m: m.get_srcSystem() == sysid)
+            if msg is None:
+                self.conn.mav.mission_count_send(sysid, 1, len(rows), M.MAV_MISSION_TYPE_MISSION)
+                continue
+            if msg.get_type() == "MISSION_ACK":
+                return msg.type == M.MAV_MISSION_ACCEPTED
+            frame, cmd, p1, p2, p3, p4, x, y, z = rows[msg.seq]
+            self.conn.mav.mission_item_int_send(sysid, 1, msg.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z,
+                                                M.MAV_MISSION_TYPE_MISSION)
+        return False
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sitl_stub.demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--world", default="default")
+    ap.add_argument("--vehicles", type=int, default=4)
+    ap.add_argument("--frame", choices=("plane", "copter"), default="plane")
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--max-sim-time", type=float, default=900.0, help="stop after this many simulated seconds")
+    ap.add_argument("--port", type=int, default=14550)
+    args = ap.parse_args(argv)
+
+    world = load_world(args.world)
+    summary_path = Path(tempfile.mkdtemp(prefix="stub-demo-")) / "summary.json"
+    cmd = [sys.executable, "-m", "sitl_stub", "--world", args.world, "--vehicles", str(args.vehicles),
+           "--frame", args.frame, "--autopilot", args.autopilot, "--speedup", str(args.speedup),
+           "--gcs", f"udp:127.0.0.1:{args.port}", "--quiet", "--summary-json", str(summary_path),
+           "--streams", "on"]
+    print(f"demo: {args.vehicles} {args.autopilot} {args.frame}s over world '{world.name}' "
+          f"({world.area.area / 1e6:.2f} km^2), x{args.speedup:g} real time", flush=True)
+    client = Client(f"udpin:127.0.0.1:{args.port}")
+    stub = subprocess.Popen(cmd)
+    t_start = time.monotonic()
+    try:
+        seen: set[int] = set()
+        while len(seen) < args.vehicles:
+            hb = client.pump(5.0, ["HEARTBEAT"])
+            if hb is None:
+                print("demo: the stub sent no heartbeat within 5 s", file=sys.stderr)
+                return 1
+            seen.add(hb.get_srcSystem())
+        plans = lawnmower(world, args.vehicles, 150.0, 40.0)
+        for sysid, wps in enumerate(plans, start=1):
+            rows = mission_items(world, wps, args.autopilot)
+            ok = client.upload(sysid, rows)
+            print(f"demo: vehicle {sysid}: mission of {len(rows)} items {'uploaded' if ok else 'FAILED'}",
+                  flush=True)
+        for sysid in range(1, args.vehicles + 1):
+            r = client.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            r2 = client.command(sysid, M.MAV_CMD_MISSION_START)
+            print(f"demo: vehicle {sysid}: arm {'ok' if r == 0 else r}, start {'ok' if r2 == 0 else r2}", flush=True)
+        last_print = 0.0
+        while True:
+            client.pump(0.2)
+            sim_t = (time.monotonic() - t_start) * args.speedup
+            done = [c for c in client.current.values() if c[2] == M.MISSION_STATE_COMPLETE]
+            if time.monotonic() - last_print > 2.0:
+                last_print = time.monotonic()
+                parts = [f"{s}:{c[0]}/{c[1]}" for s, c in sorted(client.current.items())]
+                print(f"demo: ~{sim_t:5.0f} s  items {' '.join(parts)}  range returns "
+                      f"{sum(client.returns.values())}", flush=True)
+            if len(done) == args.vehicles or sim_t > args.max_sim_time or stub.poll() is not None:
+                break
+    finally:
+        if stub.poll() is None:
+            stub.send_signal(2)
+            try:
+                stub.wait(15)
+            except subprocess.TimeoutExpired:
+                stub.kill()
+    crashes = [t for t in client.texts if "Crash" in t[1]]
+    print(f"demo: {sum(client.returns.values())} range returns received; "
+          f"{len(crashes)} vehicle(s) reported a crash (this client does no avoidance)")
+    if summary_path.exists():
+        s = json.loads(summary_path.read_text())
+        print(f"demo: stub ran {s['sim_time_s']:.0f} s simulated in {s['wall_time_s']:.1f} s wall "
+              f"(x{s['speedup']:.1f}), {s['messages']} messages sent")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
