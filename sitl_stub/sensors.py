@@ -353,25 +353,23 @@ class RayCaster:
     """Exact batched ray casting against obstacle boundaries.
 
     All boundary edges (exterior and interior rings) are kept as flat numpy
-    arrays.  Culling is a two-level bounding-volume scheme: the edges of each
-    ring are cut into runs of ``group_size`` consecutive edges (consecutive
-    edges of a dense ring are spatially compact, so the runs need no spatial
-    sort), each run gets a bounding circle, and a cast
+    arrays plus a shapely ``STRtree`` of the edges.  A cast
 
-    1. tests every ray against every run's circle (segment-to-point distance,
-       one dense ``rays x runs`` pass),
-    2. intersects each ray exactly with the ``group_size`` edges of each run
-       it touched (one ``pairs x group_size`` pass; runs are padded with NaN
-       edges so the pass is rectangular),
+    1. builds every ray as a 2-point LineString (one vectorised call) and
+       asks the tree for the edges whose envelope meets the ray's envelope
+       (a bulk query in C; no predicate: GEOS' exact ``intersects`` per pair
+       costs more than doing the exact test ourselves),
+    2. intersects each candidate pair exactly in numpy,
     3. reduces the hits to the nearest per ray with ``np.minimum.at`` over
-       the (few) actual hits only.
+       the actual hits only.
 
-    On the benchmark world (6 dense obstacles, ~1500 edges, 120 m rays)
-    this was several times faster than querying a shapely STRtree of the
-    edges with the ray LineStrings (building the ray geometries and the
-    per-ray tree walks cost more than the whole numpy pipeline), and
-    simpler than a grid walk, which does not vectorise.  The numbers are
-    printed by ``tests/test_sensors.py``.
+    Measured against the alternative of bounding circles over runs of
+    consecutive edges (a dense rays x runs pass in numpy, then the runs'
+    edges), on 6 dense obstacles (~1500 edges, 2 m spacing) with 120 m rays:
+    the tree was about 1.5-2x faster from 800 rays per call up, equal at
+    64, and it scales with log(edges) where the dense pass scales with the
+    edge count.  A uniform grid needs a per-ray cell walk, which does not
+    vectorise.  ``tests/test_sensors.py`` prints the rate.
 
     Rays whose origin lies inside an obstacle return distance 0 and that
     obstacle's index.  A ray collinear with an edge does not hit that edge
@@ -379,70 +377,32 @@ class RayCaster:
     vertex instead, which gives the same distance.
     """
 
-    #: cap on the rays x runs matrix of one chunk (elements), to bound memory
-    _CHUNK_ELEMS = 1 << 16
-
-    def __init__(self, obstacles: Sequence[Polygon | MultiPolygon], group_size: int = 16) -> None:
-        if group_size < 1:
-            raise ValueError("group_size must be >= 1")
+    def __init__(self, obstacles: Sequence[Polygon | MultiPolygon]) -> None:
         polys = _polygons(obstacles)
         self.contact = ObstacleContact(obstacles)
         self.n_obstacles = len(polys)
-        G = group_size
-        self.group_size = G
         segs: list[np.ndarray] = []
-        owner: list[int] = []
-        groups: list[np.ndarray] = []
-        n_edges = 0
+        owner: list[np.ndarray] = []
         for oi, parts in enumerate(polys):
             for poly in parts:
                 if poly.is_empty:
                     continue
                 for ring in (poly.exterior, *poly.interiors):
                     e = _ring_edges(np.asarray(ring.coords))
-                    k = len(e)
-                    if k == 0:
-                        continue
-                    segs.append(e)
-                    owner.extend([oi] * k)
-                    idx = np.arange(n_edges, n_edges + k)
-                    n_edges += k
-                    n_grp = -(-k // G)
-                    pad = np.full(n_grp * G, -1, dtype=np.intp)
-                    pad[:k] = idx
-                    groups.append(pad.reshape(n_grp, G))
-        self.n_edges = n_edges
+                    if len(e):
+                        segs.append(e)
+                        owner.append(np.full(len(e), oi, dtype=np.intp))
         seg = np.vstack(segs) if segs else np.zeros((0, 4))
-        # one trailing NaN edge is the pad target: every comparison with it
-        # is False, so padded slots never hit
-        seg = np.vstack([seg, np.full((1, 4), np.nan)])
-        self.segments = seg[:-1]  # (E, 4) x1, y1, x2, y2: public, read-only by convention
-        self.edge_obstacle = np.asarray(owner, dtype=np.intp)
+        #: (E, 4) edges x1, y1, x2, y2 (read-only by convention)
+        self.segments = seg
+        #: (E,) obstacle index of each edge
+        self.edge_obstacle = np.concatenate(owner) if owner else np.zeros(0, dtype=np.intp)
+        self.n_edges = len(seg)
         self._px = np.ascontiguousarray(seg[:, 0])
         self._py = np.ascontiguousarray(seg[:, 1])
         self._ex = np.ascontiguousarray(seg[:, 2] - seg[:, 0])
         self._ey = np.ascontiguousarray(seg[:, 3] - seg[:, 1])
-        if groups:
-            gidx = np.vstack(groups)
-            gidx[gidx < 0] = n_edges
-        else:
-            gidx = np.zeros((0, G), dtype=np.intp)
-        self._gidx = gidx
-        # bounding circle of each run: centre of its bbox, radius to the
-        # farthest end point (not minimal, but tight enough for short runs)
-        ends_x = np.concatenate([seg[:, 0:1], seg[:, 2:3]], axis=1)[gidx]  # (m, G, 2)
-        ends_y = np.concatenate([seg[:, 1:2], seg[:, 3:4]], axis=1)[gidx]
-        if len(gidx):
-            cx = 0.5 * (np.nanmin(ends_x, axis=(1, 2)) + np.nanmax(ends_x, axis=(1, 2)))
-            cy = 0.5 * (np.nanmin(ends_y, axis=(1, 2)) + np.nanmax(ends_y, axis=(1, 2)))
-            r2 = np.nanmax((ends_x - cx[:, None, None]) ** 2 + (ends_y - cy[:, None, None]) ** 2, axis=(1, 2))
-        else:
-            cx = cy = r2 = np.zeros(0)
-        self._cx = cx
-        self._cy = cy
-        # a relative margin so rounding in the circle test never culls a
-        # ray that grazes an edge end point
-        self._r2 = r2 * (1.0 + 1e-9) + 1e-12
+        self._tree = shapely.STRtree(shapely.linestrings(seg.reshape(-1, 2, 2))) if len(seg) else None
 
     # -- public ---------------------------------------------------------------
 
@@ -461,25 +421,17 @@ class RayCaster:
         """
         o = np.asarray(origins, dtype=float).reshape(-1, 2)
         h = np.asarray(headings_rad, dtype=float).reshape(-1)
-        n = len(o)
-        if len(h) != n:
-            raise ValueError(f"cast: {n} origins but {len(h)} headings")
-        L = np.broadcast_to(np.asarray(max_range, dtype=float), (n,))
-        dist = np.full(n, np.inf)
-        obst = np.full(n, -1, dtype=np.intp)
-        if n == 0 or len(self._cx) == 0:
-            if n and self.n_obstacles:
-                self._inside(o, dist, obst)
-            return dist, obst
+        if len(h) != len(o):
+            raise ValueError(f"cast: {len(o)} origins but {len(h)} headings")
         ox = np.ascontiguousarray(o[:, 0])
         oy = np.ascontiguousarray(o[:, 1])
-        dx = np.sin(h)
-        dy = np.cos(h)
-        step = max(1, self._CHUNK_ELEMS // len(self._cx))
-        for a in range(0, n, step):
-            b = min(n, a + step)
-            self._cast_chunk(ox[a:b], oy[a:b], dx[a:b], dy[a:b], L[a:b], dist[a:b], obst[a:b])
-        self._inside(o, dist, obst)
+        dist, obst = self._cast(ox, oy, h, max_range)
+        if len(o) and self.n_obstacles:
+            inside = self.contact.inside(ox, oy)
+            m = inside >= 0
+            if m.any():
+                dist[m] = 0.0
+                obst[m] = inside[m]
         return dist, obst
 
     def scan(
@@ -492,66 +444,68 @@ class RayCaster:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Every beam of every vehicle in one cast: (n_vehicles, n_beams)
         distances and obstacle indices.  Beam ``j`` of vehicle ``i`` points
-        along heading ``yaw[i] + beam_angles[j]``."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        y = np.asarray(y, dtype=float).reshape(-1)
+        along heading ``yaw[i] + beam_angles[j]``.  The inside-an-obstacle
+        test runs once per vehicle, not once per beam."""
+        x = np.ascontiguousarray(x, dtype=float).reshape(-1)
+        y = np.ascontiguousarray(y, dtype=float).reshape(-1)
         yaw = np.asarray(yaw, dtype=float).reshape(-1)
         ang = np.asarray(beam_angles, dtype=float).reshape(-1)
         nv, nb = len(x), len(ang)
-        origins = np.empty((nv * nb, 2))
-        origins[:, 0] = np.repeat(x, nb)
-        origins[:, 1] = np.repeat(y, nb)
         heads = (yaw[:, None] + ang[None, :]).reshape(-1)
-        d, k = self.cast(origins, heads, max_range)
-        return d.reshape(nv, nb), k.reshape(nv, nb)
+        dist, obst = self._cast(np.repeat(x, nb), np.repeat(y, nb), heads, max_range)
+        dist = dist.reshape(nv, nb)
+        obst = obst.reshape(nv, nb)
+        if nv and self.n_obstacles:
+            inside = self.contact.inside(x, y)
+            m = inside >= 0
+            if m.any():
+                dist[m, :] = 0.0
+                obst[m, :] = inside[m, None]
+        return dist, obst
 
     # -- internals ------------------------------------------------------------
 
-    def _inside(self, o: np.ndarray, dist: np.ndarray, obst: np.ndarray) -> None:
-        inside = self.contact.inside(o[:, 0], o[:, 1])
-        m = inside >= 0
-        if m.any():
-            dist[m] = 0.0
-            obst[m] = inside[m]
-
-    def _cast_chunk(self, ox, oy, dx, dy, L, dist, obst) -> None:  # type: ignore[no-untyped-def]
-        # level 1: ray segment vs run circles.  s = clamp(w . d, 0, L) is the
-        # parameter of the point of the ray nearest the centre.
-        wx = self._cx[None, :] - ox[:, None]
-        wy = self._cy[None, :] - oy[:, None]
-        s = wx * dx[:, None]
-        s += wy * dy[:, None]
-        np.clip(s, 0.0, L[:, None], out=s)
-        wx -= s * dx[:, None]
-        wy -= s * dy[:, None]
-        wx *= wx
-        wy *= wy
-        wx += wy
-        ri, gi = np.nonzero(wx <= self._r2[None, :])
+    def _cast(self, ox: np.ndarray, oy: np.ndarray, h: np.ndarray,
+              max_range: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = len(ox)
+        dist = np.full(n, np.inf)
+        obst = np.full(n, -1, dtype=np.intp)
+        if n == 0 or self._tree is None:
+            return dist, obst
+        L = np.broadcast_to(np.asarray(max_range, dtype=float), (n,))
+        if np.any(L < 0.0):
+            raise ValueError("cast: max_range must be >= 0")
+        dx = np.sin(h)
+        dy = np.cos(h)
+        ends = np.empty((n, 2, 2))
+        ends[:, 0, 0] = ox
+        ends[:, 0, 1] = oy
+        ends[:, 1, 0] = ox + L * dx
+        ends[:, 1, 1] = oy + L * dy
+        ri, ei = self._tree.query(shapely.linestrings(ends))
         if len(ri) == 0:
-            return
-        # level 2: exact ray/segment intersection on the candidate runs.
+            return dist, obst
+        # exact ray/segment intersection on the candidate pairs:
         # o + t d = p + u e  =>  t = (w x e) / (d x e), u = (w x d) / (d x e)
-        # with w = p - o and a x b = a_x b_y - a_y b_x.
-        e = self._gidx[gi]  # (k, G)
-        rdx = dx[ri][:, None]
-        rdy = dy[ri][:, None]
-        wx2 = self._px[e] - ox[ri][:, None]
-        wy2 = self._py[e] - oy[ri][:, None]
-        ex = self._ex[e]
-        ey = self._ey[e]
+        # with w = p - o and a x b = a_x b_y - a_y b_x
+        rdx = dx[ri]
+        rdy = dy[ri]
+        wx = self._px[ei] - ox[ri]
+        wy = self._py[ei] - oy[ri]
+        ex = self._ex[ei]
+        ey = self._ey[ei]
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / (rdx * ey - rdy * ex)
-            t = (wx2 * ey - wy2 * ex) * inv
-            u = (wx2 * rdy - wy2 * rdx) * inv
-            ok = (u >= 0.0) & (u <= 1.0) & (t >= 0.0) & (t <= L[ri][:, None])
-        kk, jj = np.nonzero(ok)
-        if len(kk) == 0:
-            return
-        tv = t[kk, jj]
-        rv = ri[kk]
+            t = (wx * ey - wy * ex) * inv
+            u = (wx * rdy - wy * rdx) * inv
+            ok = (u >= 0.0) & (u <= 1.0) & (t >= 0.0) & (t <= L[ri])
+        rv = ri[ok]
+        if len(rv) == 0:
+            return dist, obst
+        tv = t[ok]
         np.minimum.at(dist, rv, tv)
         # obstacle of the nearest hit: among the hits equal to the minimum
         # any one will do (a tie means two obstacles touch at that point)
         best = tv == dist[rv]
-        obst[rv[best]] = self.edge_obstacle[e[kk[best], jj[best]]]
+        obst[rv[best]] = self.edge_obstacle[ei[ok][best]]
+        return dist, obst

@@ -1,0 +1,3 @@
+"""gcs: the swarm ground station (being built; see README "Status")."""
+
+__version__ = "0.1.0"
