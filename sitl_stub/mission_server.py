@@ -12,12 +12,9 @@ ArduPilot ``libraries/GCS_MAVLink/MissionItemProtocol.cpp``. Where the two
 autopilots differ, the difference lives in `_Profile` and nowhere else.
 
 pymavlink 2.4.50 predates the ``opaque_id`` extension of MISSION_COUNT and
-MISSION_ACK (MAVLink common.xml, "Detecting Mission/Plan Changes"). When the
-dialect lacks it we send our own subclasses that append the field as a
-MAVLink 2 extension: the CRC extra does not cover extensions, so the frames
-are valid for every parser; an old pymavlink drops the 4 trailing bytes on
-decode (`read_opaque_id` recovers them from the raw frame), a current one
-(MAVSDK, QGC) reads them.
+MISSION_ACK (MAVLink common.xml, "Detecting Mission/Plan Changes");
+`mavlink_ext` adds it as a MAVLink 2 extension field, for sending and
+decoding alike.
 """
 
 from __future__ import annotations
@@ -29,7 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from .mavlink_ext import MissionAck, MissionCount, mavlink
 
 __all__ = [
     "Cleared",
@@ -134,115 +131,21 @@ def _f32(value: float) -> float:
     return _F32.unpack(_F32.pack(value))[0]
 
 
-# --------------------------------------------------------------------------
-# opaque_id-capable MISSION_COUNT / MISSION_ACK
-# --------------------------------------------------------------------------
-
-_DIALECT_HAS_OPAQUE_ID = "opaque_id" in mavlink.MAVLink_mission_ack_message.fieldnames
-
-
-class _MissionCountWithId(mavlink.MAVLink_mission_count_message):
-    """MISSION_COUNT plus the ``opaque_id`` uint32 extension (common.xml).
-
-    Extensions are appended in declaration order after the size-sorted base
-    fields, so the payload is count, target_system, target_component,
-    mission_type, opaque_id.
-    """
-
-    fieldnames = [*mavlink.MAVLink_mission_count_message.fieldnames, "opaque_id"]
-    ordered_fieldnames = [*mavlink.MAVLink_mission_count_message.ordered_fieldnames, "opaque_id"]
-    fieldtypes = [*mavlink.MAVLink_mission_count_message.fieldtypes, "uint32_t"]
-    native_format = bytearray(b"<HBBBI")
-    orders = [1, 2, 0, 3, 4]
-    lengths = [1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0]
-    unpacker = struct.Struct("<HBBBI")
-
-    def __init__(
-        self, target_system: int, target_component: int, count: int, mission_type: int = 0, opaque_id: int = 0
-    ) -> None:
-        super().__init__(target_system, target_component, count, mission_type)
-        self._fieldnames = _MissionCountWithId.fieldnames
-        self.opaque_id = opaque_id
-
-    def pack(self, mav: mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
-        payload = self.unpacker.pack(
-            self.count, self.target_system, self.target_component, self.mission_type, self.opaque_id
-        )
-        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-
-
-class _MissionAckWithId(mavlink.MAVLink_mission_ack_message):
-    """MISSION_ACK plus the ``opaque_id`` uint32 extension (common.xml)."""
-
-    fieldnames = [*mavlink.MAVLink_mission_ack_message.fieldnames, "opaque_id"]
-    ordered_fieldnames = [*mavlink.MAVLink_mission_ack_message.ordered_fieldnames, "opaque_id"]
-    fieldtypes = [*mavlink.MAVLink_mission_ack_message.fieldtypes, "uint32_t"]
-    native_format = bytearray(b"<BBBBI")
-    orders = [0, 1, 2, 3, 4]
-    lengths = [1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0]
-    unpacker = struct.Struct("<BBBBI")
-
-    def __init__(
-        self, target_system: int, target_component: int, type: int, mission_type: int = 0, opaque_id: int = 0
-    ) -> None:
-        super().__init__(target_system, target_component, type, mission_type)
-        self._fieldnames = _MissionAckWithId.fieldnames
-        self.opaque_id = opaque_id
-
-    def pack(self, mav: mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
-        payload = self.unpacker.pack(
-            self.target_system, self.target_component, self.type, self.mission_type, self.opaque_id
-        )
-        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-
-
 def make_mission_count(
     target_system: int, target_component: int, count: int, mission_type: int, opaque_id: int = 0
-) -> mavlink.MAVLink_mission_count_message:
-    """MISSION_COUNT carrying ``opaque_id`` whatever the pymavlink version."""
-    if _DIALECT_HAS_OPAQUE_ID:
-        return mavlink.MAVLink_mission_count_message(
-            target_system, target_component, count, mission_type=mission_type, opaque_id=opaque_id  # type: ignore[call-arg]
-        )
-    return _MissionCountWithId(target_system, target_component, count, mission_type, opaque_id)
+) -> mavlink.MAVLink_message:
+    return MissionCount(target_system, target_component, count, mission_type, opaque_id)
 
 
 def make_mission_ack(
     target_system: int, target_component: int, result: int, mission_type: int, opaque_id: int = 0
-) -> mavlink.MAVLink_mission_ack_message:
-    """MISSION_ACK carrying ``opaque_id`` whatever the pymavlink version."""
-    if _DIALECT_HAS_OPAQUE_ID:
-        return mavlink.MAVLink_mission_ack_message(
-            target_system, target_component, result, mission_type=mission_type, opaque_id=opaque_id  # type: ignore[call-arg]
-        )
-    return _MissionAckWithId(target_system, target_component, result, mission_type, opaque_id)
-
-
-# Byte offset of opaque_id in the payload: after the 5 (COUNT) / 4 (ACK)
-# bytes of base fields plus mission_type.
-_OPAQUE_OFFSET = {mavlink.MAVLINK_MSG_ID_MISSION_COUNT: 5, mavlink.MAVLINK_MSG_ID_MISSION_ACK: 4}
-_V2_HEADER_LEN = 10
+) -> mavlink.MAVLink_message:
+    return MissionAck(target_system, target_component, result, mission_type, opaque_id)
 
 
 def read_opaque_id(msg: mavlink.MAVLink_message) -> int:
-    """``opaque_id`` of a MISSION_COUNT / MISSION_ACK, 0 when absent.
-
-    Works on messages we built and on messages decoded by a pymavlink whose
-    dialect lacks the field (read from the raw MAVLink 2 frame; trailing zero
-    bytes are truncated on the wire, so missing bytes are zeros).
-    """
-    value = getattr(msg, "opaque_id", None)
-    if value is not None:
-        return int(value)
-    offset = _OPAQUE_OFFSET.get(msg.get_msgId())
-    raw = getattr(msg, "_msgbuf", None)
-    if offset is None or not raw or raw[0] != mavlink.PROTOCOL_MARKER_V2:
-        return 0
-    payload = bytes(raw[_V2_HEADER_LEN : _V2_HEADER_LEN + raw[1]])
-    chunk = payload[offset : offset + 4].ljust(4, b"\x00")
-    return struct.unpack("<I", chunk)[0]
+    """``opaque_id`` of a MISSION_COUNT / MISSION_ACK, 0 when the sender left it out."""
+    return int(getattr(msg, "opaque_id", 0) or 0)
 
 
 # --------------------------------------------------------------------------

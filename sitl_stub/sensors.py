@@ -366,10 +366,12 @@ class RayCaster:
     Measured against the alternative of bounding circles over runs of
     consecutive edges (a dense rays x runs pass in numpy, then the runs'
     edges), on 6 dense obstacles (~1500 edges, 2 m spacing) with 120 m rays:
-    the tree was about 1.5-2x faster from 800 rays per call up, equal at
-    64, and it scales with log(edges) where the dense pass scales with the
-    edge count.  A uniform grid needs a per-ray cell walk, which does not
-    vectorise.  ``tests/test_sensors.py`` prints the rate.
+    the tree was 1.2-1.4x faster for 16 to 800 rays per call (one tick of
+    4 to 50 vehicles), on par at 8000, and its query grows with
+    log(edges) where the dense pass grows with the edge count.  A uniform
+    grid needs a per-ray cell walk, which does not vectorise.  About
+    0.5-0.8 M rays/s on one core; ``tests/test_sensors.py`` prints the
+    rate.
 
     Rays whose origin lies inside an obstacle return distance 0 and that
     obstacle's index.  A ray collinear with an edge does not hit that edge
