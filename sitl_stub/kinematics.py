@@ -109,8 +109,9 @@ class PlaneParams:
     for the full bank of a minimum-radius turn: it needs L1 <= 2 R).  The
     linearised cross-track dynamics then have natural period ``l1_period``
     and damping ratio ``l1_damping``.  ArduPlane ships 17 s / 0.75 (newer
-    releases 20 s); 17 s follows a 40 m-radius corner without a second
-    overshoot and decays an offset with a 3.6 s time constant.
+    releases 20 s).  With 17 s a 50 m offset is captured with a ~3 %
+    overshoot and is under 1 m after 15 s (12 s gets there sooner but
+    makes the bank command busier; 20 s is slower for no gain here).
     """
 
     airspeed: float = 15.0
@@ -651,6 +652,10 @@ class CopterModel:
     turns toward the velocity at up to ``max_yaw_rate``; roll and pitch are
     the tilt that would produce the horizontal acceleration (for telemetry
     only).  Wind is ignored for motion (see the module docstring).
+
+    On the ground, any command with a target altitude above 0 (Takeoff,
+    FlyTo, Loiter) lifts off; Idle and Land keep it down.  (A plane, by
+    contrast, needs a Takeoff: it brakes on the ground under anything else.)
     """
 
     __slots__ = (

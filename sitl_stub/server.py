@@ -20,6 +20,7 @@ import asyncio
 import hashlib
 import math
 import signal
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -78,6 +79,7 @@ class LinkStats:
     tx_bytes: int = 0
     tx_no_peer: int = 0  # messages dropped because nobody has spoken to a listening port yet
     send_errors: int = 0
+    handler_errors: int = 0  # a message our vehicle code could not digest (a stub bug: logged once)
 
 
 class Endpoint(asyncio.DatagramProtocol):
@@ -175,7 +177,14 @@ class Endpoint(asyncio.DatagramProtocol):
                 if kind == "SETUP_SIGNING":
                     self.set_signing_key(bytes(msg.secret_key), int(msg.initial_timestamp))
                     continue
-                self.queue(v, v.handle(msg, now, t), now)
+                try:
+                    replies = v.handle(msg, now, t)
+                except Exception as exc:  # one bad message must never take the vehicles down
+                    self.stats.handler_errors += 1
+                    if self.stats.handler_errors <= 3:
+                        print(f"sitl-stub: vehicle {v.sysid} could not handle {kind}: {exc!r}", file=sys.stderr)
+                    continue
+                self.queue(v, replies, now)
 
     # -- outgoing ---------------------------------------------------------------
     def queue(self, v: SimVehicle, msgs: list[M.MAVLink_message], now: float) -> None:

@@ -29,6 +29,11 @@ COMPONENT_ID = M.MAV_COMP_ID_AUTOPILOT1
 FORCE_MAGIC = 21196  # ARM_DISARM param2 that forces it (ArduPilot and PX4)
 
 
+def _int(value: float, default: int = 0) -> int:
+    """A command parameter as an integer; NaN (MAVSDK's "unused") and junk give the default."""
+    return int(value) if math.isfinite(value) and abs(value) < 2**31 else default
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
     sysid: int
@@ -287,13 +292,13 @@ class SimVehicle:
         extra: list[M.MAVLink_message] = []
         result = M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = ap.arm(p[0] > 0.5, int(p[1]) == FORCE_MAGIC, s, t)
+            result = ap.arm(p[0] > 0.5, _int(p[1]) == FORCE_MAGIC, s, t)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             result = ap.takeoff(alt, s)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
-            if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                sub = int(p[2]) if self.profile.autopilot == "px4" else None
-                mode = self.profile.mode_from_custom(int(p[1]), sub)
+            if _int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                sub = _int(p[2]) if self.profile.autopilot == "px4" else None
+                mode = self.profile.mode_from_custom(_int(p[1]), sub)
             else:
                 mode = None
             result = M.MAV_RESULT_ACCEPTED if mode is not None and ap.set_mode(mode, s) else M.MAV_RESULT_DENIED
@@ -301,7 +306,7 @@ class SimVehicle:
             if not ap.items:
                 result = M.MAV_RESULT_DENIED
             else:
-                first = int(p[0])
+                first = _int(p[0])
                 if first > 0:
                     ap.set_current(first, s)
                 ap.set_mode(Mode.AUTO, s)
@@ -317,23 +322,23 @@ class SimVehicle:
             else:
                 x, y = s.x, s.y
             result = ap.reposition(x, y, alt, s)
-            if p[0] > 0:
+            if math.isfinite(p[0]) and p[0] > 0:
                 ap.speed_override = float(p[0])
         elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
-            if p[1] > 0:
+            if math.isfinite(p[1]) and p[1] > 0:
                 ap.speed_override = float(p[1])
             else:
                 result = M.MAV_RESULT_DENIED
         elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = int(p[0])
+            seq = _int(p[0], -1)
             ok = seq < 0 or ap.set_current(seq, s)  # -1: keep the item (only reset)
             result = M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = self.streams.set_interval_us(int(p[0]), p[1], t)
+            ok = self.streams.set_interval_us(_int(p[0], -1), p[1], t)
             result = M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_GET_HOME_POSITION):
             msg_id = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                      M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(cmd, int(p[0]))
+                      M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(cmd, _int(p[0], -1))
             if msg_id in tm.BUILDERS:
                 extra.append(tm.BUILDERS[msg_id](self, t))
             elif msg_id in STREAMABLE and self.last_ranges is not None:
