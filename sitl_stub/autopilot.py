@@ -180,7 +180,7 @@ class Autopilot:
             if self.profile.frame == "copter" and self._rtl_home_reached:
                 return self._land_step(s, 0.0, 0.0)
             cmd = k.FlyTo(home.x, home.y, home.alt, None, self._speed())
-            if self._rtl_home_reached or k.reached(s, cmd, self.param("WP_RADIUS")):
+            if self._rtl_home_reached or self._reached(s, cmd, self.param("WP_RADIUS")):
                 self._rtl_home_reached = True
                 if self.profile.frame == "copter":
                     return self._land_step(s, 0.0, 0.0)
@@ -190,6 +190,11 @@ class Autopilot:
             return self._land_step(s, s.x if self.hold is None else self.hold.x,
                                    s.y if self.hold is None else self.hold.y)
         return self._mission_step(s, t)
+
+    def _reached(self, s: k.VehicleState, cmd: object, radius: float) -> bool:
+        # ArduPlane also counts a waypoint as reached once the plane is past it
+        # (it cannot turn around inside the radius); ArduCopter uses the radius only.
+        return k.reached(s, cmd, radius, pass_line=self.profile.frame == "plane")
 
     def _speed(self) -> float | None:
         return self.speed_override
@@ -273,7 +278,7 @@ class Autopilot:
             return k.FlyTo(0.0, 0.0, self.param("RTL_ALT"), None, self._speed())
         if cmdid == M.MAV_CMD_NAV_LAND:
             fly = k.FlyTo(target.x, target.y, s.alt, c.prev_xy, self._speed())
-            if c.started_at is None and not k.reached(s, fly, self.param("WP_RADIUS")):
+            if c.started_at is None and not self._reached(s, fly, self.param("WP_RADIUS")):
                 return fly
             if c.started_at is None:
                 c.started_at = t
@@ -284,7 +289,7 @@ class Autopilot:
         radius = item.param2 if cmdid == M.MAV_CMD_NAV_WAYPOINT and item.param2 > 0 else self.param("WP_RADIUS")
         fly = k.FlyTo(target.x, target.y, target.alt, c.prev_xy, self._speed())
         if c.started_at is None:
-            if not k.reached(s, fly, radius):
+            if not self._reached(s, fly, radius):
                 return fly
             c.started_at = t
             if cmdid == M.MAV_CMD_NAV_WAYPOINT and item.param1 <= 0:

@@ -196,15 +196,16 @@ def cmd_run(argv: Sequence[str]) -> int:
                 f"(connect e.g. udpout:{net.bind}:{net.base_port})"
     else:
         where = f"sending to udp:{net.gcs[0]}:{net.gcs[1]} (connect e.g. udpin:{net.gcs[0]}:{net.gcs[1]})"
-    print(f"sitl-stub: world '{world.name}' ({len(world.obstacles)} obstacles), {sim_cfg.vehicles} "
-          f"{sim_cfg.autopilot} {sim_cfg.frame}(s), x{args.speedup or 'max'}; {where}", flush=True)
+    banner = (f"sitl-stub: world '{world.name}' ({len(world.obstacles)} obstacles), {sim_cfg.vehicles} "
+              f"{sim_cfg.autopilot} {sim_cfg.frame}(s), x{args.speedup or 'max'}; {where}")
 
     def progress(s: Simulation, wall: float) -> None:
         if not args.quiet and int(wall) % 5 == 0:
             print(f"  t={s.t:7.1f} s  msgs {s.counters.messages}  crashes {s.counters.crashes}", flush=True)
 
     try:
-        result = asyncio.run(run(sim, net, speedup=args.speedup, duration=args.duration, progress=progress))
+        result = asyncio.run(run(sim, net, speedup=args.speedup, duration=args.duration, progress=progress,
+                                 ready=lambda eps: print(banner, flush=True)))
     except OSError as exc:
         print(f"sitl-stub: {exc}", file=sys.stderr)
         return 1

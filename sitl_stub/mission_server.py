@@ -311,9 +311,13 @@ class MissionItem:
 @dataclass(frozen=True)
 class MissionServerConfig:
     flavour: Flavour = "px4"
-    # Dev guide "Timeouts and Retries": 250 ms for mission items, 5 retries.
+    # Dev guide "Timeouts and Retries": re-request an item after 250 ms. The
+    # guide's 5 retries is the GCS's budget; as the receiving side the vehicle
+    # keeps asking for PX4's whole protocol timeout (5 s, i.e. 20 requests):
+    # with 5 retries a 100-item upload over a 20 %-loss link fails one time in
+    # five because of the vehicle alone.
     item_timeout_s: float = 0.25
-    max_retries: int = 5
+    max_retries: int = 20
     capacity: int = 10000
     supported_commands: frozenset[int] = DEFAULT_COMMANDS
     supported_frames: frozenset[int] = DEFAULT_FRAMES

@@ -23,6 +23,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -289,7 +290,8 @@ async def open_endpoints(sim: Simulation, net: NetConfig, clock: Clock) -> list[
 
 
 async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration: float | None = None,
-              stop: asyncio.Event | None = None, progress: "callable | None" = None) -> RunResult:
+              stop: asyncio.Event | None = None, progress: Callable[[Simulation, float], None] | None = None,
+              ready: Callable[[list[Endpoint]], None] | None = None) -> RunResult:
     """Run until ``duration`` simulated seconds, or until ``stop`` is set (SIGINT/SIGTERM set it too).
 
     ``speedup`` 0 (or inf) runs as fast as the machine allows.
@@ -303,6 +305,8 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
             pass
     clock = Clock(sim)
     endpoints = await open_endpoints(sim, net, clock)
+    if ready is not None:
+        ready(endpoints)  # sockets are bound: a peer may send now
     ep_of = {sysid: ep for ep in endpoints for sysid in ep.vehicles}
     flat_out = not speedup or math.isinf(speedup)
     rate = 1.0 / sim.dt

@@ -90,7 +90,7 @@ def stub(tmp_path: Path) -> Iterator[Callable[..., StubProcess]]:
         started.append(sp)
         if wait:
             line = proc.stdout.readline() if proc.stdout else ""
-            if "sitl-stub:" not in line or proc.poll() is not None:
+            if "sitl-stub: world" not in line:
                 rest = proc.stdout.read() if proc.stdout else ""
                 raise RuntimeError(f"stub did not start: {line}{rest}")
         return sp

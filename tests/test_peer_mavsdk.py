@@ -126,7 +126,16 @@ def test_mavsdk_upload_survives_20_percent_loss(stub, peer_factory) -> None:
     mission = MissionRaw(peer.system)
     items = circuit(100)
     mission.upload_mission(items)
-    back = mission.download_mission()
+    # Reading it back over the same lossy link: MAVSDK's own per-item retry
+    # budget runs out on about one download in five at this loss, so retry the
+    # whole download as an operator would.
+    for attempt in range(5):
+        try:
+            back = mission.download_mission()
+            break
+        except Exception:
+            if attempt == 4:
+                raise
     assert [key(i) for i in back] == [key(i) for i in items]
     summary = s.stop()
     link = summary["links"][0]

@@ -1,0 +1,97 @@
+"""The `sitl-stub` command line: clear errors for bad input, scoring, the world list."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl_stub.cli import main
+from sitl_stub.world import load_world
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_bad_world_file_names_the_feature_and_rule(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "w.geojson"
+    bad.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"role": "obstacle", "name": "rock"},
+         "geometry": {"type": "Polygon", "coordinates": [[[8.5, 47.4], [8.51, 47.4], [8.51, 47.41], [8.5, 47.4]]]}},
+    ]}))
+    assert main(["--world", str(bad), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "area" in err and "w.geojson" in err
+
+
+def test_missing_world_and_not_json(tmp_path: Path, capsys) -> None:
+    assert main(["--world", str(tmp_path / "nope.geojson")]) == 2
+    assert "nope.geojson" in capsys.readouterr().err
+    junk = tmp_path / "junk.geojson"
+    junk.write_text("{not json")
+    assert main(["--world", str(junk)]) == 2
+    assert "JSON" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--gcs", "14550"], "udp:HOST:PORT"),
+    (["--gcs", "udp:localhost:99999"], "udp:HOST:PORT"),
+    (["--kill", "2"], "SYSID@T"),
+    (["--loss", "1.5"], "probability"),
+    (["--param", "SIM_SPEED"], "NAME=VALUE"),
+    (["--vehicles", "0"], ">= 1"),
+    (["--frame", "blimp"], "invalid choice"),
+])
+def test_bad_options_say_what_is_accepted(args: list[str], needle: str, capsys) -> None:
+    try:
+        rc = main(args + ["--duration", "0.1"])
+    except SystemExit as exc:  # argparse's own errors
+        rc = exc.code
+    assert rc == 2
+    out = capsys.readouterr()
+    assert needle in out.err + out.out
+
+
+def test_worlds_lists_the_bundled_worlds(capsys) -> None:
+    assert main(["worlds"]) == 0
+    out = capsys.readouterr().out
+    for name in ("default", "convex", "concave", "thin"):
+        assert name in out
+
+
+def test_score_the_truth_against_itself(tmp_path: Path) -> None:
+    world = load_world("default")
+    features = [{"type": "Feature", "properties": {"id": o.id},
+                 "geometry": json.loads(json.dumps(world.obstacle_lonlat(o).__geo_interface__))}
+                for o in world.obstacles]
+    path = tmp_path / "map.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    out = subprocess.run([sys.executable, "-m", "sitl_stub", "score", "default", str(path), "--json"],
+                         cwd=ROOT, capture_output=True, text=True, check=True)
+    report = json.loads(out.stdout)
+    assert report["found"] == report["total"] == len(world.obstacles)
+    assert report["mean_iou"] > 0.999
+    table = subprocess.run([sys.executable, "-m", "sitl_stub", "score", "default", str(path)],
+                           cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    assert "IoU" in table or "iou" in table
+
+
+def test_score_refuses_a_bad_map(tmp_path: Path) -> None:
+    path = tmp_path / "map.geojson"
+    path.write_text(json.dumps({"type": "Feature"}))
+    out = subprocess.run([sys.executable, "-m", "sitl_stub", "score", "default", str(path)],
+                         cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 2 and "FeatureCollection" in out.stderr
+
+
+def test_a_short_run_prints_a_summary(tmp_path: Path) -> None:
+    summary = tmp_path / "s.json"
+    out = subprocess.run([sys.executable, "-m", "sitl_stub", "--vehicles", "3", "--speedup", "0", "--duration", "5",
+                          "--gcs", "udp:127.0.0.1:9", "--summary-json", str(summary), "--quiet"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "5.0 s simulated" in out.stdout
+    d = json.loads(summary.read_text())
+    assert len(d["vehicles"]) == 3 and d["sim_time_s"] == pytest.approx(5.0, abs=0.05)
