@@ -82,6 +82,8 @@ class Autopilot:
             return False  # ArduPlane has no LAND mode: landings are mission items
         if mode is Mode.TAKEOFF and not self.armed:
             return False
+        if mode is Mode.TAKEOFF and self.takeoff_alt <= 0:
+            self.takeoff_alt = self.param("RTL_ALT")  # a takeoff *mode* has no altitude of its own
         self.mode = mode
         if mode in (Mode.LOITER, Mode.GUIDED):
             self.hold = Target(s.x, s.y, max(s.alt, self.takeoff_alt if s.on_ground else s.alt))
@@ -171,6 +173,8 @@ class Autopilot:
                 self.say(M.MAV_SEVERITY_INFO, "Takeoff complete")
             return cmd
         if s.on_ground and mode in (Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.LAND):
+            if mode is Mode.LAND or (mode is Mode.RTL and self.profile.frame == "copter"):
+                return self._land_step(s, s.x, s.y)  # touched down: disarm (was never reached)
             return k.Idle()
         if mode in (Mode.GUIDED, Mode.LOITER):
             h = self.hold or Target(s.x, s.y, s.alt)

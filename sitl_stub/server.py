@@ -148,13 +148,16 @@ class Endpoint(asyncio.DatagramProtocol):
     def _ingest(self, data: bytes, now: float) -> None:
         sig = self.parser.signing
         badsig0, reject0 = sig.badsig_count, sig.reject_count
+        # A UDP datagram holds whole frames: start every datagram afresh, so a
+        # truncated or lying frame at the end of one cannot swallow the next.
+        self._reset_parser()
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input even in robust mode
             self.stats.rx_bad += 1
-            self.parser.buf = bytearray()
-            self.parser.buf_index = 0
             return
+        if self.parser.buf_len() > 0:
+            self.stats.rx_bad += 1  # a partial frame left at the end of the datagram
         badsig = sig.badsig_count - badsig0
         unsigned = (sig.reject_count - reject0) - badsig
         self.stats.rx_bad_signature += badsig
@@ -186,6 +189,13 @@ class Endpoint(asyncio.DatagramProtocol):
                         print(f"sitl-stub: vehicle {v.sysid} could not handle {kind}: {exc!r}", file=sys.stderr)
                     continue
                 self.queue(v, replies, now)
+
+    def _reset_parser(self) -> None:
+        p = self.parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = M.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
 
     # -- outgoing ---------------------------------------------------------------
     def queue(self, v: SimVehicle, msgs: list[M.MAVLink_message], now: float) -> None:
