@@ -15,7 +15,8 @@ import time
 from typing import Iterator
 
 from sitl_stub.profiles import Mode
-from sitl_stub.server import NetConfig, run
+from sitl_stub.server import NetConfig
+from sitl_stub.server import run as serve
 from sitl_stub.sim import SimConfig, Simulation
 from sitl_stub.world import load_world
 
@@ -40,8 +41,8 @@ def sim_per_cpu_second(n: int, sim_seconds: float) -> tuple[float, float]:
     sink, port = _sink()
     sim = _fleet(n)
     # Warm up (takeoff, first scans) outside the measurement.
-    asyncio.run(run(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=0, duration=5.0))
-    r = asyncio.run(run(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=0, duration=5.0 + sim_seconds))
+    asyncio.run(serve(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=0, duration=5.0))
+    r = asyncio.run(serve(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=0, duration=5.0 + sim_seconds))
     sink.close()
     return r.sim_time_s / r.cpu_time_s, r.sim_time_s / r.wall_time_s
 
@@ -50,7 +51,7 @@ def realtime_check(n: int, wall_seconds: float) -> tuple[float, float]:
     """At speed-up 1: achieved ratio and the share of one core used."""
     sink, port = _sink()
     sim = _fleet(n)
-    r = asyncio.run(run(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=1.0, duration=wall_seconds))
+    r = asyncio.run(serve(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=1.0, duration=wall_seconds))
     sink.close()
     return r.sim_time_s / r.wall_time_s, r.cpu_time_s / r.wall_time_s
 

@@ -225,7 +225,7 @@ class Autopilot:
         self.cursor.started_at = None
         self.out.current_changed = True
 
-    def _mission_step(self, s: k.VehicleState, t: float) -> object:
+    def _mission_step(self, s: k.VehicleState, t: float, depth: int = 0) -> object:
         c = self.cursor
         for _ in range(len(self.items) + 1):  # run through non-nav items within one step
             if c.seq >= len(self.items):
@@ -258,10 +258,10 @@ class Autopilot:
             if item.command not in NAV_COMMANDS:
                 self._advance(s, None)  # DO_/CONDITION_ items the stub does not model
                 continue
-            return self._nav_item(item, s, t)
+            return self._nav_item(item, s, t, depth)
         return k.Idle()
 
-    def _nav_item(self, item: MissionItem, s: k.VehicleState, t: float) -> object:
+    def _nav_item(self, item: MissionItem, s: k.VehicleState, t: float, depth: int = 0) -> object:
         c = self.cursor
         target = self.item_target(item, s)
         cmdid = item.command
@@ -299,7 +299,9 @@ class Autopilot:
             if cmdid == M.MAV_CMD_NAV_WAYPOINT and item.param1 <= 0:
                 c.prev_xy = (target.x, target.y)
                 self._advance(s, item.seq)
-                return self._mission_step(s, t)
+                if depth < len(self.items):  # a DO_JUMP loop of reached items must not recurse for ever
+                    return self._mission_step(s, t, depth + 1)
+                return fly
         # Holding at the item: waypoint hold time, loiter time/turns, or forever.
         loiter_r = abs(item.param3) if cmdid != M.MAV_CMD_NAV_WAYPOINT and item.param3 else self.param("LOITER_RAD")
         hold = k.Loiter(target.x, target.y, target.alt, loiter_r, item.param3 >= 0)

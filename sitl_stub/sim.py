@@ -15,6 +15,7 @@ from typing import IO
 
 import numpy as np
 
+from .geodesy import PolynomialLonLat
 from .mavlink_ext import mavlink
 from .profiles import Autopilot, Frame, Profile
 from .sensors import NoiseConfig, ObstacleContact, RangeSensorConfig, RayCaster
@@ -23,6 +24,7 @@ from .world import World
 
 M = mavlink
 START_SPACING_M = 5.0
+FLY_MARGIN_M = 2000.0  # vehicles may stray this far outside the area before lon/lat gets slow
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,7 @@ class TruthLog:
         for i in range(len(ranges)):
             self._f.write(json.dumps({
                 "type": "hit", "t": round(t, 4), "sysid": int(sysids[i]), "beam": int(beams[i]),
-                "range": round(float(ranges[i]), 5), "x": round(float(px[i]), 4), "y": round(float(py[i]), 4),
+                "range": round(float(ranges[i]), 7), "x": round(float(px[i]), 7), "y": round(float(py[i]), 7),
                 "lon": float(lon[i]), "lat": float(lat[i]), "obstacle": int(obstacle[i])}) + "\n")
 
     def event(self, t: float, kind: str, **fields: object) -> None:
@@ -108,10 +110,12 @@ class Simulation:
         self.counters = SimCounters()
         self.truth = truth
         profile = Profile(config.autopilot, config.frame)
+        minx, miny, maxx, maxy = world.area.bounds
+        lonlat = PolynomialLonLat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
         self.vehicles = [
             SimVehicle(VehicleConfig(sysid=i + 1, profile=profile, noise=config.noise, sensor=config.sensor,
                                      streams=config.streams, params=config.params, start=pose, seed=config.seed),
-                       world.frame, world.home)
+                       world.frame, world.home, lonlat)
             for i, pose in enumerate(start_poses(world, config.vehicles))
         ]
         polys = [o.polygon for o in world.obstacles]

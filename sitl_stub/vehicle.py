@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -56,11 +57,13 @@ class VehicleCounters:
 
 
 class SimVehicle:
-    def __init__(self, config: VehicleConfig, frame: object, home: tuple[float, float, float]) -> None:
+    def __init__(self, config: VehicleConfig, frame: object, home: tuple[float, float, float],
+                 lonlat: Callable[[float, float], tuple[float, float]] | None = None) -> None:
         self.config = config
         self.sysid = config.sysid
         self.profile = config.profile
         self.frame = frame  # world.LocalFrame: to_enu / to_lonlat
+        self._fast_lonlat = lonlat  # geodesy.PolynomialLonLat: the same mapping, ~100x faster
         self.home = home  # lon, lat, alt (AMSL)
         self.home_alt = float(home[2])
         self.sensor = config.sensor
@@ -103,9 +106,10 @@ class SimVehicle:
     def _make_model(self) -> k.PlaneModel | k.CopterModel:
         p = self.params
         if self.profile.frame == "plane":
-            return k.PlaneModel(dataclasses.replace(
-                k.PlaneParams(), airspeed=p["SIM_SPEED"], min_turn_radius=p["SIM_TURN_RAD"],
-                max_climb=p["SIM_CLIMB_MAX"]))
+            base, spd = k.PlaneParams(), p["SIM_SPEED"]
+            return k.PlaneModel(dataclasses.replace(  # widen the envelope to any accepted SIM_SPEED
+                base, airspeed=spd, min_turn_radius=p["SIM_TURN_RAD"], max_climb=p["SIM_CLIMB_MAX"],
+                min_airspeed=min(base.min_airspeed, spd), max_airspeed=max(base.max_airspeed, spd)))
         return k.CopterModel(dataclasses.replace(
             k.CopterParams(), max_speed=p["SIM_SPEED"], max_accel=p["SIM_ACCEL_MAX"], max_climb=p["SIM_CLIMB_MAX"]))
 
@@ -138,8 +142,11 @@ class SimVehicle:
         cx, cy, lon, lat = self._ll_cache
         if cx == x and cy == y:
             return lon, lat
-        lon_a, lat_a = self.frame.to_lonlat(x, y)
-        lon, lat = float(lon_a), float(lat_a)
+        if self._fast_lonlat is not None:
+            lon, lat = self._fast_lonlat(x, y)
+        else:
+            lon_a, lat_a = self.frame.to_lonlat(x, y)
+            lon, lat = float(lon_a), float(lat_a)
         self._ll_cache = (x, y, lon, lat)
         return lon, lat
 
@@ -160,7 +167,7 @@ class SimVehicle:
         slowly drifting bias, as a real EKF does.
         """
         s = self.state
-        fix = self.gps_fix(t) if self._fix is None else self._fix
+        fix = self.gps_fix(t)  # not the last GPS_RAW_INT's fix: unstreamed, that froze the bias (truth out)
         bx, by = fix.bias[0], fix.bias[1]
         return s.x + bx, s.y + by, s.alt, s.ve, s.vn, s.vu
 
