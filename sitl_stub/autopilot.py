@@ -279,6 +279,7 @@ class Autopilot:
         if cmdid == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._advance(s, item.seq)
             self.set_mode(Mode.RTL, s)
+            self.cursor.finished = self.cursor.seq >= len(self.items)
             return k.FlyTo(0.0, 0.0, self.param("RTL_ALT"), None, self._speed())
         if cmdid == M.MAV_CMD_NAV_LAND:
             fly = k.FlyTo(target.x, target.y, s.alt, c.prev_xy, self._speed())
@@ -289,6 +290,8 @@ class Autopilot:
             step = self._land_step(s, target.x, target.y)
             if isinstance(step, k.Idle):
                 self._advance(s, item.seq)
+                if c.seq >= len(self.items):
+                    self._mission_step(s, t, depth + 1)  # disarmed now: finish here (else never COMPLETE)
             return step
         radius = item.param2 if cmdid == M.MAV_CMD_NAV_WAYPOINT and item.param2 > 0 else self.param("WP_RADIUS")
         fly = k.FlyTo(target.x, target.y, target.alt, c.prev_xy, self._speed())

@@ -71,6 +71,78 @@ def mission_items(world: World, wps: list[tuple[float, float, float]], autopilot
     return rows
 
 
+def beam_angle(msg) -> float:
+    """A DISTANCE_SENSOR's direction from the nose, deg clockwise: the enum or the quaternion's yaw."""
+    if msg.orientation == M.MAV_SENSOR_ROTATION_CUSTOM:
+        w, _, _, z = msg.quaternion
+        return round(math.degrees(2 * math.atan2(z, w)), 1) % 360.0
+    return (45.0 * msg.orientation) % 360.0
+
+
+class Avoider:
+    """The demo's naive reactive avoidance: turn away from what the range sensor sees ahead.
+
+    Not the ground station's planner (that replans paths around mapped
+    obstacles); just enough to keep blind lawnmower lanes from ending in a
+    wall.  An obstacle nearer than ``trigger_m`` within 50 deg of the nose
+    sends the vehicle (GUIDED / reposition) to a point off to the freer
+    side; once the view ahead has stayed clear for a while it resumes the
+    mission where it was.
+    """
+
+    def __init__(self, client: "Client", world: World, clock, trigger_m: float = 119.0) -> None:
+        self.client = client
+        self.world = world
+        self.clock = clock  # simulated seconds (the client's estimate)
+        self.trigger = trigger_m
+        self.avoiding: dict[int, tuple[float, float]] = {}  # sysid -> (turn started, view ahead last blocked)
+        self.events = 0
+        self.turns_on_item: dict[int, tuple[int, int]] = {}  # sysid -> (seq, turns while flying to it)
+        self.skipped = 0
+
+    def _sector(self, sysid: int, lo: float, hi: float) -> float:
+        vals = [d for a, d in self.client.beams.get(sysid, {}).items() if lo <= ((a + 180) % 360) - 180 <= hi]
+        return min(vals) if vals else math.inf
+
+    def step(self, sysid: int) -> None:
+        c = self.client
+        if sysid not in c.pos or sysid not in c.heading:
+            return
+        seq = c.current.get(sysid, (0, 0, 0))[0]
+        if seq < 1 and sysid not in self.avoiding:
+            return  # still taking off: the climb-out heading is the stub's to choose
+        ahead = self._sector(sysid, -50, 50)
+        now = self.clock()
+        if ahead < self.trigger:
+            if sysid not in self.avoiding:
+                left, right = self._sector(sysid, -135, -60), self._sector(sysid, 60, 135)
+                turn = -120.0 if left > right else 120.0
+                hdg = math.radians(c.heading[sysid] + turn)
+                lat, lon, alt = c.pos[sysid]
+                x, y = (float(a) for a in self.world.frame.to_enu(lon, lat))
+                tlon, tlat = (float(a) for a in self.world.frame.to_lonlat(x + 250 * math.sin(hdg),
+                                                                           y + 250 * math.cos(hdg)))
+                c.conn.mav.command_int_send(sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION,
+                                            0, 0, -1, 0, 0, math.nan, int(tlat * 1e7), int(tlon * 1e7), alt)
+                self.events += 1
+                self.avoiding[sysid] = (now, now)
+            elif now - self.avoiding[sysid][0] > 6.0:  # still blocked after the turn: turn again
+                del self.avoiding[sysid]
+                self.step(sysid)
+                return
+            else:
+                self.avoiding[sysid] = (self.avoiding[sysid][0], now)
+        elif sysid in self.avoiding and now - self.avoiding[sysid][0] > 8.0 and now - self.avoiding[sysid][1] > 3.0:
+            del self.avoiding[sysid]
+            last_seq, turns = self.turns_on_item.get(sysid, (-1, 0))
+            turns = turns + 1 if last_seq == seq else 1
+            self.turns_on_item[sysid] = (seq, turns)
+            if turns >= 4:  # this waypoint is behind something we keep turning away from: give it up
+                c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq + 1, 0, 0, 0, 0, 0, 0)
+                self.skipped += 1
+            c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
 class Client:
     """Just enough of a ground station, on mavutil, for the demo."""
 
@@ -80,6 +152,8 @@ class Client:
         self.current: dict[int, tuple[int, int, int]] = {}
         self.returns: dict[int, int] = {}
         self.texts: list[tuple[int, str]] = []
+        self.beams: dict[int, dict[float, float]] = {}  # sysid -> beam angle (deg, from the nose) -> metres
+        self.heading: dict[int, float] = {}
 
     def pump(self, timeout: float = 0.05, want: list[str] | None = None, cond=None):
         end = time.monotonic() + timeout
@@ -99,8 +173,14 @@ class Client:
             self.pos[src] = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt / 1000.0)
         elif kind == "MISSION_CURRENT":
             self.current[src] = (msg.seq, msg.total, msg.mission_state)
-        elif kind == "DISTANCE_SENSOR" and msg.current_distance < msg.max_distance:
-            self.returns[src] = self.returns.get(src, 0) + 1
+        elif kind == "DISTANCE_SENSOR":
+            angle = beam_angle(msg)
+            hit = msg.current_distance < msg.max_distance
+            self.beams.setdefault(src, {})[angle] = msg.current_distance / 100.0 if hit else math.inf
+            if hit:
+                self.returns[src] = self.returns.get(src, 0) + 1
+        elif kind == "VFR_HUD":
+            self.heading[src] = float(msg.heading)
         elif kind == "STATUSTEXT":
             self.texts.append((src, msg.text))
 
@@ -165,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                 print("demo: the stub sent no heartbeat within 5 s", file=sys.stderr)
                 return 1
             seen.add(hb.get_srcSystem())
-        plans = lawnmower(world, args.vehicles, 150.0, 40.0)
+        plans = lawnmower(world, args.vehicles, 100.0, 40.0)
         for sysid, wps in enumerate(plans, start=1):
             rows = mission_items(world, wps, args.autopilot)
             ok = client.upload(sysid, rows)
@@ -176,10 +256,14 @@ def main(argv: list[str] | None = None) -> int:
             r2 = client.command(sysid, M.MAV_CMD_MISSION_START)
             print(f"demo: vehicle {sysid}: arm {'ok' if r == 0 else r}, start {'ok' if r2 == 0 else r2}", flush=True)
         last_print = 0.0
+        avoider = Avoider(client, world, lambda: (time.monotonic() - t_start) * args.speedup)
         while True:
-            client.pump(0.2)
+            client.pump(0.02)
+            for sysid in range(1, args.vehicles + 1):
+                avoider.step(sysid)
             sim_t = (time.monotonic() - t_start) * args.speedup
-            done = [c for c in client.current.values() if c[2] == M.MISSION_STATE_COMPLETE]
+            crashed = {src for src, text in client.texts if "Crash" in text}
+            done = [s for s, c in client.current.items() if c[2] == M.MISSION_STATE_COMPLETE or s in crashed]
             if time.monotonic() - last_print > 2.0:
                 last_print = time.monotonic()
                 parts = [f"{s}:{c[0]}/{c[1]}" for s, c in sorted(client.current.items())]
@@ -195,8 +279,9 @@ def main(argv: list[str] | None = None) -> int:
             except subprocess.TimeoutExpired:
                 stub.kill()
     crashes = [t for t in client.texts if "Crash" in t[1]]
-    print(f"demo: {sum(client.returns.values())} range returns received; "
-          f"{len(crashes)} vehicle(s) reported a crash (this client does no avoidance)")
+    print(f"demo: {sum(client.returns.values())} range returns received; {avoider.events} avoidance turns, "
+          f"{avoider.skipped} waypoints given up; "
+          f"{len(crashes)} vehicle(s) reported a crash")
     if summary_path.exists():
         s = json.loads(summary_path.read_text())
         print(f"demo: stub ran {s['sim_time_s']:.0f} s simulated in {s['wall_time_s']:.1f} s wall "

@@ -24,6 +24,8 @@ from .world import World
 
 M = mavlink
 START_SPACING_M = 5.0
+TAKEOFF_RUN_M = 500.0
+TURN_ROOM_M = 80.0
 FLY_MARGIN_M = 2000.0  # vehicles may stray this far outside the area before lon/lat gets slow
 
 
@@ -89,10 +91,27 @@ class TruthLog:
         self._f.flush()
 
 
-def start_poses(world: World, n: int) -> list[tuple[float, float, float]]:
-    """Vehicles start at home, a few metres apart, facing into the area."""
+def start_poses(world: World, n: int, caster: RayCaster) -> list[tuple[float, float, float]]:
+    """Vehicles start at home, a few metres apart, facing into the area along a clear run.
+
+    A plane's takeoff is a straight climb of a few hundred metres (ArduPlane
+    and PX4 hold the heading until the takeoff altitude), so the start heading
+    is the one nearest the area's centre with TAKEOFF_RUN_M free of obstacles.
+    """
     c = world.area.centroid
-    yaw = math.atan2(c.x, c.y)  # heading from home (the origin) to the area's centre
+    centre = math.atan2(c.x, c.y)  # heading from home (the origin) to the area's centre
+    offsets = np.radians(np.concatenate([[0.0], np.repeat(np.arange(5.0, 181.0, 5.0), 2) * np.tile([1, -1], 36)]))
+    headings = centre + offsets
+    # Parallel rays per heading: the fleet's width plus room for the first
+    # turn after the climb (two turn radii either side) must be clear.
+    half = max(n - 1, 0) * START_SPACING_M / 2 + 20.0
+    lateral = np.array([-half - TURN_ROOM_M, -half, 0.0, half, half + TURN_ROOM_M])
+    origins = np.stack([np.outer(np.cos(headings), lateral).ravel(),
+                        np.outer(-np.sin(headings), lateral).ravel()], axis=1)
+    dist, _ = caster.cast(origins, np.repeat(headings, len(lateral)), TAKEOFF_RUN_M)
+    dist = dist.reshape(-1, len(lateral)).min(axis=1)
+    clear = np.nonzero(~np.isfinite(dist))[0]
+    yaw = float(headings[clear[0]] if len(clear) else headings[int(np.argmax(dist))])
     px, py = math.cos(yaw), -math.sin(yaw)  # to the left of the heading
     out = []
     for i in range(n):
@@ -110,17 +129,17 @@ class Simulation:
         self.counters = SimCounters()
         self.truth = truth
         profile = Profile(config.autopilot, config.frame)
+        polys = [o.polygon for o in world.obstacles]
+        self.caster = RayCaster(polys)
+        self.contact = ObstacleContact(polys)
         minx, miny, maxx, maxy = world.area.bounds
         lonlat = PolynomialLonLat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
         self.vehicles = [
             SimVehicle(VehicleConfig(sysid=i + 1, profile=profile, noise=config.noise, sensor=config.sensor,
                                      streams=config.streams, params=config.params, start=pose, seed=config.seed),
                        world.frame, world.home, lonlat)
-            for i, pose in enumerate(start_poses(world, config.vehicles))
+            for i, pose in enumerate(start_poses(world, config.vehicles, self.caster))
         ]
-        polys = [o.polygon for o in world.obstacles]
-        self.caster = RayCaster(polys)
-        self.contact = ObstacleContact(polys)
         self._kills = dict(config.kills)
         self._pose_every = max(1, int(round(config.rate_hz / config.truth_pose_hz)))
         self._beam_rad = np.asarray(config.sensor.beam_angles(), dtype=float)

@@ -293,6 +293,8 @@ class SimVehicle:
             lat = msg.x * 1e-7 if msg.x else math.nan
             lon = msg.y * 1e-7 if msg.y else math.nan
             alt = float(msg.z)
+            if msg.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+                alt -= self.home_alt  # AMSL (MAVSDK's goto_location) -> above home, as both firmwares do
         else:
             lat, lon, alt = msg.param5, msg.param6, msg.param7
         s, ap = self.state, self.autopilot
