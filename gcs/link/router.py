@@ -1,0 +1,157 @@
+"""Links and routing: several links at once, vehicles found by sysid, replies on the link last heard.
+
+A `Link` is one transport with its decoder(s), counters and encoder; the
+`Router` owns the links, remembers for every sysid the link (and peer on
+that link) it was last heard on, hands every decoded message to its
+subscribers, and writes every frame in and out to the tlog.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from gcs.protocol.dialect import mavlink
+
+from .address import LinkAddress, parse_address
+from .codec import FrameDecoder, LinkCounters, SigningPolicy
+from .tlog import TlogWriter
+from .transport import Peer, Transport, make_transport
+
+SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z; MAVLink 2 signing timestamps count 10 us from here
+
+
+def signing_timestamp_now() -> int:
+    return int((time.time() - SIGNING_EPOCH) * 1e5)
+
+
+@dataclass(frozen=True)
+class RouterSettings:
+    sysid: int = 255  # the ground station's own ids (MAVLink convention for a GCS)
+    compid: int = 190  # MAV_COMP_ID_MISSIONPLANNER
+
+
+Subscriber = Callable[[mavlink.MAVLink_message, "Link"], None]
+
+
+class Link:
+    def __init__(self, address: LinkAddress, router: "Router", index: int) -> None:
+        self.address = address
+        self.index = index  # also the signing link id
+        self.router = router
+        self.counters = LinkCounters()
+        self.transport: Transport = make_transport(address, self._on_data, self._on_peer_gone)
+        self._decoders: dict[Peer, FrameDecoder] = {}
+        self._mav = mavlink.MAVLink(None, router.settings.sysid, router.settings.compid)
+        self._mav.signing.timestamp = signing_timestamp_now()
+        self._mav.signing.link_id = index & 0xFF
+        self.peers: set[Peer] = set()
+
+    def __repr__(self) -> str:
+        return f"Link({self.address})"
+
+    # -- in -------------------------------------------------------------------
+    def _decoder(self, peer: Peer) -> FrameDecoder:
+        if self.transport.datagram:
+            peer = None  # datagrams are decoded one at a time: one decoder serves every sender
+        dec = self._decoders.get(peer)
+        if dec is None:
+            dec = FrameDecoder(datagram=self.transport.datagram, counters=self.counters,
+                               signing=self.router.signing)
+            self._decoders[peer] = dec
+        return dec
+
+    def _on_data(self, data: bytes, peer: Peer) -> None:
+        self.peers.add(peer)
+        msgs = self._decoder(peer).feed(data)
+        router = self.router
+        now = time.time()
+        for msg in msgs:
+            if router.tlog is not None:
+                router.tlog.write(bytes(msg.get_msgbuf()), now)
+            router._deliver(msg, self, peer)
+
+    def _on_peer_gone(self, peer: Peer) -> None:
+        self.peers.discard(peer)
+        self._decoders.pop(peer, None)
+
+    # -- out ------------------------------------------------------------------
+    def encode(self, msg: mavlink.MAVLink_message, key: bytes | None) -> bytes:
+        mav = self._mav
+        if key is not None:
+            mav.signing.secret_key = key
+            mav.signing.sign_outgoing = True
+        else:
+            mav.signing.sign_outgoing = False
+        frame = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return frame
+
+    def send_frame(self, frame: bytes, peer: Peer) -> bool:
+        ok = self.transport.send(frame, peer)
+        if ok:
+            self.counters.sent += 1
+            self.counters.bytes_out += len(frame)
+            if self.router.tlog is not None:
+                self.router.tlog.write(frame)
+        else:
+            self.counters.dropped += 1
+        return ok
+
+
+class Router:
+    def __init__(self, settings: RouterSettings | None = None, *, tlog: TlogWriter | None = None,
+                 signing: SigningPolicy | None = None) -> None:
+        self.settings = settings or RouterSettings()
+        self.tlog = tlog
+        self.signing = signing or SigningPolicy()
+        self.links: list[Link] = []
+        self.routes: dict[int, tuple[Link, Peer]] = {}
+        self._subscribers: list[Subscriber] = []
+
+    async def open(self, address: str | LinkAddress) -> Link:
+        """Open a link (raises AddressError for a bad string, TransportError if it cannot open)."""
+        addr = parse_address(address) if isinstance(address, str) else address
+        link = Link(addr, self, len(self.links))
+        await link.transport.open()
+        self.links.append(link)
+        return link
+
+    def subscribe(self, fn: Subscriber) -> Callable[[], None]:
+        self._subscribers.append(fn)
+        return lambda: self._subscribers.remove(fn)
+
+    def _deliver(self, msg: mavlink.MAVLink_message, link: Link, peer: Peer) -> None:
+        src = msg.get_srcSystem()
+        if src == self.settings.sysid and msg.get_srcComponent() == self.settings.compid:
+            return  # our own frame, echoed back by a radio or a broadcast
+        self.routes[src] = (link, peer)
+        for fn in list(self._subscribers):
+            fn(msg, link)
+
+    def send(self, msg: mavlink.MAVLink_message, sysid: int) -> bool:
+        """To one vehicle, on the link (and peer) it was last heard on; False if never heard."""
+        route = self.routes.get(sysid)
+        if route is None:
+            return False
+        link, peer = route
+        return link.send_frame(link.encode(msg, self.signing.key_for(sysid)), peer)
+
+    def broadcast(self, msg: mavlink.MAVLink_message) -> int:
+        """To everyone on every link: each udpin peer heard so far, the remote of the others."""
+        n = 0
+        for link in self.links:
+            frame = link.encode(msg, None)
+            if link.address.kind in ("udpin", "tcpin"):
+                for peer in list(link.peers):
+                    n += link.send_frame(frame, peer)
+            else:
+                n += link.send_frame(frame, None)
+        return n
+
+    async def close(self) -> None:
+        for link in self.links:
+            await link.transport.close()
+        if self.tlog is not None:
+            self.tlog.close()

@@ -1,0 +1,110 @@
+"""Telemetry logs (.tlog): every frame in and out, as MAVProxy and QGroundControl write them.
+
+The format is a plain concatenation of records: an 8-byte big-endian
+count of microseconds since the Unix epoch, then the raw MAVLink frame.
+pymavlink's ``mavutil.mavlink_connection("x.tlog")`` reads it (and so do
+MAVExplorer and mavlogdump), which is the test that ours are standard.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import AsyncIterator, BinaryIO, Iterator
+
+from .codec import FrameDecoder, LinkCounters
+
+_STAMP = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """Appends frames with their timestamps; buffered, flushed on close (and every ``flush_every`` records)."""
+
+    def __init__(self, path: str | Path, flush_every: int = 256) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: BinaryIO = open(self.path, "ab", buffering=1 << 16)
+        self._n = 0
+        self._flush_every = flush_every
+        self.records = 0
+
+    def write(self, frame: bytes, t: float | None = None) -> None:
+        """``t``: seconds since the epoch (defaults to now)."""
+        us = int((time.time() if t is None else t) * 1e6)
+        self._f.write(_STAMP.pack(us))
+        self._f.write(frame)
+        self.records += 1
+        self._n += 1
+        if self._n >= self._flush_every:
+            self._f.flush()
+            self._n = 0
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+    def __enter__(self) -> "TlogWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class TlogRecord:
+    t: float  # seconds since the epoch
+    frame: bytes
+
+
+def _frame_length(data: bytes, i: int) -> int | None:
+    """Length of the frame starting at data[i], from its header; None if it does not look like one."""
+    if i >= len(data):
+        return None
+    magic = data[i]
+    if magic == 0xFD and i + 3 <= len(data):
+        return 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+    if magic == 0xFE and i + 2 <= len(data):
+        return 8 + data[i + 1]
+    return None
+
+
+def read_records(path: str | Path) -> Iterator[TlogRecord]:
+    """Records in file order. A damaged tail (a cut-off last record) ends the iteration quietly."""
+    data = Path(path).read_bytes()
+    i = 0
+    n = len(data)
+    while i + 8 < n:
+        (us,) = _STAMP.unpack_from(data, i)
+        length = _frame_length(data, i + 8)
+        if length is None or i + 8 + length > n:
+            return
+        yield TlogRecord(us * 1e-6, data[i + 8:i + 8 + length])
+        i += 8 + length
+
+
+def decode_tlog(path: str | Path) -> Iterator[tuple[float, object]]:
+    """(timestamp, pymavlink message) for every frame that decodes."""
+    dec = FrameDecoder(datagram=True, counters=LinkCounters())
+    for rec in read_records(path):
+        for msg in dec.feed(rec.frame):
+            yield rec.t, msg
+
+
+async def play(path: str | Path, speed: float = 1.0) -> AsyncIterator[TlogRecord]:
+    """Replay records keeping their spacing divided by ``speed`` (0 or inf: as fast as possible)."""
+    loop = asyncio.get_running_loop()
+    start_wall = loop.time()
+    first: float | None = None
+    for rec in read_records(path):
+        if first is None:
+            first = rec.t
+        if speed and speed != float("inf"):
+            due = start_wall + (rec.t - first) / speed
+            delay = due - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+        yield rec

@@ -1,0 +1,66 @@
+"""Our tlogs are standard: pymavlink's mavutil reads them back, and so does our reader."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from gcs.link.tlog import TlogWriter, decode_tlog, play, read_records  # noqa: E402
+from gcs.protocol.dialect import mavlink as M  # noqa: E402
+
+
+def _write(path: Path, n: int) -> list[bytes]:
+    enc = M.MAVLink(None, 3, 1)
+    out = []
+    t0 = time.time()
+    with TlogWriter(path) as w:
+        for i in range(n):
+            msg = M.MAVLink_global_position_int_message(i, 474000000 + i, 85500000, 440000, 20000, 0, 0, 0, i)
+            frame = msg.pack(enc)
+            enc.seq = (enc.seq + 1) & 0xFF
+            w.write(frame, t0 + i * 0.01)
+            out.append(frame)
+    return out
+
+
+def test_mavutil_reads_our_tlog(tmp_path: Path) -> None:
+    path = tmp_path / "flight.tlog"
+    _write(path, 300)
+    conn = mavutil.mavlink_connection(str(path))
+    got = []
+    while True:
+        m = conn.recv_match(type=["GLOBAL_POSITION_INT"])
+        if m is None:
+            break
+        got.append(m.hdg)
+    assert got == list(range(300))
+
+
+def test_our_reader_and_player(tmp_path: Path) -> None:
+    path = tmp_path / "flight.tlog"
+    frames = _write(path, 120)
+    assert [r.frame for r in read_records(path)] == frames
+    assert len(list(decode_tlog(path))) == 120
+
+    async def replay() -> tuple[int, float]:
+        t0 = time.monotonic()
+        n = 0
+        async for _ in play(path, speed=4.0):  # 1.2 s of log at 4x
+            n += 1
+        return n, time.monotonic() - t0
+
+    n, dt = asyncio.run(replay())
+    assert n == 120 and 0.2 < dt < 1.0
+
+
+def test_a_cut_off_tail_is_ignored(tmp_path: Path) -> None:
+    path = tmp_path / "cut.tlog"
+    _write(path, 10)
+    data = path.read_bytes()
+    path.write_bytes(data[:-7])
+    assert len(list(read_records(path))) == 9
