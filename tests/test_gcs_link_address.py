@@ -31,7 +31,7 @@ def test_accepted_forms(text: str, expected: LinkAddress) -> None:
 
 
 @pytest.mark.parametrize("text", [
-    "", "14550", "udp", "udpin:0.0.0.0", "udpin:0.0.0.0:0", "udpin:0.0.0.0:70000", "udpout::14550",
+    "", "14550", "udp", "udpin:0.0.0.0", "udpout:1.2.3.4:0", "udpin:0.0.0.0:70000", "udpout::14550",
     "tcp::5760", "bluetooth:aa:bb", "serial:/dev/ttyACM0", "serial:/dev/ttyACM0:12345", "http://x:80",
     "udpout://:14540",
 ])

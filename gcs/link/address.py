@@ -61,7 +61,7 @@ def _fail(text: str, why: str) -> AddressError:
     return AddressError(f"bad connection string {text!r}: {why}; accepted forms: {ACCEPTED_FORMS}")
 
 
-def _host_port(text: str, rest: str, default_host: str) -> tuple[str, int]:
+def _host_port(text: str, rest: str, default_host: str, listen: bool) -> tuple[str, int]:
     m = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\]:(\d+)|([^:\[\]]*):(\d+)|(\d+)", rest)
     if not m:
         raise _fail(text, "expected HOST:PORT")
@@ -72,7 +72,7 @@ def _host_port(text: str, rest: str, default_host: str) -> tuple[str, int]:
     else:
         host, port = "", m.group(5)
     port_i = int(port)
-    if not 0 < port_i < 65536:
+    if not (0 if listen else 1) <= port_i < 65536:  # listening on port 0: any free port (tests)
         raise _fail(text, f"port {port_i} is not in 1..65535")
     return host or default_host, port_i
 
@@ -95,14 +95,14 @@ def parse_address(text: str) -> LinkAddress:
         scheme, _, rest = t.partition("://")
         scheme = scheme.lower()
         if scheme == "serial":
-            return _serial(text, rest if not rest.startswith("/") or rest.startswith("//") else rest)
+            return _serial(text, rest)
         kinds: dict[str, Kind] = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp",
                                   "tcpout": "tcp", "tcpin": "tcpin"}
         if scheme not in kinds:
             raise _fail(text, f"unknown scheme {scheme!r}")
         kind = kinds[scheme]
         default = "0.0.0.0" if kind in ("udpin", "tcpin") else ""
-        host, port = _host_port(text, rest, default)
+        host, port = _host_port(text, rest, default, kind in ("udpin", "tcpin"))
         if not host:
             raise _fail(text, f"{scheme}:// needs a host to send to")
         return LinkAddress(kind, host=host, port=port)
@@ -116,7 +116,7 @@ def parse_address(text: str) -> LinkAddress:
         raise _fail(text, f"unknown scheme {scheme!r}")
     kind: Kind = "udpin" if scheme in ("udpin", "udp") else scheme  # type: ignore[assignment]
     default = "0.0.0.0" if kind in ("udpin", "tcpin") else ""
-    host, port = _host_port(text, rest, default)
+    host, port = _host_port(text, rest, default, kind in ("udpin", "tcpin"))
     if not host:
         raise _fail(text, f"{scheme}: needs a host to connect to")
     return LinkAddress(kind, host=host, port=port)
