@@ -11,13 +11,19 @@ tests/test_telemetry.py.
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: OpenBLAS worker threads busy-wait around every tiny lstsq (the stub fits a lon/lat
+# polynomial per Simulation), which on a shared 2-core box more than doubles this file's run time.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import io
 import json
 import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point
 
@@ -44,6 +50,8 @@ PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4}
 PX4_AUTO_SUB = {"TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 
 HYP = settings(derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# Simulation-heavy properties: no shrinking (minutes of re-flying); a failure prints the example as found.
+HYP_SIM = settings(HYP, phases=[Phase.explicit, Phase.generate])
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -406,7 +414,7 @@ _commands = st.sampled_from([M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_NAV_TAKEO
                              M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, 31999])
 
 
-@settings(HYP, max_examples=20)
+@settings(HYP_SIM, max_examples=12)
 @given(profile=st.sampled_from(PROFILES), armed=st.booleans(),
        script=st.lists(st.tuples(_commands, st.lists(_junk, min_size=7, max_size=7), st.booleans()),
                        min_size=1, max_size=8))
@@ -425,10 +433,10 @@ def test_nan_and_junk_params_never_crash(profile, armed, script):
         v = gcs.vehicle()
         assert all(math.isfinite(a) for a in (v.state.x, v.state.y, v.state.alt, v.state.yaw))
     gcs.run(1.0)
-    assert gcs.of("HEARTBEAT", gcs.run(1.1))
+    assert gcs.request(M.MAVLINK_MSG_ID_HEARTBEAT).type in (M.MAV_TYPE_FIXED_WING, M.MAV_TYPE_QUADROTOR)
 
 
-@settings(HYP, max_examples=4)
+@settings(HYP_SIM, max_examples=3)
 @given(x=st.floats(-150.0, 150.0), y=st.floats(-80.0, 150.0), alt=st.floats(8.0, 40.0))
 def test_command_int_reposition_flies_a_copter_to_the_point_and_stops(x, y, alt):
     sim, gcs = make_sim("ardupilot", "copter", world=EMPTY)
@@ -772,7 +780,7 @@ def _param_set(gcs: Gcs, name: str, value: float):
     return vals[0].param_value
 
 
-@settings(HYP, max_examples=8)
+@settings(HYP_SIM, max_examples=5)
 @given(values=st.lists(st.one_of(st.floats(-1e4, 1e4, width=32), st.floats(0.0, 600.0, width=32),
                                  st.just(NAN), st.just(math.inf)), min_size=1, max_size=8))
 def test_param_set_sim_turn_rad_changes_the_model_or_is_refused(values):

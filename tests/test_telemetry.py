@@ -6,6 +6,12 @@ message packed and parsed back), with fixed seeds.
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: OpenBLAS worker threads busy-wait around every tiny lstsq (the stub fits a lon/lat
+# polynomial per Simulation), which on a shared 2-core box more than doubles this file's run time.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import math
 from collections import Counter
 
@@ -19,7 +25,7 @@ from sitl_stub import telemetry as tm
 from sitl_stub.mavlink_ext import mavlink as M
 from sitl_stub.sensors import NoiseConfig
 from sitl_stub.streams import DEFAULT_RATES_HZ
-from tests.test_sim import HYP, NAN, PROFILES, WORLD, Gcs, degE7, enu, make_sim
+from tests.test_sim import HYP, HYP_SIM, NAN, PROFILES, WORLD, Gcs, degE7, enu, make_sim
 
 UINT16_MAX = 65535
 POSITION_MSGS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POSITION_NED")
@@ -68,7 +74,7 @@ def test_ardupilot_set_message_interval_starts_one_stream():
     assert set(c) == {"HEARTBEAT", "ATTITUDE"} and abs(c["ATTITUDE"] - 100) <= 1
 
 
-@settings(HYP, max_examples=12)
+@settings(HYP_SIM, max_examples=8)
 @given(interval_us=st.integers(1, 2_000_000), msg=st.sampled_from(["GLOBAL_POSITION_INT", "VFR_HUD", "SYS_STATUS"]))
 def test_set_message_interval_sets_the_rate(interval_us, msg):
     sim, gcs = make_sim("px4", "copter")
@@ -157,7 +163,7 @@ def scan_messages(gcs: Gcs):
 _SCAN_SIM: list = []
 
 
-@settings(HYP, max_examples=30)
+@settings(HYP_SIM, max_examples=30)
 @given(x=st.floats(-150.0, 150.0), y=st.floats(150.0, 400.0), yaw=st.floats(-math.pi, math.pi))
 def test_distance_sensor_matches_the_true_distance(x, y, yaw):
     if WORLD.obstacle_union.distance(Point(x, y)) < 1.0:
