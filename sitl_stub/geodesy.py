@@ -11,6 +11,7 @@ outside its square the exact conversion is used.
 
 from __future__ import annotations
 
+import functools
 from typing import Protocol
 
 import numpy as np
@@ -18,6 +19,12 @@ import numpy as np
 
 class _Frame(Protocol):
     def to_lonlat(self, x: object, y: object) -> tuple[object, object]: ...
+
+
+@functools.lru_cache(maxsize=16)
+def fitted(frame: _Frame, half_width_m: float) -> "PolynomialLonLat":
+    """One fit per world and extent: building a Simulation must not refit each time."""
+    return PolynomialLonLat(frame, half_width_m)
 
 
 class PolynomialLonLat:

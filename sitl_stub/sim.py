@@ -15,7 +15,7 @@ from typing import IO
 
 import numpy as np
 
-from .geodesy import PolynomialLonLat
+from .geodesy import fitted as fitted_lonlat
 from .mavlink_ext import mavlink
 from .profiles import Autopilot, Frame, Profile
 from .sensors import NoiseConfig, ObstacleContact, RangeSensorConfig, RayCaster
@@ -133,7 +133,7 @@ class Simulation:
         self.caster = RayCaster(polys)
         self.contact = ObstacleContact(polys)
         minx, miny, maxx, maxy = world.area.bounds
-        lonlat = PolynomialLonLat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
+        lonlat = fitted_lonlat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
         self.vehicles = [
             SimVehicle(VehicleConfig(sysid=i + 1, profile=profile, noise=config.noise, sensor=config.sensor,
                                      streams=config.streams, params=config.params, start=pose, seed=config.seed),
@@ -152,6 +152,7 @@ class Simulation:
         for v in vehicles:
             v.step(t, dt)
         self._collisions(t)
+        self.counters.crashes = sum(v.counters.crashes for v in vehicles)
         self._scans(t)
         for sysid, kill_t in list(self._kills.items()):
             if t >= kill_t:
@@ -181,7 +182,6 @@ class Simulation:
         for v, idx in zip(live, inside):
             if idx >= 0:
                 v.crash(t)
-                self.counters.crashes += 1
                 if self.truth:
                     self.truth.event(t, "crash", sysid=v.sysid, obstacle=int(idx),
                                      x=round(v.state.x, 3), y=round(v.state.y, 3))

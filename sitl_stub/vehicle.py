@@ -185,9 +185,12 @@ class SimVehicle:
             return
         cmd = self.autopilot.guidance(s, t)
         self.model.step(s, cmd, dt, self.wind)
+        if s.crashed:  # the model flew it into the ground: report it like any other crash
+            s.crashed = False
+            self.crash(t, "Crash: ground impact, vehicle down")
         self._collect_autopilot_output(t)
 
-    def crash(self, t: float) -> None:
+    def crash(self, t: float, text: str = "Crash: collision detected, vehicle down") -> None:
         s = self.state
         if s.crashed:
             return
@@ -196,7 +199,7 @@ class SimVehicle:
         s.airspeed = 0.0
         self.counters.crashes += 1
         self.autopilot.armed = False
-        self.autopilot.say(M.MAV_SEVERITY_EMERGENCY, "Crash: collision detected, vehicle down")
+        self.autopilot.say(M.MAV_SEVERITY_EMERGENCY, text)
         self._collect_autopilot_output(t)
 
     def _collect_autopilot_output(self, t: float) -> None:

@@ -323,11 +323,10 @@ def test_takeoff_mode_without_altitude_still_takes_off(autopilot, frame):
     elif frame == "plane":
         assert gcs.set_mode(number=ARDUPLANE["TAKEOFF"]) == M.MAV_RESULT_ACCEPTED
     else:
-        v = gcs.vehicle()
-        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7)[0] == M.MAV_RESULT_ACCEPTED
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7)[0] == M.MAV_RESULT_ACCEPTED  # NaN: "default"
     v = gcs.vehicle()
     gcs.run(40.0)
-    assert not v.state.on_ground and v.state.alt > 20.0
+    assert not v.state.on_ground and v.state.alt > 20.0  # used to sit on the runway in TAKEOFF for ever
 
 
 # ---------------------------------------------------------------- commands
