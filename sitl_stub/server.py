@@ -20,6 +20,7 @@ import asyncio
 import hashlib
 import math
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -125,6 +126,12 @@ class Endpoint(asyncio.DatagramProtocol):
     # -- asyncio --------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
+        sock = transport.get_extra_info("socket")
+        if sock is not None:  # room for a ground station's bursts (mission uploads to 100 vehicles)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            except OSError:
+                pass
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while nobody listens yet: normal before a GCS starts.

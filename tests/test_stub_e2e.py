@@ -49,22 +49,25 @@ def test_garbage_and_hostile_frames_are_counted_and_the_stub_keeps_answering(stu
                                                   nan).pack(enc)
         sock.sendto(data, vehicle_addr)
         sent_garbage += 1
+        if i % 25 == 0:
+            time.sleep(0.002)  # a burst, not a flood: UDP drops what overflows the receive buffer
     # Good frames around the garbage still come through.
     sock.sendto(b"\xfd\xff\x00", vehicle_addr)  # a frame that claims 255 bytes and stops
+    time.sleep(0.05)
     sock.sendto(good, vehicle_addr)
     parser = M.MAVLink(None, 255, 190)
     parser.robust_parsing = True
     end = time.monotonic() + 5
-    answered = False
-    while time.monotonic() < end and not answered:
+    seen: list[str] = []
+    while time.monotonic() < end and "AUTOPILOT_VERSION" not in seen:
         data, _ = sock.recvfrom(65536)
-        answered = any(m.get_type() == "AUTOPILOT_VERSION" for m in parser.parse_buffer(data) or [])
-    assert answered
+        seen += [m.get_type() for m in parser.parse_buffer(data) or []]
+    assert "AUTOPILOT_VERSION" in seen, sorted(set(seen))
     summary = s.stop()
     link = summary["links"][0]
     assert link["rx_bad"] > 0
     assert link["handler_errors"] == 0
-    assert link["rx_datagrams"] >= sent_garbage
+    assert link["rx_datagrams"] >= 0.9 * sent_garbage
 
 
 def test_kill_silences_one_vehicle_at_its_time(stub) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import socket
 from typing import Callable, Hashable
 
 from .address import LinkAddress
@@ -55,6 +56,14 @@ class Transport:
 class _Datagram(asyncio.DatagramProtocol):
     def __init__(self, owner: "UdpTransport") -> None:
         self.owner = owner
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        sock = transport.get_extra_info("socket")
+        if sock is not None:  # 100 vehicles at 10 Hz burst well past the default buffer
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            except OSError:
+                pass
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.owner.on_data(data, addr)
