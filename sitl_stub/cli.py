@@ -104,6 +104,8 @@ def run_parser() -> argparse.ArgumentParser:
     f.add_argument("--corrupt", type=_probability, default=0.0)
     f.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="wall-clock milliseconds")
     f.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS")
+    f.add_argument("--mission-retry-ms", type=_nonneg, default=250.0, metavar="MS",
+                   help="vehicle re-requests a mission item after this long (default 250, the dev guide's)")
     f.add_argument("--kill", type=_kill, action="append", default=[], metavar="SYSID@T",
                    help="vehicle SYSID goes silent at simulated time T (repeatable)")
     s = p.add_argument_group("sensors")
@@ -128,7 +130,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
     params.setdefault("RNG_MAX_M", args.range)
     sim = SimConfig(vehicles=args.vehicles, frame=args.frame, autopilot=args.autopilot,
                     rate_hz=args.rate or 50.0, seed=args.seed, noise=noise, sensor=sensor, streams=streams,
-                    params=params, kills=tuple(args.kill))
+                    params=params, kills=tuple(args.kill),
+                    mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0)
     faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
                          jitter_ms=args.jitter, corrupt=args.corrupt)
     gcs = parse_udp_address(args.gcs) if args.gcs else (None if args.base_port is not None else ("127.0.0.1", 14550))

@@ -42,6 +42,7 @@ class SimConfig:
     params: dict[str, float] = field(default_factory=dict)
     kills: tuple[tuple[int, float], ...] = ()  # (sysid, sim time)
     truth_pose_hz: float = 10.0
+    mission_item_timeout_s: float = 0.25
 
 
 @dataclass
@@ -136,7 +137,8 @@ class Simulation:
         lonlat = fitted_lonlat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
         self.vehicles = [
             SimVehicle(VehicleConfig(sysid=i + 1, profile=profile, noise=config.noise, sensor=config.sensor,
-                                     streams=config.streams, params=config.params, start=pose, seed=config.seed),
+                                     streams=config.streams, params=config.params, start=pose, seed=config.seed,
+                                     mission_item_timeout_s=config.mission_item_timeout_s),
                        world.frame, world.home, lonlat)
             for i, pose in enumerate(start_poses(world, config.vehicles, self.caster))
         ]

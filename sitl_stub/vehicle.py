@@ -45,6 +45,7 @@ class VehicleConfig:
     params: dict[str, float] = field(default_factory=dict)
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y, yaw
     seed: int = 0
+    mission_item_timeout_s: float = 0.25  # the vehicle's re-request interval during an upload
 
 
 @dataclass
@@ -80,7 +81,10 @@ class SimVehicle:
         self._update_wind()
         self.autopilot = Autopilot(self.profile, to_enu=self._to_enu, home_alt_amsl=self.home_alt,
                                    param=self.params.__getitem__)
-        self.mission = MissionServer(MissionServerConfig(flavour=self.profile.mission_flavour), self.sysid,
+        self.mission = MissionServer(MissionServerConfig(flavour=self.profile.mission_flavour,
+                                                         item_timeout_s=config.mission_item_timeout_s,
+                                                         max_retries=max(20, int(5.0 / config.mission_item_timeout_s))),
+                                     self.sysid,
                                      COMPONENT_ID, self._home_int)
         self.streams = StreamTable(self.profile.streams_by_default if config.streams is None else config.streams)
 

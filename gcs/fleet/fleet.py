@@ -1,0 +1,253 @@
+"""The fleet: links, vehicles discovered by sysid, heartbeats, and the runner of protocol machines.
+
+    async with Fleet(FleetSettings(connect=("udpin:0.0.0.0:14550",))) as fleet:
+        v = await fleet.vehicle(1, timeout=10)
+        await v.upload_mission(items)
+        async for ev in fleet.events():
+            ...
+
+The protocol machines decide; this module only moves their messages and
+wakes them at their deadlines (one timer task for all of them), so a
+hundred vehicles cost one task, not a hundred.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from typing import AsyncIterator, Callable, Protocol
+
+from gcs.link.codec import SigningPolicy
+from gcs.link.router import Link, Router, RouterSettings
+from gcs.link.tlog import TlogWriter
+from gcs.protocol.command import CommandSettings
+from gcs.protocol.dialect import mavlink as M
+from gcs.protocol.heartbeat import (HeartbeatEmitter, Liveness, LivenessSettings, VehicleBack, VehicleLost,
+                                    VehicleSeen)
+from gcs.protocol.mission import TransferSettings
+from gcs.protocol.streams import StreamRateRequest
+
+from .profiles import profile_for
+from .vehicle import EVENT_QUEUE, Vehicle, VehicleEvent, _put_latest
+
+
+class Machine(Protocol):
+    finished: bool
+    result: object
+    error: object
+
+    def start(self, now: float) -> list: ...
+    def receive(self, msg: object, now: float) -> list: ...
+    def poll(self, now: float) -> list: ...
+    def next_deadline(self) -> float | None: ...
+
+
+@dataclass(frozen=True)
+class FleetSettings:
+    connect: tuple[str, ...] = ("udpin:0.0.0.0:14550",)
+    sysid: int = 255
+    compid: int = 190
+    lost_after_s: float = 3.0
+    transfer: TransferSettings = field(default_factory=TransferSettings)
+    command: CommandSettings = field(default_factory=CommandSettings)
+    tlog: str | None = None
+    # ArduPilot streams nothing until asked: these rates (Hz) are requested from
+    # every vehicle whose profile does not stream by default.
+    request_streams: tuple[tuple[int, float], ...] = (
+        (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0), (M.MAVLINK_MSG_ID_ATTITUDE, 10.0),
+        (M.MAVLINK_MSG_ID_SYS_STATUS, 1.0), (M.MAVLINK_MSG_ID_VFR_HUD, 4.0),
+        (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 10.0))
+    signing_keys: tuple[tuple[int, bytes], ...] = ()
+    signing_required: tuple[int, ...] = ()
+
+
+@dataclass
+class _Running:
+    vehicle: Vehicle
+    machine: Machine
+    future: asyncio.Future
+    progress: Callable[[int, int], None] | None
+
+
+class Fleet:
+    def __init__(self, settings: FleetSettings | None = None) -> None:
+        self.settings = settings or FleetSettings()
+        s = self.settings
+        self.router = Router(RouterSettings(s.sysid, s.compid), tlog=TlogWriter(s.tlog) if s.tlog else None,
+                             signing=SigningPolicy(dict(s.signing_keys), set(s.signing_required)))
+        self.vehicles: dict[int, Vehicle] = {}
+        self._heartbeat = HeartbeatEmitter()
+        self._liveness = Liveness(LivenessSettings(lost_after_s=s.lost_after_s))
+        self._running: list[_Running] = []
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task | None = None
+        self._subscribers: list[asyncio.Queue[VehicleEvent]] = []
+        self._seen = asyncio.Condition()
+
+    # -- lifecycle ----------------------------------------------------------
+    async def __aenter__(self) -> "Fleet":
+        try:
+            for address in self.settings.connect:
+                await self.router.open(address)
+        except BaseException:
+            await self.router.close()
+            raise
+        self.router.subscribe(self._on_message)
+        self._task = asyncio.create_task(self._timers(), name="fleet-timers")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+        for r in self._running:
+            if not r.future.done():
+                r.future.cancel()
+        await self.router.close()
+
+    async def open_link(self, address: str) -> Link:
+        return await self.router.open(address)
+
+    # -- vehicles -------------------------------------------------------------
+    async def vehicle(self, sysid: int, timeout: float = 10.0) -> Vehicle:
+        """The vehicle with this sysid, once its autopilot has sent a heartbeat."""
+        async with self._seen:
+            await asyncio.wait_for(self._seen.wait_for(lambda: sysid in self.vehicles), timeout)
+        return self.vehicles[sysid]
+
+    async def wait_for_vehicles(self, count: int, timeout: float = 10.0) -> list[Vehicle]:
+        async with self._seen:
+            await asyncio.wait_for(self._seen.wait_for(lambda: len(self.vehicles) >= count), timeout)
+        return [self.vehicles[k] for k in sorted(self.vehicles)]
+
+    async def events(self) -> AsyncIterator[VehicleEvent]:
+        q: asyncio.Queue[VehicleEvent] = asyncio.Queue(EVENT_QUEUE)
+        self._subscribers.append(q)
+        try:
+            while True:
+                yield await q.get()
+        finally:
+            self._subscribers.remove(q)
+
+    def _vehicle_event(self, ev: VehicleEvent) -> None:
+        for q in self._subscribers:
+            _put_latest(q, ev)
+
+    # -- messages in ------------------------------------------------------------
+    def _on_message(self, msg: M.MAVLink_message, link: Link) -> None:
+        now = time.monotonic()
+        sysid = msg.get_srcSystem()
+        if msg.get_type() == "HEARTBEAT":
+            self._liveness.observe(sysid, msg.get_srcComponent(), msg, now)
+            if sysid not in self.vehicles and msg.autopilot != M.MAV_AUTOPILOT_INVALID \
+                    and msg.type != M.MAV_TYPE_GCS:
+                self._discovered(sysid, msg, now)
+        v = self.vehicles.get(sysid)
+        if v is None:
+            return
+        v.ingest(msg, now)
+        for r in list(self._running):
+            if r.vehicle is v and not r.machine.finished:
+                self._send(v, r.machine.receive(msg, now))
+                self._after_step(r)
+
+    def _discovered(self, sysid: int, hb: M.MAVLink_message, now: float) -> None:
+        profile = profile_for(hb.autopilot, hb.type)
+        v = Vehicle(self, sysid, hb.get_srcComponent(), profile)
+        self.vehicles[sysid] = v
+        v._event("discovered", now, profile=profile.name)
+        if not profile.streams_by_default:
+            for msg_id, hz in self.settings.request_streams:
+                asyncio.get_running_loop().create_task(self._request_stream(v, msg_id, hz))
+
+        async def notify() -> None:
+            async with self._seen:
+                self._seen.notify_all()
+
+        asyncio.get_running_loop().create_task(notify())
+
+    async def _request_stream(self, v: Vehicle, msg_id: int, hz: float) -> None:
+        req = StreamRateRequest(msg_id, hz, v.sysid, v.compid, settings=self.settings.command,
+                                gcs_system=self.settings.sysid, gcs_component=self.settings.compid)
+        try:
+            await self.run_machine(v, req)
+        except Exception:
+            pass  # reported through the vehicle's counters; telemetry simply stays missing
+
+    # -- machines ---------------------------------------------------------------
+    async def run_machine(self, v: Vehicle, machine: Machine,
+                          progress: Callable[[int, int], None] | None = None) -> object:
+        """Start a protocol machine for a vehicle and wait for its result (or raise its error)."""
+        fut: asyncio.Future = asyncio.get_running_loop().create_future()
+        r = _Running(v, machine, fut, progress)
+        self._running.append(r)
+        self._send(v, machine.start(time.monotonic()))
+        self._after_step(r)
+        self._wake.set()
+        try:
+            return await fut
+        finally:
+            if r in self._running:
+                self._running.remove(r)
+
+    def _after_step(self, r: _Running) -> None:
+        m = r.machine
+        if r.progress is not None and hasattr(m, "progress"):
+            r.progress(*m.progress)
+        if m.finished and not r.future.done():
+            if m.error is not None:
+                r.future.set_exception(m.error if isinstance(m.error, BaseException) else RuntimeError(m.error))
+            else:
+                r.future.set_result(m.result)
+
+    def _send(self, v: Vehicle, msgs: list) -> None:
+        for msg in msgs:
+            self.router.send(msg, v.sysid)
+
+    async def _timers(self) -> None:
+        """One task wakes every machine, the heartbeat and the liveness monitor at their deadlines."""
+        while True:
+            now = time.monotonic()
+            for hb in self._heartbeat.due(now):
+                self.router.broadcast(hb)
+            for ev in self._liveness.poll(now):
+                self._liveness_event(ev, now)
+            deadline = self._heartbeat.next_deadline()
+            for cand in (self._liveness.next_deadline(),):
+                if cand is not None:
+                    deadline = cand if deadline is None else min(deadline, cand)
+            for r in list(self._running):
+                m = r.machine
+                if m.finished:
+                    continue
+                d = m.next_deadline()
+                if d is not None and d <= now:
+                    self._send(r.vehicle, m.poll(now))
+                    self._after_step(r)
+                    d = m.next_deadline()
+                if d is not None:
+                    deadline = d if deadline is None else min(deadline, d)
+            self._wake.clear()
+            delay = 0.5 if deadline is None else max(0.0, min(0.5, deadline - time.monotonic()))
+            try:
+                await asyncio.wait_for(self._wake.wait(), delay)
+            except asyncio.TimeoutError:
+                pass
+
+    def _liveness_event(self, ev: object, now: float) -> None:
+        if isinstance(ev, VehicleLost):
+            v = self.vehicles.get(ev.sysid)
+            if v is not None:
+                v.lost = True
+                v._event("lost", now, silent_for=ev.silent_for)
+        elif isinstance(ev, VehicleBack):
+            v = self.vehicles.get(ev.sysid)
+            if v is not None:
+                v.lost = False
+                v._event("back", now)
+        elif isinstance(ev, VehicleSeen):
+            pass  # discovery is done from the heartbeat itself (it carries the profile)
