@@ -8,6 +8,7 @@ import math
 import pytest
 
 from gcs.fleet import Fleet, FleetSettings
+from gcs.protocol.command import CommandLong
 from gcs.protocol.dialect import mavlink as M
 from gcs.protocol.mission import MissionItemInt, TransferSettings
 from sitl_stub.world import load_world
@@ -100,5 +101,41 @@ def test_ardupilot_copter_flies_a_mission_and_a_killed_vehicle_is_lost(stub) -> 
             assert any(e.kind == "lost" and e.sysid == 2 for e in events)
             assert not any(e.kind == "lost" and e.sysid == 1 for e in events)
             collector.cancel()
+
+    asyncio.run(main())
+
+
+def test_signing_installed_with_setup_signing_and_required_afterwards(stub) -> None:
+    s = stub("--autopilot", "px4")
+    key = bytes(range(1, 33))
+
+    async def main() -> None:
+        async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{s.port}",))) as fleet:
+            v = await fleet.vehicle(1, timeout=10)
+            link = fleet.router.links[0]
+            await v.setup_signing(key)
+            before = link.counters.received
+            await asyncio.sleep(1.0)
+            assert link.counters.received > before + 10  # the vehicle's signed frames verify with our key
+            r = await v.command(CommandLong(M.MAV_CMD_REQUEST_MESSAGE,
+                                            (float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION), 0, 0, 0, 0, 0, 0)))
+            assert r.accepted  # our signed command was accepted
+            assert link.counters.bad_signature == 0
+
+    asyncio.run(main())
+    summary = s.stop()
+    assert summary["links"][0]["rx_bad_signature"] == 0
+
+
+def test_a_gcs_with_the_wrong_key_is_refused(stub) -> None:
+    s = stub("--autopilot", "px4", "--signing-key", "11" * 32)
+
+    async def main() -> None:
+        settings = FleetSettings(connect=(f"udpin:127.0.0.1:{s.port}",), signing_keys=((1, bytes(32 * [0x22])),),
+                                 signing_required=(1,))
+        async with Fleet(settings) as fleet:
+            await asyncio.sleep(2.0)
+            assert 1 not in fleet.vehicles  # nothing it says verifies with our key
+            assert fleet.router.links[0].counters.bad_signature > 0
 
     asyncio.run(main())

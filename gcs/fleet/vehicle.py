@@ -219,6 +219,26 @@ class Vehicle:
                                 gcs_system=self.fleet.settings.sysid, gcs_component=self.fleet.settings.compid)
         return await self.fleet.run_machine(self, req)
 
+    async def setup_signing(self, key: bytes, *, require: bool = True) -> None:
+        """Install a MAVLink 2 signing key on the vehicle (SETUP_SIGNING) and use it from now on.
+
+        SETUP_SIGNING has no acknowledgement (dev guide, "Message Signing"):
+        it is sent three times, then our own frames are signed with the key
+        and, with ``require``, the vehicle's unsigned frames are refused.
+        """
+        if len(key) != 32:
+            raise ValueError("a MAVLink 2 signing key is 32 bytes")
+        from gcs.link.router import signing_timestamp_now
+
+        msg = M.MAVLink_setup_signing_message(self.sysid, self.compid, key, signing_timestamp_now())
+        for _ in range(3):
+            self.fleet.router.send(msg, self.sysid)
+            await asyncio.sleep(0.05)
+        policy = self.fleet.router.signing
+        policy.keys[self.sysid] = key
+        if require:
+            policy.required.add(self.sysid)
+
     # -- missions -------------------------------------------------------------
     async def upload_mission(self, items: Sequence[MissionItemInt], *, mission_type: int = 0,
                              settings: TransferSettings | None = None,
