@@ -80,15 +80,16 @@ def read_mission_file(path: Path, first_seq: int = 0) -> list:
 
     text = path.read_text()
     if path.suffix.lower() == ".plan":
-        return list(qgc_plan.parse_plan(text, first_seq=first_seq).mission)
+        return list(qgc_plan.parse_plan(text, first_seq=first_seq).items)
     return list(waypoints.parse_waypoints(text))
 
 
-def write_mission_file(path: Path, items: Sequence, home: object | None = None) -> None:
+def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, float]) -> None:
+    """``home``: (lat, lon, alt) for the .plan's plannedHomePosition."""
     from .formats import qgc_plan, waypoints
 
     if path.suffix.lower() == ".plan":
-        path.write_text(qgc_plan.dump_plan(qgc_plan.QgcPlan(mission=tuple(items))))
+        path.write_text(qgc_plan.dump_plan(qgc_plan.QgcPlan(items=tuple(items), planned_home=home)))
     else:
         path.write_text(waypoints.dump_waypoints(tuple(items)))
 
@@ -144,7 +145,11 @@ async def _mission(args: argparse.Namespace) -> int:
             elif args.action == "download" or args.action == "show":
                 got = await v.download_mission(mission_type=mtype, progress=Progress("download"))
                 if args.action == "download":
-                    write_mission_file(args.file, got.items)
+                    t = v.telemetry()
+                    home = (t.lat, t.lon, t.alt_amsl) if math.isfinite(t.lat) else (0.0, 0.0, 0.0)
+                    if got.home is not None:
+                        home = (got.home.x * 1e-7, got.home.y * 1e-7, got.home.z)
+                    write_mission_file(args.file, got.items, home)
                     print(f"downloaded {len(got.items)} items from sysid {v.sysid} to {args.file}")
                 else:
                     print(format_items(got.items))
