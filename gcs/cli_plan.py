@@ -1,0 +1,236 @@
+"""``gcs plan``: cover an area with sensor circles, split them among vehicles, write their missions.
+
+    gcs plan --area AREA.geojson --vehicles N --radius R --turn-radius RHO --out DIR
+             [--alt M] [--spacing M | --max-deviation M] [--straight-spacing M]
+             [--acceptance M] [--end loiter|rtl] [--heading DEG] [--firmware ardupilot|px4]
+             [--frame plane|copter] [--headings dp|bisector] [--no-figure]
+
+Writes into DIR: ``coverage.geojson`` (one Point per circle centre with
+``radius_m``, ``vehicle`` (1..N) and ``order`` in that vehicle's tour),
+``vehicle_<i>.plan`` (QGroundControl) and ``vehicle_<i>.waypoints``
+(``QGC WPL 110``, line 0 = home) for i = 1..N, and ``plan.png`` (area,
+circles coloured by vehicle, Dubins tracks).  All vehicles start at the
+area's ``home`` heading ``--heading`` (compass degrees, default north).
+Prints a short summary.  Bad input (a broken area file, impossible
+settings) ends with exit status 2 and one line saying what is wrong.
+
+This module is the I/O shell round the pure planner: it reads and writes
+files; everything it computes comes from `gcs.planner` and `gcs.formats`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.formats import MissionFileError
+from gcs.formats.qgc_plan import FIRMWARE, VEHICLE, QgcPlan, dump_plan
+from gcs.formats.waypoints import dump_waypoints
+from gcs.geometry.coverage import hex_cover
+from gcs.geometry.dubins import compass_to_math, sample_all
+from gcs.planner.allocation import Allocation, AllocationSettings, allocate
+from gcs.planner.area import AreaError, SearchArea, check_radius, parse_area
+from gcs.planner.mission_items import MissionSettings, home_item, leg_deviation, mission_items
+
+__all__ = ["add_parser", "run"]
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return v
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``plan`` subcommand to an argparse subparsers object (sets ``func=run``)."""
+    p = subparsers.add_parser(
+        "plan",
+        help="plan a coverage search: circles, allocation, Dubins tours, missions",
+        description="Cover the area with the thinnest hexagonal covering of sensor circles, split them among "
+        "the vehicles into shares of equal flying cost, join each share with Dubins curves and write "
+        "one mission per vehicle (.plan and .waypoints), coverage.geojson and plan.png.",
+    )
+    p.add_argument("--area", required=True, type=Path, help="GeoJSON FeatureCollection with the role 'area' Polygon (a world file will do)")
+    p.add_argument("--vehicles", required=True, type=_count, help="number of vehicles")
+    p.add_argument("--radius", required=True, type=_positive, help="sensor circle radius R (m)")
+    p.add_argument("--turn-radius", required=True, type=_positive, help="minimum turn radius rho (m)")
+    p.add_argument("--out", required=True, type=Path, help="output directory (created if missing)")
+    p.add_argument("--alt", type=_positive, default=50.0, help="flight altitude above home (m, default 50)")
+    p.add_argument("--spacing", type=_positive, default=None,
+                   help="arc length between waypoints on turns (m; default: the largest --max-deviation allows)")
+    p.add_argument("--max-deviation", type=_positive, default=2.0,
+                   help="straight legs between waypoints stay within this of the Dubins curve (m, default 2)")
+    p.add_argument("--straight-spacing", type=_positive, default=None, help="also put waypoints along straights every M m")
+    p.add_argument("--acceptance", type=_positive, default=10.0, help="waypoint acceptance radius (m, default 10)")
+    p.add_argument("--end", choices=("loiter", "rtl"), default="loiter", help="last item: loiter at the end or return to launch")
+    p.add_argument("--heading", type=float, default=0.0, help="start heading of every vehicle, compass degrees (default 0, north)")
+    p.add_argument("--firmware", choices=("ardupilot", "px4"), default="ardupilot", help="firmwareType written into .plan")
+    p.add_argument("--frame", choices=("plane", "copter"), default="plane", help="vehicleType written into .plan")
+    p.add_argument("--cruise-speed", type=_positive, default=15.0, help="cruiseSpeed in .plan (m/s)")
+    p.add_argument("--headings", choices=("dp", "bisector"), default="dp", help="heading choice along tours")
+    p.add_argument("--no-figure", action="store_true", help="do not draw plan.png")
+    p.set_defaults(func=run)
+    return p
+
+
+class _InputError(Exception):
+    """Bad input: reported on one line, exit status 2."""
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out ``gcs plan``; 0 on success, 2 on bad input (the message on stderr)."""
+    try:
+        return _run(args)
+    except (_InputError, AreaError, MissionFileError, ValueError) as err:
+        print(f"gcs plan: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    area = _read_area(args.area, args.radius)
+    if not math.isfinite(args.heading):
+        raise _InputError(f"--heading must be finite, got {args.heading}")
+    msettings = MissionSettings(
+        altitude_m=args.alt, max_deviation_m=args.max_deviation, spacing_m=args.spacing,
+        straight_spacing_m=args.straight_spacing, acceptance_radius_m=args.acceptance, end=args.end,
+    )
+    msettings.arc_step(args.turn_radius)  # refuse an impossible --spacing before any work
+    centres = hex_cover(area.polygon, args.radius)
+    starts = np.tile([0.0, 0.0, float(compass_to_math(math.radians(args.heading)))], (args.vehicles, 1))
+    alloc = allocate(centres, starts, args.turn_radius, args.radius, AllocationSettings(headings=args.headings))
+    missions = []
+    for v in range(args.vehicles):
+        missions.append(mission_items(alloc.paths(v), area.frame, msettings) if len(alloc.tours[v]) else ())
+    t_plan = time.perf_counter() - t0
+
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise _InputError(f"cannot create output directory {out}: {err.strerror or err}") from None
+    _write(out / "coverage.geojson", json.dumps(_coverage_geojson(area, alloc, args.radius), indent=1) + "\n")
+    lon, lat, alt = area.home
+    for v, items in enumerate(missions, start=1):
+        plan = QgcPlan(items=tuple(items), planned_home=(lat, lon, alt), firmware_type=FIRMWARE[args.firmware],
+                       vehicle_type=VEHICLE["fixed_wing" if args.frame == "plane" else "quadrotor"],
+                       cruise_speed=args.cruise_speed)
+        _write(out / f"vehicle_{v}.plan", dump_plan(plan))
+        _write(out / f"vehicle_{v}.waypoints", dump_waypoints((home_item(area.home), *items)))
+    if not args.no_figure:
+        _figure(out / "plan.png", area, alloc, args.radius)
+
+    devs = [leg_deviation(m, area.frame, alloc.paths(v), step=0.5) for v, m in enumerate(missions) if m]
+    print(f"gcs plan: {len(centres)} circles of R {args.radius:g} m over {area.area_m2 / 1e6:.3f} km2, "
+          f"{args.vehicles} vehicles, turn radius {args.turn_radius:g} m; planned in {t_plan:.2f} s")
+    for v in range(args.vehicles):
+        print(f"  vehicle {v + 1}: {len(alloc.tours[v]):4d} circles, tour {alloc.tour_length[v] / 1000:7.2f} km "
+              f"+ transit {alloc.transit[v] / 1000:5.2f} km, {len(missions[v])} items")
+    print(f"  balance (max/min cost) {alloc.balance:.3f}; legs within {max(devs, default=0.0):.2f} m of the curves "
+          f"(stated {args.max_deviation:g} m); written to {out}")
+    return 0
+
+
+def _read_area(path: Path, radius: float) -> SearchArea:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise _InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise _InputError(f"{path}: cannot read: {err}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise _InputError(f"{path}: not JSON: {err.msg} at line {err.lineno} column {err.colno}") from None
+    area = parse_area(data, source=path.name)
+    check_radius(area, radius, label=path.name)
+    return area
+
+
+def _write(path: Path, text: str) -> None:
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise _InputError(f"cannot write {path}: {err.strerror or err}") from None
+
+
+def _coverage_geojson(area: SearchArea, alloc: Allocation, radius: float) -> dict[str, Any]:
+    c = alloc.centres
+    lon, lat = area.frame.to_lonlat(c[:, 0], c[:, 1])
+    lon, lat = np.atleast_1d(lon), np.atleast_1d(lat)
+    order = np.full(len(c), -1)
+    for t in alloc.tours:
+        order[t] = np.arange(len(t))
+    owner = alloc.owner
+    feats = [
+        {
+            "type": "Feature",
+            "properties": {"role": "circle", "radius_m": radius, "vehicle": int(owner[i]) + 1, "order": int(order[i])},
+            "geometry": {"type": "Point", "coordinates": [round(float(lon[i]), 8), round(float(lat[i]), 8)]},
+        }
+        for i in range(len(c))
+    ]
+    return {"type": "FeatureCollection", "name": f"coverage of {area.name}", "radius_m": radius,
+            "vehicles": len(alloc.tours), "features": feats}
+
+
+def _figure(path: Path, area: SearchArea, alloc: Allocation, radius: float) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from matplotlib.collections import PatchCollection
+        from matplotlib.patches import Circle
+    except ImportError:
+        raise _InputError("plan.png needs matplotlib (pip install matplotlib), or pass --no-figure") from None
+    fig, ax = plt.subplots(figsize=(9, 9))
+    cmap = plt.get_cmap("tab20" if len(alloc.tours) > 10 else "tab10")
+    for ring in (area.polygon.exterior, *area.polygon.interiors):
+        x, y = ring.xy
+        ax.plot(x, y, color="black", lw=1.2)
+    owner = alloc.owner
+    colours = [cmap(int(o) % cmap.N) for o in owner]
+    patches = [Circle((float(x), float(y)), radius) for x, y in alloc.centres]
+    ax.add_collection(PatchCollection(patches, facecolor=colours, edgecolor=colours, alpha=0.18, lw=0.5))
+    for v in range(len(alloc.tours)):
+        if not len(alloc.tours[v]):
+            continue
+        pts, _ = sample_all(alloc.paths(v), 2.0)
+        col = cmap(v % cmap.N)
+        ax.plot(pts[:, 0], pts[:, 1], color=col, lw=0.9)
+        ax.plot(alloc.centres[alloc.tours[v], 0], alloc.centres[alloc.tours[v], 1], ".", color=col, ms=2.5)
+    ax.plot([0.0], [0.0], marker="*", color="black", ms=12, ls="none", label="home")
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(f"{area.name}: {len(alloc.centres)} circles, {len(alloc.tours)} vehicles, balance {alloc.balance:.3f}")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        raise _InputError(f"cannot write {path}: {err.strerror or err}") from None
+    finally:
+        plt.close(fig)

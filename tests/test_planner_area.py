@@ -1,0 +1,117 @@
+"""Search area loading (gcs's own reader) and the local frame."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gcs.frames import LocalFrame
+from gcs.planner.area import AreaError, check_radius, parse_area
+
+ROOT = Path(__file__).resolve().parent.parent
+WORLD = json.loads((ROOT / "sitl_stub" / "worlds" / "default.geojson").read_text())
+FAST = settings(max_examples=int(os.environ.get("HYP_N", "25")) * 2, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])
+
+
+def area_only() -> dict:
+    f = next(f for f in WORLD["features"] if f["properties"].get("role") == "area")
+    return {"type": "FeatureCollection", "features": [copy.deepcopy(f)]}
+
+
+def test_world_file_accepted_obstacles_ignored() -> None:
+    a = parse_area(WORLD, radius=40.0)
+    b = parse_area(area_only())
+    assert a.home == (8.55, 47.4, 440.0) and a.name == "default"
+    assert a.polygon.equals_exact(b.polygon, 1e-9)
+    assert 0.8e6 < a.area_m2 < 0.9e6  # about 1.1 km x 0.9 km
+    x, y = a.frame.to_enu(8.55, 47.4)
+    assert abs(x) < 1e-9 and abs(y) < 1e-9
+    # Projected vertices agree with the degrees read.
+    back = a.frame.geom_to_lonlat(a.polygon)
+    assert np.allclose(np.asarray(back.exterior.coords), np.asarray(a.polygon_lonlat.exterior.coords), atol=1e-10)
+
+
+def _with(geometry: object = None, props: dict | None = None) -> dict:
+    d = area_only()
+    f = d["features"][0]
+    if geometry is not None:
+        f["geometry"] = geometry
+    if props is not None:
+        f["properties"] = props
+    return d
+
+
+SQ = [[8.54, 47.39], [8.56, 47.39], [8.56, 47.41], [8.54, 47.41], [8.54, 47.39]]
+
+
+@pytest.mark.parametrize(
+    "data, words",
+    [
+        ([1, 2], "FeatureCollection"),
+        ({"type": "Feature"}, "FeatureCollection"),
+        ({"type": "FeatureCollection", "features": []}, 'no feature with "role": "area"'),
+        ({"type": "FeatureCollection", "features": [area_only()["features"][0]] * 2}, "both have role 'area'"),
+        (_with({"type": "MultiPolygon", "coordinates": [[SQ]]}), "must be a Polygon, got 'MultiPolygon'"),
+        (_with({"type": "Point", "coordinates": [8.5, 47.4]}), "must be a Polygon"),
+        (_with({"type": "Polygon", "coordinates": [[[8.54, 47.39], [8.56, 47.41], [8.56, 47.39], [8.54, 47.41], [8.54, 47.39]]]}),
+         "not simple"),
+        (_with({"type": "Polygon", "coordinates": [[[8.54, 47.39], [8.56, 47.39], [8.54, 47.39]]]}), "fewer than 3"),
+        (_with({"type": "Polygon", "coordinates": [[[847000, 4739000], [1, 2], [3, 4], [847000, 4739000]]]}), "not lon/lat"),
+        (_with(props={"role": "area", "name": "x"}), 'no "home"'),
+        (_with(props={"role": "area", "home": [8.55, 47.4]}), '"home" must be'),
+        (_with(props={"role": "area", "home": [47.4, 200.0, 1.0]}), "not lon/lat"),
+    ],
+)
+def test_bad_areas_name_the_rule(data: object, words: str) -> None:
+    with pytest.raises(AreaError, match=None) as exc:
+        parse_area(data, source="a.geojson")
+    assert words in str(exc.value)
+    assert str(exc.value).startswith("a.geojson")
+
+
+def test_area_smaller_than_one_circle() -> None:
+    tiny = [[8.55, 47.4], [8.5501, 47.4], [8.5501, 47.4001], [8.55, 47.4001], [8.55, 47.4]]
+    d = _with({"type": "Polygon", "coordinates": [tiny]})
+    parse_area(d)  # fine without a radius
+    with pytest.raises(AreaError, match=r"smaller than one sensor circle"):
+        parse_area(d, radius=20.0)
+    with pytest.raises(AreaError, match="radius must be > 0"):
+        check_radius(parse_area(d), 0.0)
+
+
+def test_home_outside_area_allowed_and_holes_kept() -> None:
+    hole = [[8.545, 47.395], [8.546, 47.395], [8.546, 47.396], [8.545, 47.396], [8.545, 47.395]]
+    d = _with({"type": "Polygon", "coordinates": [SQ, hole]}, {"role": "area", "home": [8.53, 47.38, 400]})
+    a = parse_area(d, radius=30.0)
+    assert len(a.polygon.interiors) == 1 and not a.polygon.contains(__import__("shapely").Point(0, 0))
+
+
+@FAST
+@given(st.floats(-179, 179), st.floats(-80, 80), st.floats(-100, 3000),
+       st.lists(st.tuples(st.floats(-20000, 20000), st.floats(-20000, 20000)), min_size=1, max_size=20))
+def test_frame_round_trip(lon0: float, lat0: float, alt0: float, pts: list) -> None:
+    f = LocalFrame(lon0, lat0, alt0)
+    xy = np.array(pts)
+    ll = f.lonlat(xy)
+    assert np.allclose(f.xy(ll), xy, atol=1e-6)
+    x, y, z = f.from_geodetic(*f.to_geodetic(xy[:, 0], xy[:, 1], np.full(len(xy), 12.5)))
+    assert np.allclose(x, xy[:, 0], atol=1e-6) and np.allclose(z, 12.5)
+
+
+def test_frame_axes_and_scale() -> None:
+    f = LocalFrame(8.55, 47.4, 440.0)
+    x, y = f.to_enu(8.55, 47.41)  # 0.01 deg north
+    assert abs(x) < 1e-6 and abs(y - 1111.9) < 1.0
+    x, y = f.to_enu(8.56, 47.4)  # 0.01 deg east: ~ 1113 cos(47.4) m
+    assert abs(x - 111319.5 * 0.01 * math.cos(math.radians(47.4))) < 3.0 and abs(y) < 0.1
+    with pytest.raises(ValueError, match="lat"):
+        LocalFrame(8.0, 95.0)

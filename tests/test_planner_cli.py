@@ -1,0 +1,114 @@
+"""`gcs plan` end to end on the default world's area: files written, readable, consistent; bad input exits 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.cli_plan import add_parser
+from gcs.formats.qgc_plan import parse_plan
+from gcs.formats.waypoints import parse_waypoints
+from gcs.frames import LocalFrame
+from gcs.planner.mission_items import NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_WAYPOINT
+
+ROOT = Path(__file__).resolve().parent.parent
+WORLD = ROOT / "sitl_stub" / "worlds" / "default.geojson"
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    add_parser(sub)
+    return p.parse_args(["plan", *argv])
+
+
+@pytest.fixture
+def area_file(tmp_path: Path) -> Path:
+    world = json.loads(WORLD.read_text())
+    area = [f for f in world["features"] if f["properties"].get("role") == "area"]
+    path = tmp_path / "area.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": area}))
+    return path
+
+
+def test_plan_writes_everything(area_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    args = parse(["--area", str(area_file), "--vehicles", "3", "--radius", "40", "--turn-radius", "35",
+                  "--out", str(out), "--alt", "60", "--max-deviation", "1.5"])
+    assert args.func(args) == 0
+    text = capsys.readouterr().out
+    assert "circles" in text and "balance" in text and "vehicle 3:" in text
+
+    cov = json.loads((out / "coverage.geojson").read_text())
+    pts = cov["features"]
+    assert len(pts) > 100 and all(f["geometry"]["type"] == "Point" for f in pts)
+    assert {f["properties"]["radius_m"] for f in pts} == {40.0}
+    owners = [f["properties"]["vehicle"] for f in pts]
+    assert set(owners) == {1, 2, 3}
+
+    frame = LocalFrame(8.55, 47.4, 440.0)
+    for v in (1, 2, 3):
+        plan = parse_plan((out / f"vehicle_{v}.plan").read_text())
+        wps = parse_waypoints((out / f"vehicle_{v}.waypoints").read_text())
+        assert plan.planned_home == (47.4, 8.55, 440.0)
+        assert wps[0].seq == 0 and wps[0].frame == 0 and wps[0].current == 1  # Mission Planner's home line
+        # The same mission in both files.
+        assert [(i.command, i.x, i.y, i.z) for i in wps[1:]] == [(i.command, i.x, i.y, i.z) for i in plan.items]
+        assert plan.items[0].command == NAV_TAKEOFF and plan.items[-1].command == NAV_LOITER_UNLIM
+        assert plan.items[1].z == 60.0
+        # Every circle centre of this vehicle is a waypoint (within degE7 rounding).
+        wp = np.array([[i.y / 1e7, i.x / 1e7] for i in plan.items if i.command == NAV_WAYPOINT])
+        wx, wy = frame.to_enu(wp[:, 0], wp[:, 1])
+        mine = np.array([f["geometry"]["coordinates"] for f in pts if f["properties"]["vehicle"] == v])
+        cx, cy = frame.to_enu(mine[:, 0], mine[:, 1])
+        d = np.hypot(cx[:, None] - wx[None], cy[:, None] - wy[None]).min(axis=1)
+        assert d.max() < 0.05
+    png = (out / "plan.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_world_file_accepted(tmp_path: Path) -> None:
+    args = parse(["--area", str(WORLD), "--vehicles", "2", "--radius", "60", "--turn-radius", "40",
+                  "--out", str(tmp_path), "--no-figure", "--end", "rtl", "--firmware", "px4"])
+    assert args.func(args) == 0
+    plan = parse_plan((tmp_path / "vehicle_2.plan").read_text())
+    assert plan.firmware_type == 12 and plan.items[-1].command == 20
+    assert not (tmp_path / "plan.png").exists()
+
+
+@pytest.mark.parametrize(
+    "content, argv, words",
+    [
+        (None, [], "no such file"),
+        ("{not json", [], "not JSON"),
+        ('{"type": "FeatureCollection", "features": []}', [], "role"),
+        ("AREA", ["--radius", "5000"], "smaller than one sensor circle"),
+        ("AREA", ["--spacing", "500"], "strays"),
+    ],
+)
+def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str],
+                           content: str | None, argv: list[str], words: str) -> None:
+    path = tmp_path / "in.geojson"
+    if content == "AREA":
+        path = area_file
+    elif content is not None:
+        path.write_text(content)
+    base = {"--vehicles": "2", "--radius": "40", "--turn-radius": "30"}
+    for k in range(0, len(argv), 2):
+        base[argv[k]] = argv[k + 1]
+    args = parse(["--area", str(path), "--out", str(tmp_path / "o"), "--no-figure",
+                  *[x for kv in base.items() for x in kv]])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gcs plan: error:") and words in err and err.count("\n") == 1
+
+
+def test_argparse_refuses_nonsense() -> None:
+    with pytest.raises(SystemExit):
+        parse(["--area", "a", "--vehicles", "0", "--radius", "1", "--turn-radius", "1", "--out", "o"])
+    with pytest.raises(SystemExit):
+        parse(["--area", "a", "--vehicles", "2", "--radius", "-1", "--turn-radius", "1", "--out", "o"])
