@@ -76,22 +76,42 @@ MISSION_TYPES = {"mission": 0, "fence": 1, "rally": 2}
 
 
 def read_mission_file(path: Path, first_seq: int = 0) -> list:
+    """Items as the vehicle numbers them: from 1 where it keeps home in item 0 (ArduPilot), else from 0.
+
+    A .waypoints file holds home in its line 0 (Mission Planner and MAVProxy
+    write it so): ArduPilot takes it as item 0; for PX4 it is dropped and
+    the rest numbered from 0, as QGroundControl does. A .plan has no home
+    item (plannedHomePosition is separate).
+    """
+    from dataclasses import replace
+
     from .formats import qgc_plan, waypoints
 
     text = path.read_text()
     if path.suffix.lower() == ".plan":
         return list(qgc_plan.parse_plan(text, first_seq=first_seq).items)
-    return list(waypoints.parse_waypoints(text))
+    items = list(waypoints.parse_waypoints(text))
+    if first_seq == 0 and items and items[0].seq == 0:
+        items = [replace(it, seq=k) for k, it in enumerate(items[1:])]
+    return items
 
 
 def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, float]) -> None:
-    """``home``: (lat, lon, alt) for the .plan's plannedHomePosition."""
+    """``home``: (lat, lon, alt AMSL); the .plan's plannedHomePosition, the .waypoints' line 0."""
+    from dataclasses import replace
+
     from .formats import qgc_plan, waypoints
+    from .protocol.dialect import mavlink as M
+    from .protocol.mission import MissionItemInt
 
     if path.suffix.lower() == ".plan":
         path.write_text(qgc_plan.dump_plan(qgc_plan.QgcPlan(items=tuple(items), planned_home=home)))
-    else:
-        path.write_text(waypoints.dump_waypoints(tuple(items)))
+        return
+    first = items[0].seq if items else 1
+    body = [replace(it, seq=k + 1) for k, it in enumerate(items)] if first == 0 else list(items)
+    home_item = MissionItemInt(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 1, 1, 0.0, 0.0, 0.0, 0.0,
+                               int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), float(home[2]))
+    path.write_text(waypoints.dump_waypoints((home_item, *body)))
 
 
 def format_items(items: Sequence) -> str:
@@ -111,6 +131,8 @@ class Progress:
         self.tty = sys.stderr.isatty()
 
     def __call__(self, done: int, total: int) -> None:
+        if total == 0:
+            return  # a download before the vehicle said how many
         now = time.monotonic()
         if done < total and now - self.last < 0.2:
             return
