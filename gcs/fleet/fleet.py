@@ -29,7 +29,7 @@ from gcs.protocol.mission import TransferSettings
 from gcs.protocol.streams import StreamRateRequest
 
 from .profiles import profile_for
-from .vehicle import EVENT_QUEUE, Vehicle, VehicleEvent, _put_latest
+from .vehicle import EVENT_QUEUE, Vehicle, VehicleEvent, _put_latest, subscription
 
 
 class Machine(Protocol):
@@ -124,14 +124,9 @@ class Fleet:
             await asyncio.wait_for(self._seen.wait_for(lambda: len(self.vehicles) >= count), timeout)
         return [self.vehicles[k] for k in sorted(self.vehicles)]
 
-    async def events(self) -> AsyncIterator[VehicleEvent]:
-        q: asyncio.Queue[VehicleEvent] = asyncio.Queue(EVENT_QUEUE)
-        self._subscribers.append(q)
-        try:
-            while True:
-                yield await q.get()
-        finally:
-            self._subscribers.remove(q)
+    def events(self) -> AsyncIterator[VehicleEvent]:
+        """Every vehicle's events (discovered, mode, armed, status_text, mission_item_reached, lost, back)."""
+        return subscription(self._subscribers, EVENT_QUEUE)
 
     def _vehicle_event(self, ev: VehicleEvent) -> None:
         for q in self._subscribers:

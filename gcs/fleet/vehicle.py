@@ -141,24 +141,12 @@ class Vehicle:
             _put_latest(q, ev)
         self.fleet._vehicle_event(ev)
 
-    async def events(self) -> AsyncIterator[VehicleEvent]:
-        q: asyncio.Queue[VehicleEvent] = asyncio.Queue(EVENT_QUEUE)
-        self._subscribers.append(q)
-        try:
-            while True:
-                yield await q.get()
-        finally:
-            self._subscribers.remove(q)
+    def events(self) -> AsyncIterator[VehicleEvent]:
+        return subscription(self._subscribers, EVENT_QUEUE)
 
-    async def telemetry_updates(self) -> AsyncIterator[Telemetry]:
+    def telemetry_updates(self) -> AsyncIterator[Telemetry]:
         """The latest snapshot after each position or heartbeat update (a slow reader skips, never lags)."""
-        q: asyncio.Queue[Telemetry] = asyncio.Queue(1)
-        self._telemetry_waiters.append(q)
-        try:
-            while True:
-                yield await q.get()
-        finally:
-            self._telemetry_waiters.remove(q)
+        return subscription(self._telemetry_waiters, 1)
 
     # -- commands -----------------------------------------------------------
     async def command(self, cmd: CommandLong | CommandInt, settings: CommandSettings | None = None) -> CommandResult:
@@ -264,6 +252,17 @@ class Vehicle:
                              settings=self.fleet.settings.transfer, profile=self.profile.mission,
                              gcs_system=self.fleet.settings.sysid, gcs_component=self.fleet.settings.compid)
             return await self.fleet.run_machine(self, m)
+
+
+async def subscription(subscribers: list[asyncio.Queue], size: int) -> AsyncIterator:
+    """Yield what is put into a bounded queue registered in ``subscribers`` until the reader stops."""
+    q: asyncio.Queue = asyncio.Queue(size)
+    subscribers.append(q)
+    try:
+        while True:
+            yield await q.get()
+    finally:
+        subscribers.remove(q)
 
 
 def _put_latest(q: asyncio.Queue, item: object) -> None:
