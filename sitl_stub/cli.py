@@ -76,6 +76,8 @@ def run_parser() -> argparse.ArgumentParser:
     w = p.add_argument_group("world and vehicles")
     w.add_argument("--world", default="default", help="world GeoJSON file or bundled world name (default: default)")
     w.add_argument("--vehicles", type=_positive_int, default=1, help="number of vehicles, sysid 1..N (default 1)")
+    w.add_argument("--first-sysid", type=_positive_int, default=1,
+                   help="sysid of the first vehicle (default 1): run several stubs with distinct sysids")
     w.add_argument("--frame", choices=("plane", "copter"), default="plane")
     w.add_argument("--autopilot", choices=("ardupilot", "px4"), default="px4",
                    help="whose habits to copy (default px4)")
@@ -131,7 +133,7 @@ def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
     sim = SimConfig(vehicles=args.vehicles, frame=args.frame, autopilot=args.autopilot,
                     rate_hz=args.rate or 50.0, seed=args.seed, noise=noise, sensor=sensor, streams=streams,
                     params=params, kills=tuple(args.kill),
-                    mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0)
+                    mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0, first_sysid=args.first_sysid)
     faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
                          jitter_ms=args.jitter, corrupt=args.corrupt)
     gcs = parse_udp_address(args.gcs) if args.gcs else (None if args.base_port is not None else ("127.0.0.1", 14550))
@@ -185,6 +187,10 @@ def format_summary(d: dict) -> str:
 def cmd_run(argv: Sequence[str]) -> int:
     parser = run_parser()
     args = parser.parse_args(argv)
+    if args.first_sysid + args.vehicles - 1 > 255:
+        print(f"sitl-stub: --first-sysid {args.first_sysid} with {args.vehicles} vehicles goes past sysid 255",
+              file=sys.stderr)
+        return 2
     try:
         world = load_world(args.world)
         sim_cfg, net = configs_from_args(args)

@@ -43,6 +43,7 @@ class SimConfig:
     kills: tuple[tuple[int, float], ...] = ()  # (sysid, sim time)
     truth_pose_hz: float = 10.0
     mission_item_timeout_s: float = 0.25
+    first_sysid: int = 1  # several stub processes on one ground station need distinct sysids
 
 
 @dataclass
@@ -136,7 +137,7 @@ class Simulation:
         minx, miny, maxx, maxy = world.area.bounds
         lonlat = fitted_lonlat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
         self.vehicles = [
-            SimVehicle(VehicleConfig(sysid=i + 1, profile=profile, noise=config.noise, sensor=config.sensor,
+            SimVehicle(VehicleConfig(sysid=config.first_sysid + i, profile=profile, noise=config.noise, sensor=config.sensor,
                                      streams=config.streams, params=config.params, start=pose, seed=config.seed,
                                      mission_item_timeout_s=config.mission_item_timeout_s),
                        world.frame, world.home, lonlat)

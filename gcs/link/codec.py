@@ -17,6 +17,7 @@ pending`` at every moment (`LinkCounters.unaccounted` is zero).
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -28,6 +29,51 @@ SIGNED = 0x01
 MAX_FRAME = 10 + 255 + 2 + 13
 
 _MAP = mavlink.mavlink_map
+_HEADER = mavlink.MAVLink_header
+_CRC = struct.Struct("<H")
+try:  # the same CRC routine pymavlink's x25crc uses when fastcrc is there (PEERS.md)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except Exception:  # pragma: no cover - without fastcrc every frame takes pymavlink's own path
+    _mcrf4xx = None
+
+
+class _Layout:
+    """How to turn one message class's payload into the object `MAVLink.decode` builds.
+
+    Taken from the class itself (``unpacker``, ``orders``, ``lengths``,
+    ``crc_extra``), exactly as pymavlink's decoder reads them, so the dialect
+    stays the source of truth; ``build(t)`` maps the unpacked tuple to the
+    constructor's arguments (arrays as lists, strings NUL-stripped).
+    """
+
+    __slots__ = ("cls", "unpack", "size", "crc_extra", "build")
+
+    def __init__(self, cls: type) -> None:
+        self.cls = cls
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes([cls.crc_extra])
+        sample = cls.unpacker.unpack(bytes(self.size))
+        lengths = cls.lengths
+        parts = []
+        for order in cls.orders:
+            n = lengths[order]
+            tip = sum(lengths[:order])
+            if n == 1 or isinstance(sample[tip], bytes):
+                parts.append(f"t[{tip}].rstrip(b'\\x00')" if isinstance(sample[tip], bytes) else f"t[{tip}]")
+            else:
+                parts.append(f"list(t[{tip}:{tip + n}])")
+        self.build = eval(f"lambda t: ({', '.join(parts)}{',' if len(parts) == 1 else ''})")  # noqa: S307
+
+
+_LAYOUTS: dict[type, _Layout] = {}
+
+
+def _layout(cls: type) -> _Layout:
+    lay = _LAYOUTS.get(cls)
+    if lay is None:
+        lay = _LAYOUTS[cls] = _Layout(cls)
+    return lay
 
 
 @dataclass
@@ -89,17 +135,31 @@ class FrameDecoder:
         n = len(buf)
         i = 0
         find = buf.find
+        pol = self.signing
+        # Fast path: unsigned frames we need not check a signature on are decoded
+        # here (the work of `MAVLink.decode`, minus what the framing above already
+        # did); everything else goes through pymavlink's decoder (`_decode`).
+        open_all = _mcrf4xx is not None and (pol is None or (not pol.keys and not pol.required))
+        may_fast = _mcrf4xx is not None
+        crc16 = _mcrf4xx
+        layouts = _LAYOUTS
+        last_seq = self._last_seq
         while i < n:
-            j2 = find(b"\xfd", i)
-            j1 = find(b"\xfe", i)
-            if j2 < 0 and j1 < 0:
-                c.bytes_skipped += n - i
-                i = n
-                break
-            j = j1 if j2 < 0 or 0 <= j1 < j2 else j2
-            c.bytes_skipped += j - i
-            i = j
-            if buf[j] == MAGIC_V2:
+            b = buf[i]
+            if b == MAGIC_V2 or b == MAGIC_V1:
+                j = i
+            else:
+                j2 = find(b"\xfd", i)
+                j1 = find(b"\xfe", i)
+                if j2 < 0 and j1 < 0:
+                    c.bytes_skipped += n - i
+                    i = n
+                    break
+                j = j1 if j2 < 0 or 0 <= j1 < j2 else j2
+                c.bytes_skipped += j - i
+                i = j
+                b = buf[j]
+            if b == MAGIC_V2:
                 if n - j < 10:
                     break
                 length, incompat = buf[j + 1], buf[j + 2]
@@ -110,17 +170,21 @@ class FrameDecoder:
                 total = 12 + length + (13 if incompat & SIGNED else 0)
                 msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
                 sysid, compid, seq = buf[j + 5], buf[j + 6], buf[j + 4]
+                hlen = 10
             else:
                 if n - j < 6:
                     break
                 length = buf[j + 1]
+                incompat = 0
                 total = 8 + length
                 msg_id = buf[j + 5]
                 sysid, compid, seq = buf[j + 3], buf[j + 4], buf[j + 2]
+                hlen = 6
             if n - j < total:
                 break
             end = j + total
-            if msg_id not in _MAP:
+            cls = _MAP.get(msg_id)
+            if cls is None:
                 # No CRC_EXTRA to check it with: believe it is a frame of another
                 # dialect only if another frame (or the end) follows it.
                 if end == n or buf[end] in (MAGIC_V1, MAGIC_V2):
@@ -131,8 +195,35 @@ class FrameDecoder:
                     c.bytes_skipped += 1
                     i = j + 1
                 continue
-            frame = bytearray(buf[j:end])
-            msg = self._decode(frame, sysid)
+            if not incompat and (open_all or (may_fast and pol.key_for(sysid) is None
+                                              and sysid not in pol.required)):
+                lay = layouts.get(cls) or _layout(cls)
+                pend = end - 2
+                crc = crc16(lay.crc_extra, crc16(buf[j + 1:pend], 0xFFFF))
+                if crc != buf[pend] | (buf[pend + 1] << 8):
+                    msg = None
+                else:
+                    size = lay.size
+                    plen = length
+                    payload = buf[j + hlen:pend]
+                    if plen < size:  # MAVLink 2 truncates trailing zeros: pad them back
+                        payload += bytes(size - plen)
+                    elif plen > size:
+                        payload = payload[:size]
+                    try:
+                        msg = lay.cls(*lay.build(lay.unpack(payload)))
+                    except Exception:  # a payload the class refuses: treat as corrupt
+                        msg = None
+                    else:
+                        frame = bytearray(buf[j:end])
+                        msg._signed = False
+                        msg._msgbuf = frame
+                        msg._payload = frame[6:-2]  # (sic) as pymavlink's decode sets it
+                        msg._crc = crc
+                        msg._header = _HEADER(msg_id, incompat, buf[j + 3] if hlen == 10 else 0, length, seq,
+                                              sysid, compid)
+            else:
+                msg = self._decode(bytearray(buf[j:end]), sysid)
             if msg is None:  # bad CRC: resync one byte on
                 c.bad_crc += 1
                 c.bytes_skipped += 1
@@ -144,7 +235,17 @@ class FrameDecoder:
                 continue
             c.bytes_good += total
             c.received += 1
-            self._track_seq(sysid, compid, seq)
+            # Sequence tracking (inline `_track_seq`: this loop runs for every frame).
+            key = (sysid, compid)
+            last = last_seq.get(key)
+            last_seq[key] = seq
+            if last is not None:
+                gap = (seq - last - 1) & 0xFF
+                if gap:
+                    if gap < 128:
+                        c.seq_gaps += gap
+                    else:
+                        c.seq_repeats += 1
             out.append(msg)
             i = end
         rest = n - i
