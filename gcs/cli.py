@@ -199,7 +199,7 @@ async def _watch(args: argparse.Namespace) -> int:
 
 def watch_table(fleet: object) -> str:
     rows = [f"{'sysid':>5} {'firmware':<10} {'mode':<13} {'armed':<5} {'lat':>11} {'lon':>11} {'alt':>6} "
-            f"{'hdg':>5} {'mission':>9} {'msgs':>7} {'state':<5}"]
+            f"{'hdg':>5} {'mission':>9} {'msgs':>7} {'loss':>5} {'state':<5}"]
     for sysid in sorted(fleet.vehicles):
         v = fleet.vehicles[sysid]
         t = v.telemetry()
@@ -208,7 +208,7 @@ def watch_table(fleet: object) -> str:
         hdg = f"{t.heading_deg:>5.0f}" if math.isfinite(t.heading_deg) else f"{'-':>5}"
         mission = f"{t.mission_seq}/{t.mission_total}" if t.mission_total else "-"
         rows.append(f"{sysid:>5} {v.profile.name:<10} {t.mode:<13} {'yes' if t.armed else 'no':<5} {pos} {hdg} "
-                    f"{mission:>9} {v.messages_seen:>7} {'LOST' if v.lost else 'ok':<5}")
+                    f"{mission:>9} {v.messages_seen:>7} {v.link_loss:>5.1%} {'LOST' if v.lost else 'ok':<5}")
     links = "  ".join(f"{l.address}: rx {l.counters.received} tx {l.counters.sent} bad crc {l.counters.bad_crc}"
                       for l in fleet.router.links)
     return "\n".join(rows + [links, ""])

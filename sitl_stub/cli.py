@@ -48,14 +48,19 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _kill(text: str) -> tuple[int, float]:
-    sysid, sep, t = text.partition("@")
+def _kill(text: str) -> tuple[int, float, float | None]:
+    sysid, sep, when = text.partition("@")
+    start, colon, until = when.partition(":")
     try:
         if not sep:
             raise ValueError
-        return int(sysid), float(t)
+        end = float(until) if colon else None
+        if end is not None and end <= float(start):
+            raise ValueError
+        return int(sysid), float(start), end
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--kill {text!r}: expected SYSID@T, e.g. 2@60 (sysid 2 at 60 s)") from None
+        raise argparse.ArgumentTypeError(f"--kill {text!r}: expected SYSID@T or SYSID@T:UNTIL, e.g. 2@60 "
+                                         "(sysid 2 silent from 60 s) or 2@60:90 (back at 90 s)") from None
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -108,8 +113,8 @@ def run_parser() -> argparse.ArgumentParser:
     f.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS")
     f.add_argument("--mission-retry-ms", type=_nonneg, default=250.0, metavar="MS",
                    help="vehicle re-requests a mission item after this long (default 250, the dev guide's)")
-    f.add_argument("--kill", type=_kill, action="append", default=[], metavar="SYSID@T",
-                   help="vehicle SYSID goes silent at simulated time T (repeatable)")
+    f.add_argument("--kill", type=_kill, action="append", default=[], metavar="SYSID@T[:UNTIL]",
+                   help="vehicle SYSID goes silent at simulated time T (until UNTIL if given; repeatable)")
     s = p.add_argument_group("sensors")
     s.add_argument("--beams", type=_positive_int, default=16, help="range sensor beams (default 16)")
     s.add_argument("--fov", type=_nonneg, default=360.0, help="range sensor field of view, deg (default 360)")
@@ -132,7 +137,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
     params.setdefault("RNG_MAX_M", args.range)
     sim = SimConfig(vehicles=args.vehicles, frame=args.frame, autopilot=args.autopilot,
                     rate_hz=args.rate or 50.0, seed=args.seed, noise=noise, sensor=sensor, streams=streams,
-                    params=params, kills=tuple(args.kill),
+                    params=params, kills=tuple((k[0], k[1]) for k in args.kill),
+                    revives=tuple((k[0], k[2]) for k in args.kill if k[2] is not None),
                     mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0, first_sysid=args.first_sysid)
     faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
                          jitter_ms=args.jitter, corrupt=args.corrupt)

@@ -41,6 +41,7 @@ class SimConfig:
     streams: bool | None = None
     params: dict[str, float] = field(default_factory=dict)
     kills: tuple[tuple[int, float], ...] = ()  # (sysid, sim time)
+    revives: tuple[tuple[int, float], ...] = ()  # (sysid, sim time): a killed radio comes back
     truth_pose_hz: float = 10.0
     mission_item_timeout_s: float = 0.25
     first_sysid: int = 1  # several stub processes on one ground station need distinct sysids
@@ -144,6 +145,7 @@ class Simulation:
             for i, pose in enumerate(start_poses(world, config.vehicles, self.caster))
         ]
         self._kills = dict(config.kills)
+        self._revives = dict(config.revives)
         self._pose_every = max(1, int(round(config.rate_hz / config.truth_pose_hz)))
         self._beam_rad = np.asarray(config.sensor.beam_angles(), dtype=float)
 
@@ -157,14 +159,15 @@ class Simulation:
         self._collisions(t)
         self.counters.crashes = sum(v.counters.crashes for v in vehicles)
         self._scans(t)
-        for sysid, kill_t in list(self._kills.items()):
-            if t >= kill_t:
-                for v in vehicles:
-                    if v.sysid == sysid:
-                        v.silent = True
-                if self.truth:
-                    self.truth.event(t, "killed", sysid=sysid)
-                del self._kills[sysid]
+        for table, silent, kind in ((self._kills, True, "killed"), (self._revives, False, "revived")):
+            for sysid, when in list(table.items()):
+                if t >= when and (silent or sysid not in self._kills):  # a revive waits for its kill
+                    for v in vehicles:
+                        if v.sysid == sysid:
+                            v.silent = silent
+                    if self.truth:
+                        self.truth.event(t, kind, sysid=sysid)
+                    del table[sysid]
         if self.truth and self.counters.ticks % self._pose_every == 0:
             self.truth.poses(t, vehicles)
         out = []

@@ -62,7 +62,7 @@ def test_500_items_up_and_down_identical_under_loss_dup_reorder(stub, loss: floa
 
 
 def test_ardupilot_copter_flies_a_mission_and_a_killed_vehicle_is_lost(stub) -> None:
-    s = stub("--autopilot", "ardupilot", "--frame", "copter", "--speedup", "4", "--kill", "2@40", vehicles=2)
+    s = stub("--autopilot", "ardupilot", "--frame", "copter", "--speedup", "4", "--kill", "2@40:60", vehicles=2)
 
     async def main() -> None:
         async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{s.port}",), lost_after_s=2.0)) as fleet:
@@ -100,6 +100,11 @@ def test_ardupilot_copter_flies_a_mission_and_a_killed_vehicle_is_lost(stub) -> 
                 await asyncio.sleep(0.1)
             assert any(e.kind == "lost" and e.sysid == 2 for e in events)
             assert not any(e.kind == "lost" and e.sysid == 1 for e in events)
+            for _ in range(200):  # its radio comes back at 60 s simulated
+                if any(e.kind == "back" and e.sysid == 2 for e in events):
+                    break
+                await asyncio.sleep(0.1)
+            assert any(e.kind == "back" and e.sysid == 2 for e in events)
             collector.cancel()
 
     asyncio.run(main())
@@ -137,5 +142,19 @@ def test_a_gcs_with_the_wrong_key_is_refused(stub) -> None:
             await asyncio.sleep(2.0)
             assert 1 not in fleet.vehicles  # nothing it says verifies with our key
             assert fleet.router.links[0].counters.bad_signature > 0
+
+    asyncio.run(main())
+
+
+def test_link_quality_from_sequence_gaps(stub) -> None:
+    s = stub("--autopilot", "px4", "--loss", "0.2", "--seed", "4")
+
+    async def main() -> None:
+        async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{s.port}",))) as fleet:
+            v = await fleet.vehicle(1, timeout=10)
+            await asyncio.sleep(2.0)
+            t = v.telemetry()
+            assert t.link_received > 100 and t.link_seq_gaps > 0
+            assert 0.1 < v.link_loss < 0.3  # 20 % of frames lost on the way
 
     asyncio.run(main())

@@ -84,6 +84,8 @@ class Vehicle:
         self._telemetry_waiters: list[asyncio.Queue[Telemetry]] = []
         self._mission_lock = asyncio.Lock()
         self.messages_seen = 0
+        self._last_seq: dict[int, int] = {}
+        self._seq_gaps = 0
 
     def __repr__(self) -> str:
         return f"Vehicle(sysid={self.sysid}, {self.profile.name})"
@@ -93,6 +95,14 @@ class Vehicle:
         """Fold a message into the latest state (called by the fleet for every message from us)."""
         self.messages_seen += 1
         v = self._v
+        # Link quality as this vehicle sees it: its own sequence numbers, per component.
+        hdr = msg._header
+        last = self._last_seq.get(hdr.srcComponent)
+        self._last_seq[hdr.srcComponent] = hdr.seq
+        if last is not None:
+            gap = (hdr.seq - last - 1) & 0xFF
+            if 0 < gap < 128:
+                self._seq_gaps += gap
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             v["lat"], v["lon"] = msg.lat * 1e-7, msg.lon * 1e-7
@@ -133,7 +143,13 @@ class Vehicle:
                 _put_latest(q, snap)
 
     def telemetry(self) -> Telemetry:
-        return Telemetry(**self._v)  # type: ignore[arg-type]
+        return Telemetry(**self._v, link_received=self.messages_seen, link_seq_gaps=self._seq_gaps)  # type: ignore[arg-type]
+
+    @property
+    def link_loss(self) -> float:
+        """Fraction of this vehicle's frames that never arrived (from sequence gaps)."""
+        total = self.messages_seen + self._seq_gaps
+        return self._seq_gaps / total if total else 0.0
 
     def _event(self, kind: str, now: float, **data: object) -> None:
         ev = VehicleEvent(self.sysid, kind, data, now)
