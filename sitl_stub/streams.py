@@ -63,6 +63,8 @@ class StreamTable:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default."""
         if msg_id not in STREAMABLE or not math.isfinite(interval_us):
             return False
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT and interval_us != 0:
+            return False  # the heartbeat is the link's pulse: autopilots keep it at 1 Hz
         if interval_us == -1:
             self._interval[msg_id] = None
         elif interval_us == 0:
