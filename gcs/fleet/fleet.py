@@ -14,6 +14,7 @@ hundred vehicles cost one task, not a hundred.
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import AsyncIterator, Callable, Protocol
@@ -30,6 +31,8 @@ from gcs.protocol.streams import StreamRateRequest
 
 from .profiles import profile_for
 from .vehicle import EVENT_QUEUE, Vehicle, VehicleEvent, _put_latest, subscription
+
+log = logging.getLogger(__name__)
 
 
 class Machine(Protocol):
@@ -80,8 +83,11 @@ class Fleet:
         self._heartbeat = HeartbeatEmitter()
         self._liveness = Liveness(LivenessSettings(lost_after_s=s.lost_after_s))
         self._running: list[_Running] = []
+        self._by_vehicle: dict[int, list[_Running]] = {}  # sysid -> its running machines (ingest path)
+        self._tasks: set[asyncio.Task] = set()
         self._wake = asyncio.Event()
         self._task: asyncio.Task | None = None
+        self._closing = False
         self._subscribers: list[asyncio.Queue[VehicleEvent]] = []
         self._seen = asyncio.Condition()
 
@@ -99,6 +105,10 @@ class Fleet:
 
     async def __aexit__(self, *exc: object) -> None:
         if self._task:
+            # Python 3.11's wait_for swallows a cancel that lands just as its awaitable
+            # completes (the wake event set by run_machine): the flag ends the loop anyway.
+            self._closing = True
+            self._wake.set()
             self._task.cancel()
             try:
                 await self._task
@@ -107,6 +117,8 @@ class Fleet:
         for r in self._running:
             if not r.future.done():
                 r.future.cancel()
+        for task in list(self._tasks):
+            task.cancel()
         await self.router.close()
 
     async def open_link(self, address: str) -> Link:
@@ -145,31 +157,43 @@ class Fleet:
         if v is None:
             return
         v.ingest(msg, now)
-        for r in list(self._running):
-            if r.vehicle is v and not r.machine.finished:
-                self._send(v, r.machine.receive(msg, now))
-                self._after_step(r)
+        running = self._by_vehicle.get(sysid)
+        if running:
+            for r in list(running):
+                if not r.machine.finished and not r.future.done():
+                    self._step(r, r.machine.receive, msg, now)
 
     def _discovered(self, sysid: int, hb: M.MAVLink_message, now: float) -> None:
         profile = profile_for(hb.autopilot, hb.type)
         v = Vehicle(self, sysid, hb.get_srcComponent(), profile)
         self.vehicles[sysid] = v
         v._event("discovered", now, profile=profile.name)
-        if not profile.streams_by_default:
-            for msg_id, hz in self.settings.request_streams:
-                asyncio.get_running_loop().create_task(self._request_stream(v, msg_id, hz))
+        if not profile.streams_by_default and self.settings.request_streams:
+            # One after another: every SET_MESSAGE_INTERVAL is acked by a COMMAND_ACK that
+            # names only the command, so concurrent requests would all settle on the first ack.
+            self._background(self._request_streams(v))
 
         async def notify() -> None:
             async with self._seen:
                 self._seen.notify_all()
 
-        asyncio.get_running_loop().create_task(notify())
+        self._background(notify())
+
+    def _background(self, coro) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)  # the loop keeps only a weak reference
+        task.add_done_callback(self._tasks.discard)
+
+    async def _request_streams(self, v: Vehicle) -> None:
+        for msg_id, hz in self.settings.request_streams:
+            await self._request_stream(v, msg_id, hz)
 
     async def _request_stream(self, v: Vehicle, msg_id: int, hz: float) -> None:
         req = StreamRateRequest(msg_id, hz, v.sysid, v.compid, settings=self.settings.command,
                                 gcs_system=self.settings.sysid, gcs_component=self.settings.compid)
         try:
-            await self.run_machine(v, req)
+            async with v._command_lock(M.MAV_CMD_SET_MESSAGE_INTERVAL):
+                await self.run_machine(v, req)
         except Exception:
             pass  # reported through the vehicle's counters; telemetry simply stays missing
 
@@ -180,14 +204,31 @@ class Fleet:
         fut: asyncio.Future = asyncio.get_running_loop().create_future()
         r = _Running(v, machine, fut, progress)
         self._running.append(r)
-        self._send(v, machine.start(time.monotonic()))
-        self._after_step(r)
-        self._wake.set()
+        self._by_vehicle.setdefault(v.sysid, []).append(r)
         try:
+            self._send(v, machine.start(time.monotonic()))
+            self._after_step(r)
+            self._wake.set()
             return await fut
-        finally:
+        finally:  # also when the caller is cancelled, or start() raised
             if r in self._running:
                 self._running.remove(r)
+            mine = self._by_vehicle.get(v.sysid)
+            if mine is not None and r in mine:
+                mine.remove(r)
+                if not mine:
+                    del self._by_vehicle[v.sysid]
+
+    def _step(self, r: _Running, step: Callable, *args: object) -> None:
+        """One receive/poll of a machine; a machine (or progress callback) that raises fails its
+        own future instead of escaping into the link callback or the timer task."""
+        try:
+            self._send(r.vehicle, step(*args))
+            self._after_step(r)
+        except Exception as exc:
+            log.exception("machine %r for sysid %d failed", r.machine, r.vehicle.sysid)
+            if not r.future.done():
+                r.future.set_exception(exc)
 
     def _after_step(self, r: _Running) -> None:
         m = r.machine
@@ -205,7 +246,7 @@ class Fleet:
 
     async def _timers(self) -> None:
         """One task wakes every machine, the heartbeat and the liveness monitor at their deadlines."""
-        while True:
+        while not self._closing:
             now = time.monotonic()
             for hb in self._heartbeat.due(now):
                 self.router.broadcast(hb)
@@ -217,12 +258,13 @@ class Fleet:
                     deadline = cand if deadline is None else min(deadline, cand)
             for r in list(self._running):
                 m = r.machine
-                if m.finished:
+                if m.finished or r.future.done():
                     continue
                 d = m.next_deadline()
                 if d is not None and d <= now:
-                    self._send(r.vehicle, m.poll(now))
-                    self._after_step(r)
+                    self._step(r, m.poll, now)
+                    if r.future.done():
+                        continue
                     d = m.next_deadline()
                 if d is not None:
                     deadline = d if deadline is None else min(deadline, d)

@@ -83,6 +83,7 @@ class Vehicle:
         self._subscribers: list[asyncio.Queue[VehicleEvent]] = []
         self._telemetry_waiters: list[asyncio.Queue[Telemetry]] = []
         self._mission_lock = asyncio.Lock()
+        self._command_locks: dict[int, asyncio.Lock] = {}
         self.messages_seen = 0
         self._last_seq: dict[int, int] = {}
         self._seq_gaps = 0
@@ -165,11 +166,20 @@ class Vehicle:
         return subscription(self._telemetry_waiters, 1)
 
     # -- commands -----------------------------------------------------------
+    def _command_lock(self, command_id: int) -> asyncio.Lock:
+        """One outstanding command per id: COMMAND_ACK names only the command, so two
+        concurrent transactions of the same id would both take the first ack."""
+        lock = self._command_locks.get(command_id)
+        if lock is None:
+            lock = self._command_locks[command_id] = asyncio.Lock()
+        return lock
+
     async def command(self, cmd: CommandLong | CommandInt, settings: CommandSettings | None = None) -> CommandResult:
         tx = CommandTransaction(cmd, target_system=self.sysid, target_component=self.compid,
                                 settings=settings or self.fleet.settings.command,
                                 gcs_system=self.fleet.settings.sysid, gcs_component=self.fleet.settings.compid)
-        return await self.fleet.run_machine(self, tx)
+        async with self._command_lock(cmd.command):
+            return await self.fleet.run_machine(self, tx)
 
     async def _accepted(self, what: str, cmd: CommandLong | CommandInt) -> CommandResult:
         result = await self.command(cmd)
@@ -221,7 +231,8 @@ class Vehicle:
     async def set_rate(self, message_id: int, hz: float) -> object:
         req = StreamRateRequest(message_id, hz, self.sysid, self.compid, settings=self.fleet.settings.command,
                                 gcs_system=self.fleet.settings.sysid, gcs_component=self.fleet.settings.compid)
-        return await self.fleet.run_machine(self, req)
+        async with self._command_lock(M.MAV_CMD_SET_MESSAGE_INTERVAL):
+            return await self.fleet.run_machine(self, req)
 
     async def setup_signing(self, key: bytes, *, require: bool = True) -> None:
         """Install a MAVLink 2 signing key on the vehicle (SETUP_SIGNING) and use it from now on.

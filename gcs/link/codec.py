@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
-from typing import Callable
 
 from gcs.protocol.dialect import mavlink
 
@@ -111,6 +110,10 @@ class SigningPolicy:
         return self.keys.get(sysid)
 
 
+def _accept_unsigned(mav: object, msg_id: int) -> bool:
+    return True
+
+
 class FrameDecoder:
     """Feed byte chunks; get decoded pymavlink messages (each with its raw frame in ``_msgbuf``)."""
 
@@ -122,7 +125,6 @@ class FrameDecoder:
         self._mav = mavlink.MAVLink(None, 0, 0)
         self._buf = b""
         self._last_seq: dict[tuple[int, int], int] = {}
-        self._unsigned_ok: Callable[[object, int], bool] = lambda mav, msg_id: False
 
     def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
         c = self.counters
@@ -195,8 +197,9 @@ class FrameDecoder:
                     c.bytes_skipped += 1
                     i = j + 1
                 continue
-            if not incompat and (open_all or (may_fast and pol.key_for(sysid) is None
-                                              and sysid not in pol.required)):
+            # An unsigned frame from a vehicle whose signing is not required is
+            # accepted whether or not we hold its key: no signature to check.
+            if not incompat and (open_all or (may_fast and sysid not in pol.required)):
                 lay = layouts.get(cls) or _layout(cls)
                 pend = end - 2
                 crc = crc16(lay.crc_extra, crc16(buf[j + 1:pend], 0xFFFF))
@@ -266,19 +269,33 @@ class FrameDecoder:
     def _decode(self, frame: bytearray, sysid: int) -> mavlink.MAVLink_message | None | bool:
         mav = self._mav
         pol = self.signing
+        signed = frame[0] == MAGIC_V2 and bool(frame[2] & SIGNED)
+        stream = prev_ts = None
         if pol is not None:
             key = pol.key_for(sysid)
             mav.signing.secret_key = key
-            mav.signing.allow_unsigned_callback = None if sysid in pol.required or key is None else \
-                (lambda m, i: True)
+            # pymavlink asks allow_unsigned_callback also for a *signed* frame whose
+            # signature failed: only an unsigned frame of a not-required vehicle may pass.
+            mav.signing.allow_unsigned_callback = None if sysid in pol.required or key is None or signed \
+                else _accept_unsigned
             if key is None and sysid in pol.required:
                 self.counters.unsigned_rejected += 1  # required but we hold no key: refuse all
                 return False
+            if key is not None and signed and len(frame) >= 23:
+                # pymavlink stores a stream's timestamp before checking the hash: a
+                # forged frame with a huge timestamp would lock out the real stream.
+                stream = (frame[-13], sysid, frame[6])
+                prev_ts = mav.signing.stream_timestamps.get(stream)
         try:
             return mav.decode(frame)
         except mavlink.MAVError as exc:
             reason = str(exc)
             if "signature" in reason:
+                if stream is not None:
+                    if prev_ts is None:
+                        mav.signing.stream_timestamps.pop(stream, None)
+                    else:
+                        mav.signing.stream_timestamps[stream] = prev_ts
                 if frame[0] == MAGIC_V2 and frame[2] & SIGNED:
                     self.counters.bad_signature += 1
                 else:

@@ -8,6 +8,7 @@ subscribers, and writes every frame in and out to the tlog.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -19,7 +20,10 @@ from .codec import FrameDecoder, LinkCounters, SigningPolicy
 from .tlog import TlogWriter
 from .transport import Peer, Transport, make_transport
 
+log = logging.getLogger(__name__)
+
 SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z; MAVLink 2 signing timestamps count 10 us from here
+PEER_TIMEOUT_S = 30.0  # a udpin peer not heard this long gets no more broadcasts (it went away)
 
 
 def signing_timestamp_now() -> int:
@@ -47,6 +51,7 @@ class Link:
         self._mav.signing.timestamp = signing_timestamp_now()
         self._mav.signing.link_id = index & 0xFF
         self.peers: set[Peer] = set()
+        self._peer_heard: dict[Peer, float] = {}  # udpin: when each peer last sent a sound frame
 
     def __repr__(self) -> str:
         return f"Link({self.address})"
@@ -63,10 +68,20 @@ class Link:
         return dec
 
     def _on_data(self, data: bytes, peer: Peer) -> None:
-        self.peers.add(peer)
-        msgs = self._decoder(peer).feed(data)
-        router = self.router
+        # Runs inside transport callbacks (datagram_received, the TCP pump): an
+        # exception escaping here would kill a TCP link's reader task silently.
+        try:
+            msgs = self._decoder(peer).feed(data)
+        except Exception:
+            log.exception("%s: decoder failed on %d bytes", self, len(data))
+            return
+        if not msgs:
+            return
         now = time.time()
+        self.peers.add(peer)  # only a sender of sound frames is a peer (not any stray datagram)
+        if self.transport.datagram:
+            self._peer_heard[peer] = now
+        router = self.router
         for msg in msgs:
             if router.tlog is not None:
                 router.tlog.write(bytes(msg.get_msgbuf()), now)
@@ -74,7 +89,18 @@ class Link:
 
     def _on_peer_gone(self, peer: Peer) -> None:
         self.peers.discard(peer)
+        self._peer_heard.pop(peer, None)
         self._decoders.pop(peer, None)
+
+    def live_peers(self, now: float | None = None) -> list[Peer]:
+        """The peers to broadcast to; udpin peers silent for PEER_TIMEOUT_S are forgotten."""
+        if self.transport.datagram and self._peer_heard:
+            now = time.time() if now is None else now
+            for peer, t in list(self._peer_heard.items()):
+                if now - t > PEER_TIMEOUT_S:
+                    del self._peer_heard[peer]
+                    self.peers.discard(peer)
+        return list(self.peers)
 
     # -- out ------------------------------------------------------------------
     def encode(self, msg: mavlink.MAVLink_message, key: bytes | None) -> bytes:
@@ -82,6 +108,11 @@ class Link:
         if key is not None:
             mav.signing.secret_key = key
             mav.signing.sign_outgoing = True
+            # pymavlink only adds 1 per frame: keep up with the clock, or a vehicle that
+            # rebooted refuses our "new stream" as more than a minute old.
+            now_ts = signing_timestamp_now()
+            if now_ts > mav.signing.timestamp:
+                mav.signing.timestamp = now_ts
         else:
             mav.signing.sign_outgoing = False
         frame = msg.pack(mav)
@@ -128,7 +159,10 @@ class Router:
             return  # our own frame, echoed back by a radio or a broadcast
         self.routes[src] = (link, peer)
         for fn in list(self._subscribers):
-            fn(msg, link)
+            try:
+                fn(msg, link)
+            except Exception:  # one subscriber's bug must not starve the others or the link
+                log.exception("subscriber %r failed on %s from sysid %d", fn, msg.get_type(), src)
 
     def send(self, msg: mavlink.MAVLink_message, sysid: int) -> bool:
         """To one vehicle, on the link (and peer) it was last heard on; False if never heard."""
@@ -144,7 +178,7 @@ class Router:
         for link in self.links:
             frame = link.encode(msg, None)
             if link.address.kind in ("udpin", "tcpin"):
-                for peer in list(link.peers):
+                for peer in link.live_peers():
                     n += link.send_frame(frame, peer)
             else:
                 n += link.send_frame(frame, None)
