@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import time
 from typing import Iterator
 
-from sitl_stub.profiles import Mode
 from sitl_stub.server import NetConfig
 from sitl_stub.server import run as serve
 from sitl_stub.sim import SimConfig, Simulation

@@ -24,8 +24,7 @@ from gcs.link.router import Link, Router, RouterSettings
 from gcs.link.tlog import TlogWriter
 from gcs.protocol.command import CommandSettings
 from gcs.protocol.dialect import mavlink as M
-from gcs.protocol.heartbeat import (HeartbeatEmitter, Liveness, LivenessSettings, VehicleBack, VehicleLost,
-                                    VehicleSeen)
+from gcs.protocol.heartbeat import (HeartbeatEmitter, Liveness, LivenessSettings, VehicleBack, VehicleLost)
 from gcs.protocol.mission import TransferSettings
 from gcs.protocol.streams import StreamRateRequest
 
@@ -286,5 +285,3 @@ class Fleet:
             if v is not None:
                 v.lost = False
                 v._event("back", now)
-        elif isinstance(ev, VehicleSeen):
-            pass  # discovery is done from the heartbeat itself (it carries the profile)

@@ -10,7 +10,6 @@ result or raises the machine's typed error.
 from __future__ import annotations
 
 import asyncio
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, AsyncIterator, Callable, Sequence
 
@@ -300,6 +299,3 @@ def _put_latest(q: asyncio.Queue, item: object) -> None:
             pass
     q.put_nowait(item)
 
-
-def is_finite_position(t: Telemetry) -> bool:
-    return math.isfinite(t.lat) and math.isfinite(t.lon)
