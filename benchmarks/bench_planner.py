@@ -20,7 +20,7 @@ from typing import Iterator
 import numpy as np
 import shapely
 
-from gcs.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame
 from gcs.geometry.coverage import hex_cover
 from gcs.planner.allocation import allocate
 from gcs.planner.mission_items import MissionSettings, leg_deviation, mission_items

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame
 from gcs.planner.area import AreaError, check_radius, parse_area
 
 ROOT = Path(__file__).resolve().parent.parent

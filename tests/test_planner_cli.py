@@ -12,7 +12,7 @@ import pytest
 from gcs.cli_plan import add_parser
 from gcs.formats.qgc_plan import parse_plan
 from gcs.formats.waypoints import parse_waypoints
-from gcs.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame
 from gcs.planner.mission_items import NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_WAYPOINT
 
 ROOT = Path(__file__).resolve().parent.parent

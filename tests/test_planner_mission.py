@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame
 from gcs.geometry.dubins import bisector_headings, dubins_shortest
 from gcs.planner.mission_items import (
     FRAME_GLOBAL_RELATIVE_ALT_INT,

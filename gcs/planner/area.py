@@ -7,7 +7,7 @@ whole world file is accepted: its obstacles are somebody else's truth
 (the planner never reads them, DESIGN.md "Report") and are ignored, as are
 features with any other role.
 
-The local frame is ENU about ``home`` (`gcs.frames.LocalFrame`), so the
+The local frame is ENU about ``home`` (`gcs.estimation.frames.LocalFrame`), so the
 vehicles start at (0, 0).  Home may lie outside the area (a launch site
 beside the field); the simulator's stricter rule is its own.
 
@@ -25,7 +25,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from gcs.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame
 
 __all__ = ["AreaError", "SearchArea", "parse_area", "check_radius", "MAX_AREA_SIZE_M"]
 

@@ -38,7 +38,7 @@ from typing import Final, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame
 from gcs.geometry.dubins import DubinsPaths, sample_all, segment_starts
 from gcs.protocol.mission import MISSION, MissionItemInt
 

@@ -1,0 +1,1 @@
+"""Mapping: association, vertex selection, splinegon fitting, local and global maps (pure layer)."""
