@@ -56,10 +56,13 @@ class NoiseConfig:
     The GPS error is white noise (``gps_sigma_m`` per horizontal axis) plus a
     per-axis bias that is a first-order Gauss-Markov process: a random walk
     of intensity ``gps_bias_walk_m_per_sqrt_s`` pulled back toward zero with
-    time constant ``gps_bias_tau_s``.  Starting from zero it reaches ~2.5 m
-    (1 sigma) within ten minutes and stays bounded there
-    (:attr:`gps_bias_steady_sigma_m`), which is how a real receiver's
-    multipath/ionospheric error wanders: slow, metres, not unbounded.
+    time constant ``gps_bias_tau_s``.  It starts drawn from its stationary
+    distribution (~2.5 m, 1 sigma, :attr:`gps_bias_steady_sigma_m`) and
+    stays there, which is how a real receiver's multipath/ionospheric error
+    wanders: slow, metres, not unbounded -- and already present at power-up
+    (a receiver does not boot with a perfect fix and degrade over ten
+    minutes).  A pure random walk (``tau <= 0``) has no stationary law and
+    starts at zero.
     ``gps_bias_tau_s <= 0`` means a pure (unbounded) random walk.
     """
 
@@ -136,7 +139,9 @@ class GpsModel:
     Gauss-Markov step ``b' = b e^{-dt/tau} + sigma sqrt(1 - e^{-2 dt/tau}) n``),
     so the statistics do not depend on the sample rate and the sequence is
     deterministic given the generator and the call times.  The first call
-    starts the bias at zero.
+    draws the bias from the process's stationary law N(0, steady sigma^2)
+    per axis, from the same two normals a later call spends on the step, so
+    the number of draws per call (and every other stream) is unchanged.
     """
 
     __slots__ = ("_rng", "config", "_t", "_be", "_bn", "_eph", "_epv")
@@ -158,6 +163,16 @@ class GpsModel:
     def bias(self) -> tuple[float, float]:
         return (self._be, self._bn)
 
+    def _start_bias(self, n_e: float, n_n: float) -> None:
+        # Stationary start: the Gauss-Markov process has been running since
+        # long before the vehicle booted.  Without this a ground station's
+        # filter that models the bias honestly (stationary sigma) would look
+        # over-cautious for the first tau seconds of every run.
+        steady = self.config.gps_bias_steady_sigma_m
+        if 0.0 < steady < math.inf:
+            self._be = steady * n_e
+            self._bn = steady * n_n
+
     def _advance_bias(self, dt: float, n_e: float, n_n: float) -> None:
         c = self.config
         q = c.gps_bias_walk_m_per_sqrt_s
@@ -176,7 +191,8 @@ class GpsModel:
 
     def sample(self, state: VehicleState, t: float) -> GpsFix:
         """A fix of ``state`` at sim time ``t`` (s, non-decreasing across calls)."""
-        if self._t is None:
+        first = self._t is None
+        if first:
             dt = 0.0
         else:
             dt = t - self._t
@@ -186,7 +202,10 @@ class GpsModel:
         # always draw the same count, so the stream stays aligned whatever
         # the config (turning one noise off does not reshuffle the others)
         n = self._rng.standard_normal(8).tolist()
-        self._advance_bias(dt, n[0], n[1])
+        if first:
+            self._start_bias(n[0], n[1])
+        else:
+            self._advance_bias(dt, n[0], n[1])
         c = self.config
         sh = c.gps_sigma_m
         sv = c.gps_velocity_sigma_mps

@@ -281,14 +281,24 @@ def test_gps_bias_walk_is_bounded() -> None:
     assert cfg.gps_bias_steady_sigma_m == pytest.approx(2.5, rel=0.01)
     rng = np.random.default_rng(2)
     s = truth()
-    # across vehicles: after ten minutes the bias has spread to a few metres
-    at_600 = []
+    # across vehicles: the bias starts from its stationary law (a receiver powered up already has its
+    # error) and keeps that spread; consecutive samples are correlated as the Gauss-Markov model says
+    at_0, at_60, at_600 = [], [], []
     for _ in range(2000):
         g = GpsModel(rng, cfg)
-        g.sample(s, 0.0)
+        at_0.append(g.sample(s, 0.0).bias)
+        at_60.append(g.sample(s, 60.0).bias[0])
         at_600.append(g.sample(s, 600.0).bias[0])
-    expect = cfg.gps_bias_steady_sigma_m * math.sqrt(1.0 - math.exp(-2 * 600.0 / cfg.gps_bias_tau_s))
-    assert abs(np.std(at_600) / expect - 1.0) < 0.1
+    b0 = np.array(at_0)
+    steady = cfg.gps_bias_steady_sigma_m
+    for spread in (b0[:, 0].std(), b0[:, 1].std(), np.std(at_60), np.std(at_600)):
+        assert abs(spread / steady - 1.0) < 0.1
+    assert abs(np.mean(b0)) < 0.1 * steady and abs(np.corrcoef(b0.T)[0, 1]) < 0.1  # zero mean, axes independent
+    rho = np.corrcoef(b0[:, 0], at_60)[0, 1]
+    assert rho == pytest.approx(math.exp(-60.0 / cfg.gps_bias_tau_s), abs=0.05)
+    # a pure random walk has no stationary law: it starts at zero
+    walk = GpsModel(rng, NoiseConfig(gps_bias_tau_s=0.0))
+    assert walk.sample(s, 0.0).bias == (0.0, 0.0)
     # one vehicle for three hours at 1 Hz: wanders but stays bounded
     g = GpsModel(rng, cfg)
     b = np.array([g.sample(s, float(t)).bias for t in range(3 * 3600)])
