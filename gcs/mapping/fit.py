@@ -1,0 +1,147 @@
+"""Fit a splinegon to an obstacle's returns: outline -> DCE vertices -> vertices and tangents from the points.
+
+DESIGN.md found that biarcs interpolated through raw noisy points balloon,
+and that tangents taken from a smoothed curve throw the arcs' advantage
+away.  What makes the arcs pay is estimating each vertex's *position and
+tangent* from all the returns around it rather than from two neighbours.
+Here, for each vertex DCE kept on the outline, the returns within a window
+round it are fitted by a local quadratic h(u) = a + b u + c u^2 in the
+frame of the outline's chord there (u along, h across): the vertex moves
+by a across (onto the middle of the noise, where the raster outline sits
+on its outer envelope) and its tangent turns by atan(b).  That is a
+least-squares fit of the curve near each vertex, 20 small solves, instead
+of one large non-linear fit over all vertices (which is 100-1000x slower
+and must run at every waypoint).
+
+Guards: the splinegon must be simple and no arc may sweep more than about
+a half turn (DESIGN.md); when the fitted tangents break either rule, the
+circle-through-neighbours tangents are used, and when those do too the
+obstacle is reported as the plain polygon through its vertices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from gcs.geometry.splinegon import Splinegon
+from gcs.mapping.outline import OutlineSettings, outline
+from gcs.mapping.vertices import select_vertices
+
+__all__ = ["FitSettings", "FittedShape", "fit_pieces", "refine_vertices"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class FitSettings:
+    """``vertices`` kept per obstacle (the issue asks 16-20); ``simplify_m`` pre-thinning of the outline
+    before DCE (Douglas-Peucker, far below the noise); ``window`` half-width of the local fit as a
+    fraction of the shorter neighbouring edge, at least ``min_window_m``; ``max_sweep_rad`` guard."""
+
+    vertices: int = 20
+    simplify_m: float = 0.25
+    window: float = 0.5
+    min_window_m: float = 3.0
+    min_points: int = 6
+    max_sweep_rad: float = np.pi
+    outline: OutlineSettings = field(default_factory=OutlineSettings)
+
+    def __post_init__(self) -> None:
+        if not 16 <= self.vertices <= 64:
+            raise ValueError(f"FitSettings.vertices must be in 16..64, got {self.vertices}")
+
+
+@dataclass(frozen=True, eq=False)
+class FittedShape:
+    """One fitted obstacle piece: ``splinegon`` (None when the guards fell back to the polygon),
+    ``vertices`` (k, 2), ``polygon`` (the shapely shape reported), ``kind`` "splinegon" or "polygon",
+    ``points`` the indices of the input returns in this piece."""
+
+    splinegon: Splinegon | None
+    vertices: F64
+    polygon: shapely.Polygon
+    kind: str
+    points: NDArray[np.int64]
+
+
+def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings()) -> list[FittedShape]:
+    """Outline the returns, split them into pieces, and fit each piece (largest first)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+    out = outline(pts, org, settings.outline)
+    shapes: list[FittedShape] = []
+    for k, ring in enumerate(out.rings):
+        members = np.flatnonzero(out.labels == k)
+        shape = _fit_ring(ring, pts[members], settings)
+        if shape is not None:
+            shapes.append(FittedShape(shape[0], shape[1], shape[2], shape[3], members))
+    shapes.sort(key=lambda f: -f.polygon.area)
+    return shapes
+
+
+def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F64, shapely.Polygon, str] | None:
+    thin = shapely.simplify(shapely.Polygon(ring), s.simplify_m, preserve_topology=True)
+    if not isinstance(thin, shapely.Polygon) or thin.is_empty:
+        return None
+    coarse = np.asarray(thin.exterior.coords, dtype=np.float64)[:-1]
+    if len(coarse) < 3:
+        return None
+    v = coarse[select_vertices(coarse, s.vertices)]
+    if len(pts) >= s.min_points:
+        v_fit, t_fit = refine_vertices(v, pts, s)
+    else:
+        v_fit, t_fit = v, None
+    poly = shapely.Polygon(v_fit)
+    if not poly.is_valid:  # the shift onto the points folded an edge: keep the outline's vertices
+        v_fit, t_fit, poly = v, None, shapely.Polygon(v)
+        if not poly.is_valid:
+            return None
+    for tangents in (t_fit, None):
+        try:
+            sg = Splinegon.from_vertices(v_fit, tangents)
+        except ValueError:
+            continue
+        if sg.max_sweep <= s.max_sweep_rad and sg.is_simple():
+            return sg, np.asarray(sg.vertices), sg.to_polygon(0.05), "splinegon"
+    return None, v_fit, poly, "polygon"
+
+
+def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings()) -> tuple[F64, F64]:
+    """Each vertex and its tangent from a local quadratic fit of the returns round it (see module doc).
+
+    ``vertices`` (k, 2) CCW; returns the moved vertices and unit tangents.  A
+    vertex with fewer than ``min_points`` returns in its window keeps its
+    place and gets the chord direction.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    prev = np.roll(v, 1, axis=0)
+    nxt = np.roll(v, -1, axis=0)
+    chord = nxt - prev
+    tau = chord / np.linalg.norm(chord, axis=1, keepdims=True)
+    normal = np.column_stack([tau[:, 1], -tau[:, 0]])  # outward for a CCW ring
+    l1 = np.linalg.norm(v - prev, axis=1)
+    l2 = np.linalg.norm(nxt - v, axis=1)
+    radius = np.maximum(s.window * np.minimum(l1, l2), s.min_window_m)
+    tree = cKDTree(pts)
+    near = tree.query_ball_point(v, radius)
+    out_v = v.copy()
+    out_t = tau.copy()
+    for i, idx in enumerate(near):
+        if len(idx) < s.min_points:
+            continue
+        d = pts[idx] - v[i]
+        u = d @ tau[i]
+        h = d @ normal[i]
+        # Points behind the neighbouring vertices belong to other edges' bends.
+        a = np.column_stack([np.ones_like(u), u, u * u])
+        coef, *_ = np.linalg.lstsq(a, h, rcond=None)
+        shift = float(np.clip(coef[0], -radius[i], radius[i]))
+        out_v[i] = v[i] + shift * normal[i]
+        t = tau[i] + float(coef[1]) * normal[i]
+        out_t[i] = t / np.linalg.norm(t)
+    return out_v, out_t

@@ -1,0 +1,147 @@
+"""The global map: local maps of all vehicles fused where they meet (a pure module).
+
+Local obstacles whose shapes (grown by the association link distance)
+intersect are one *group*, across vehicles.  A group of one is taken as it
+is; a group of several is refitted from the union of its members' returns,
+and the outline of that union decides whether it is one obstacle or
+several (its pieces).  A group whose members and their versions are the
+same as at the last fusion keeps its result, so only what changed is
+refitted.  Global ids stay with the obstacle they named: a new result
+takes the id of the previous obstacle it overlaps most.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from gcs.mapping.fit import FittedShape, fit_pieces
+from gcs.mapping.local_map import LocalMap, MapSettings
+
+__all__ = ["GlobalObstacle", "GlobalMap"]
+
+F64 = NDArray[np.float64]
+Member = tuple[int, int, int]  # sysid, local obstacle id, version
+
+
+@dataclass(frozen=True, eq=False)
+class GlobalObstacle:
+    id: int
+    shape: FittedShape
+    observed_by: frozenset[int]
+    updated: float
+    members: tuple[Member, ...]
+
+
+class GlobalMap:
+    def __init__(self, settings: MapSettings = MapSettings()) -> None:
+        self.settings = settings
+        self.obstacles: dict[int, GlobalObstacle] = {}
+        self._groups: dict[tuple[Member, ...], list[GlobalObstacle]] = {}
+        self._next_id = 1
+        self.counters = {"fusions": 0, "group_refits": 0}
+
+    def fuse(self, local_maps: Mapping[int, LocalMap], t: float) -> list[int]:
+        """Fuse the local maps; returns the ids of global obstacles that are new or changed."""
+        self.counters["fusions"] += 1
+        entries = [(sysid, ob) for sysid, lm in sorted(local_maps.items()) for ob in lm.obstacles()]
+        if not entries:
+            changed = sorted(self.obstacles)
+            self.obstacles.clear()
+            self._groups.clear()
+            return changed
+        polys = np.array([ob.shape.polygon for _, ob in entries], dtype=object)
+        grown = shapely.buffer(polys, self.settings.association.link_m, quad_segs=2)
+        left, right = shapely.STRtree(grown).query(grown, predicate="intersects")
+        n = len(entries)
+        ncomp, comp = connected_components(coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n)),
+                                           directed=False)
+        groups: dict[tuple[Member, ...], list[int]] = {}
+        for k in range(ncomp):
+            idx = np.flatnonzero(comp == k).tolist()
+            key = tuple(sorted((entries[i][0], entries[i][1].id, entries[i][1].version) for i in idx))
+            groups[key] = idx
+        new_groups: dict[tuple[Member, ...], list[GlobalObstacle]] = {}
+        results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]] = []
+        for key, idx in groups.items():
+            if key in self._groups:
+                new_groups[key] = self._groups[key]
+                results.extend((g.shape, g.observed_by, g.updated, key, False) for g in self._groups[key])
+                continue
+            members = [entries[i][1] for i in idx]
+            updated = max(m.updated for m in members)
+            observed = frozenset().union(*(m.observed_by for m in members))
+            if len(idx) == 1:
+                shapes = [members[0].shape]
+            else:
+                shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps)
+                self.counters["group_refits"] += 1
+            results.extend((s, observed, updated, key, True) for s in shapes)
+            new_groups[key] = []
+        return self._assign_ids(results, new_groups)
+
+    def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap]) -> list[FittedShape]:
+        arrays = [local_maps[sysid].tracks[oid].arrays() for sysid, oid in members]
+        p = np.concatenate([a[0] for a in arrays])
+        o = np.concatenate([a[2] for a in arrays])
+        pieces = fit_pieces(p, o, self.settings.fit)
+        return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]
+
+    def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]],
+                    new_groups: dict[tuple[Member, ...], list[GlobalObstacle]]) -> list[int]:
+        old = dict(self.obstacles)
+        taken: set[int] = set()
+        out: dict[int, GlobalObstacle] = {}
+        changed: list[int] = []
+        # Unchanged results keep their ids outright; changed ones inherit the id they overlap most.
+        for shape, observed, updated, key, fresh in sorted(results, key=lambda r: r[4]):
+            gid = None
+            if not fresh:
+                gid = next((g.id for g in old.values() if g.shape is shape and g.id not in taken), None)
+            if gid is None:
+                best, best_area = None, 0.0
+                for g in old.values():
+                    if g.id in taken or not g.shape.polygon.intersects(shape.polygon):
+                        continue
+                    a = g.shape.polygon.intersection(shape.polygon).area
+                    if a > best_area:
+                        best, best_area = g.id, a
+                gid = best if best is not None else self._take_id()
+                changed.append(gid)
+            taken.add(gid)
+            g = GlobalObstacle(gid, shape, observed, updated, key)
+            out[gid] = g
+            new_groups[key].append(g)
+        changed.extend(gid for gid in old if gid not in out)
+        self.obstacles = out
+        self._groups = new_groups
+        return sorted(set(changed))
+
+    def _take_id(self) -> int:
+        gid = self._next_id
+        self._next_id += 1
+        return gid
+
+    def to_geojson(self, to_lonlat: Callable[[F64], F64]) -> dict[str, Any]:
+        """The map file of DESIGN.md: one Polygon feature per obstacle, lon/lat."""
+        features = []
+        for gid in sorted(self.obstacles):
+            g = self.obstacles[gid]
+            props = {"id": gid, "observed_by": sorted(g.observed_by), "updated": round(g.updated, 3),
+                     "kind": g.shape.kind}
+            if g.shape.splinegon is not None:
+                features.append(g.shape.splinegon.to_feature(to_lonlat, **props))
+            else:
+                ring = to_lonlat(np.asarray(g.shape.polygon.exterior.coords))
+                features.append({"type": "Feature",
+                                 "geometry": {"type": "Polygon", "coordinates": [ring.tolist()]},
+                                 "properties": {**props, "vertices": len(g.shape.vertices), "arcs": [],
+                                                "area_m2": round(g.shape.polygon.area, 3)}})
+        return {"type": "FeatureCollection", "features": features}

@@ -1,0 +1,215 @@
+"""One vehicle's map: its returns grouped into obstacles, each fitted as a splinegon (a pure module).
+
+Returns are added as they arrive (`add`, cheap: association only); the
+obstacles they touched are marked dirty and refitted when the vehicle
+reaches a waypoint (`update`, DESIGN.md data flow), so an update costs a
+refit of what changed and nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.mapping.association import AssociationSettings, CellTable, associate
+from gcs.mapping.fit import FitSettings, FittedShape, fit_pieces
+
+__all__ = ["MapSettings", "ObstacleTrack", "MappedObstacle", "LocalMap"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class MapSettings:
+    """``min_points`` returns before an obstacle is fitted and reported (single stray returns are not
+    obstacles); ``max_points`` per obstacle, oldest dropped first beyond it (bounded memory)."""
+
+    association: AssociationSettings = field(default_factory=AssociationSettings)
+    fit: FitSettings = field(default_factory=FitSettings)
+    min_points: int = 40
+    max_points: int = 20_000
+
+
+@dataclass(frozen=True, eq=False)
+class MappedObstacle:
+    """An obstacle as reported: ``shape`` its fit, ``observed_by`` sysids, ``updated`` time s,
+    ``version`` bumps with every refit."""
+
+    id: int
+    shape: FittedShape
+    points: int
+    observed_by: frozenset[int]
+    updated: float
+    version: int
+
+
+class ObstacleTrack:
+    """The returns of one obstacle (points, covariances, sensor origins) and its fit."""
+
+    def __init__(self, oid: int) -> None:
+        self.id = oid
+        self._chunks: list[tuple[F64, F64, F64, NDArray[np.int64]]] = []
+        self._cache: tuple[F64, F64, F64, NDArray[np.int64]] | None = None
+        self.version = 0  # bumps when returns are added
+        self.fitted_version = -1
+        self.fit: list[FittedShape] = []
+        self.updated = 0.0
+
+    def add(self, points: F64, cov: F64, origins: F64, sysid: NDArray[np.int64], t: float) -> None:
+        if len(points):
+            self._chunks.append((points, cov, origins, sysid))
+            self._cache = None
+            self.version += 1
+            self.updated = max(self.updated, t)
+
+    def arrays(self) -> tuple[F64, F64, F64, NDArray[np.int64]]:
+        if self._cache is None:
+            if not self._chunks:
+                self._cache = (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
+            else:
+                self._cache = tuple(np.concatenate(c) for c in zip(*self._chunks))  # type: ignore[assignment]
+                self._chunks = [self._cache]  # type: ignore[list-item]
+        return self._cache  # type: ignore[return-value]
+
+    def trim(self, max_points: int) -> None:
+        p, c, o, s = self.arrays()
+        if len(p) > max_points:
+            self._cache = (p[-max_points:], c[-max_points:], o[-max_points:], s[-max_points:])
+            self._chunks = [self._cache]
+
+    def __len__(self) -> int:
+        return sum(len(c[0]) for c in self._chunks)
+
+    @property
+    def observed_by(self) -> frozenset[int]:
+        return frozenset(np.unique(self.arrays()[3]).tolist())
+
+
+class LocalMap:
+    """The obstacles seen by one vehicle (or, for the global map's use, by any set of vehicles)."""
+
+    def __init__(self, sysid: int, settings: MapSettings = MapSettings()) -> None:
+        self.sysid = sysid
+        self.settings = settings
+        self.cells = CellTable(settings.association.cell_m)
+        self.tracks: dict[int, ObstacleTrack] = {}
+        self._next_id = 1
+        self.dirty: set[int] = set()
+        self.counters = {"returns": 0, "merges": 0, "splits": 0, "refits": 0}
+
+    # -- returns --------------------------------------------------------------
+
+    def add(self, points: F64, cov: F64, origins: F64, t: float) -> set[int]:
+        """Associate a batch of hit returns (n, 2) with covariances (n, 2, 2) and sensor origins (n, 2)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if len(pts) == 0:
+            return set()
+        cov = np.asarray(cov, dtype=np.float64).reshape(-1, 2, 2)
+        org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+        comp, gated = associate(self.cells, pts, cov, self.settings.association)
+        owner = np.empty(len(pts), dtype=np.int64)
+        alias: dict[int, int] = {}  # obstacles merged away during this batch -> where they went
+
+        def live(oid: int) -> int:
+            while oid in alias:
+                oid = alias[oid]
+            return oid
+
+        for k, targets in enumerate(gated):
+            members = comp == k
+            if not targets:
+                oid = self._new_track()
+            else:
+                alive = {live(o) for o in targets}
+                oid = min(alive)
+                if len(alive) > 1:
+                    self._merge(oid, alive - {oid})
+                    alias.update({o: oid for o in alive - {oid}})
+            owner[members] = oid
+        owner = np.array([live(int(o)) for o in owner], dtype=np.int64) if alias else owner
+        touched = set(np.unique(owner).tolist())
+        sysid = np.full(len(pts), self.sysid, dtype=np.int64)
+        for oid in touched:
+            m = owner == oid
+            self.tracks[oid].add(pts[m], cov[m], org[m], sysid[m], t)
+        self.cells.add(pts, cov, owner)
+        self.counters["returns"] += len(pts)
+        self.dirty |= touched
+        return touched
+
+    def _new_track(self) -> int:
+        oid = self._next_id
+        self._next_id += 1
+        self.tracks[oid] = ObstacleTrack(oid)
+        return oid
+
+    def _merge(self, into: int, others: set[int]) -> None:
+        keep = self.tracks[into]
+        for oid in others:
+            gone = self.tracks.pop(oid)
+            p, c, o, s = gone.arrays()
+            keep.add(p, c, o, s, gone.updated)
+            self.dirty.discard(oid)
+            self.counters["merges"] += 1
+        self.cells.relabel({oid: into for oid in others})
+        self.dirty.add(into)
+
+    # -- fitting --------------------------------------------------------------
+
+    def update(self, t: float) -> list[int]:
+        """Refit the obstacles that got returns since the last update (the waypoint event); the ids refitted."""
+        done: list[int] = []
+        for oid in sorted(self.dirty):
+            track = self.tracks.get(oid)
+            if track is None:
+                continue
+            track.trim(self.settings.max_points)
+            if len(track) < self.settings.min_points:
+                continue
+            done.extend(self._refit(track, t))
+        self.dirty.clear()
+        return done
+
+    def _refit(self, track: ObstacleTrack, t: float) -> list[int]:
+        p, c, o, s = track.arrays()
+        pieces = fit_pieces(p, o, self.settings.fit)
+        self.counters["refits"] += 1
+        pieces = [f for f in pieces if len(f.points) >= self.settings.min_points]
+        track.fit = pieces[:1]
+        track.fitted_version = track.version
+        track.updated = t
+        if len(pieces) <= 1:
+            return [track.id]
+        # The returns fell apart into pieces: each further piece becomes an obstacle of its own.
+        ids = [track.id]
+        claimed = np.zeros(len(p), dtype=bool)
+        for f in pieces[1:]:
+            claimed[f.points] = True
+            new = self.tracks[self._new_track()]
+            new.add(p[f.points], c[f.points], o[f.points], s[f.points], t)
+            new.fit = [FittedShape(f.splinegon, f.vertices, f.polygon, f.kind, np.arange(len(f.points)))]
+            new.fitted_version = new.version
+            new.updated = t
+            ids.append(new.id)
+            self.counters["splits"] += 1
+        keep = ~claimed
+        track._chunks, track._cache = [(p[keep], c[keep], o[keep], s[keep])], None
+        track.fitted_version = track.version
+        self.cells.drop(track.id)
+        for oid in ids:
+            q, qc, _, _ = self.tracks[oid].arrays()
+            self.cells.add(q, qc, np.full(len(q), oid, dtype=np.int64))
+        return ids
+
+    # -- reading --------------------------------------------------------------
+
+    def obstacles(self) -> list[MappedObstacle]:
+        """The fitted obstacles, by id."""
+        out = []
+        for oid in sorted(self.tracks):
+            tr = self.tracks[oid]
+            if tr.fit:
+                out.append(MappedObstacle(oid, tr.fit[0], len(tr), tr.observed_by, tr.updated, tr.fitted_version))
+        return out

@@ -1,0 +1,168 @@
+"""An obstacle's outline from its range returns and the rays that saw them (a pure module).
+
+Returns sample the boundary only; joining them into a closed curve is the
+hard part.  A concave hull of the points alone (GEOS, by edge length) was
+tried first and fails on the shapes that matter: on a horseshoe and a
+five-armed star of the bundled `concave` world it erodes through the
+sparsely seen parts and keeps 2-28 % IoU, whatever the length.  What a
+point cloud lacks is which side is outside, and every return carries that:
+the segment from the sensor to the hit crossed free space.
+
+So the outline is built on a small raster round the points:
+
+* occupied cells: the cells the returns fall in;
+* free cells: cells crossed by a ray (sampled along each sensor -> hit
+  segment, stopping `margin_m` short of the hit so heading noise does not
+  carve into the obstacle), where free passes outnumber hits;
+* obstacle = (closing of the occupied cells with their enclosed holes
+  filled) or (unseen cells within `reach_m` of a return), minus the free
+  cells.  The second term fills the parts of a shape that no ray reached,
+  a horseshoe's bay sides, instead of leaving a gap that lets the fill leak
+  out; the free cells carve the concavities that were seen back in.
+
+The contour of that mask at half level (marching squares, `contourpy`)
+gives the ring.  Connected components of the mask are the obstacle's
+pieces: an obstacle whose points fall apart into two pieces is two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import contourpy
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy import ndimage
+
+__all__ = ["OutlineSettings", "Outline", "outline"]
+
+F64 = NDArray[np.float64]
+_CROSS = ndimage.generate_binary_structure(2, 1)
+
+
+@dataclass(frozen=True, slots=True)
+class OutlineSettings:
+    """``cell_m`` raster cell; ``close_m`` gaps in the seen boundary up to twice this are bridged;
+    ``reach_m`` unseen cells this close to a return count as obstacle; ``margin_m`` rays stop this
+    short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise)."""
+
+    cell_m: float = 0.5
+    close_m: float = 4.0
+    reach_m: float = 15.0
+    margin_m: float = 1.0
+    min_area_m2: float = 4.0
+    max_cells: int = 4_000_000
+
+    def __post_init__(self) -> None:
+        for name in ("cell_m", "close_m", "reach_m", "margin_m", "min_area_m2"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"OutlineSettings.{name} must be finite and >= 0, got {v!r}")
+        if self.cell_m <= 0:
+            raise ValueError("OutlineSettings.cell_m must be > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class Outline:
+    """The pieces of an obstacle: ``rings[k]`` (m, 2) CCW, first point not repeated;
+    ``labels`` (n,) the piece of each input point (-1: in none, e.g. an outlier)."""
+
+    rings: tuple[F64, ...]
+    labels: NDArray[np.int64]
+
+    @property
+    def polygons(self) -> list[shapely.Polygon]:
+        return [shapely.Polygon(r) for r in self.rings]
+
+
+def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettings()) -> Outline:
+    """Outline of the obstacle the returns ``points`` (n, 2), seen from ``origins`` (n, 2), belong to."""
+    s = settings
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < 3:
+        return Outline((), np.full(len(pts), -1, dtype=np.int64))
+    c = s.cell_m
+    k_close = max(1, int(round(s.close_m / c)))
+    pad = (2 * k_close + 2) * c
+    lo = pts.min(axis=0) - pad
+    hi = pts.max(axis=0) + pad
+    nx, ny = (np.ceil((hi - lo) / c).astype(np.int64) + 1).tolist()
+    if nx * ny > s.max_cells:
+        # A scattered cloud (a bad association, or a wall kilometres long): coarser cells, same logic.
+        scale = float(np.sqrt(nx * ny / s.max_cells))
+        return outline(pts, org, OutlineSettings(c * scale, s.close_m, s.reach_m, s.margin_m, s.min_area_m2,
+                                                 s.max_cells))
+    occ = np.zeros((ny, nx), dtype=np.int32)
+    ij = np.floor((pts - lo) / c).astype(np.int64)
+    np.add.at(occ, (ij[:, 1], ij[:, 0]), 1)
+    free = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
+
+    occb = occ > 0
+    freeb = ndimage.binary_dilation(free > occ, _CROSS) & ~occb
+    closed = ndimage.binary_erosion(ndimage.binary_fill_holes(ndimage.binary_dilation(occb, _CROSS, k_close)),
+                                    _CROSS, k_close)
+    near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+    mask = ((closed | near) & ~freeb) | occb
+    mask = ndimage.binary_fill_holes(ndimage.binary_opening(mask, _CROSS, 2) | occb)
+
+    lab, n = ndimage.label(mask)
+    if n == 0:
+        return Outline((), np.full(len(pts), -1, dtype=np.int64))
+    xs = lo[0] + c * (np.arange(nx) + 0.5)
+    ys = lo[1] + c * (np.arange(ny) + 0.5)
+    rings: list[F64] = []
+    piece_of_label = np.full(n + 1, -1, dtype=np.int64)
+    areas = ndimage.sum_labels(mask, lab, np.arange(1, n + 1)) * c * c
+    for k in np.flatnonzero(areas >= s.min_area_m2) + 1:
+        gen = contourpy.contour_generator(x=xs, y=ys, z=(lab == k).astype(np.float64))
+        lines = gen.lines(0.5)
+        if not lines:
+            continue
+        ring = np.asarray(max(lines, key=len), dtype=np.float64)  # the outer contour; holes are filled
+        if len(ring) > 1 and np.allclose(ring[0], ring[-1]):
+            ring = ring[:-1]
+        if len(ring) < 3:
+            continue
+        if shapely.LinearRing(ring).is_ccw is False:
+            ring = ring[::-1].copy()
+        piece_of_label[k] = len(rings)
+        rings.append(ring)
+    labels = piece_of_label[lab[ij[:, 1], ij[:, 0]]]
+    return Outline(tuple(rings), labels)
+
+
+def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int32]:
+    """How many ray samples fall in each cell, sampling each sensor -> hit segment every 0.7 cell."""
+    ny, nx = shape
+    free = np.zeros(shape, dtype=np.int32)
+    d = pts - org
+    length = np.hypot(d[:, 0], d[:, 1])
+    ok = length > margin
+    if not ok.any():
+        return free
+    d, length, o = d[ok], length[ok], org[ok]
+    u = d / length[:, None]
+    # Only the part of each ray inside the raster matters: start where it enters the box.
+    hi = lo + c * np.array([nx, ny])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = np.where(u != 0, (lo - o) / u, -np.inf)
+        t2 = np.where(u != 0, (hi - o) / u, np.inf)
+    t_in = np.clip(np.max(np.minimum(t1, t2), axis=1), 0.0, None)
+    t_out = length - margin
+    span = t_out - t_in
+    keep = span > 0
+    if not keep.any():
+        return free
+    u, o, t_in, span = u[keep], o[keep], t_in[keep], span[keep]
+    step = 0.7 * c
+    counts = np.ceil(span / step).astype(np.int64)
+    ray = np.repeat(np.arange(len(span)), counts)
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    tt = t_in[ray] + (np.arange(len(ray)) - first) * step
+    q = o[ray] + u[ray] * tt[:, None]
+    ij = np.floor((q - lo) / c).astype(np.int64)
+    inb = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+    np.add.at(free, (ij[inb, 1], ij[inb, 0]), 1)
+    return free

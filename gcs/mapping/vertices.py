@@ -1,0 +1,106 @@
+"""Vertex selection by Discrete Curve Evolution (a pure module).
+
+The seed's "remove the vertex of least length and curvature first" is
+Discrete Curve Evolution [Latecki & Lakaemper 1999]: a vertex's relevance
+is K = beta * l1 * l2 / (l1 + l2), beta its turning angle and l1, l2 its
+edge lengths, and the least relevant vertex goes first.  K is small for a
+vertex on a straight run (beta ~ 0) and for a short zigzag of noise
+(l1, l2 small), large for a real corner between long edges, so what
+survives is spread along the boundary and sits where it bends.
+
+Removing a vertex replaces its two edges by the chord; when the triangle
+(prev, v, next) holds another remaining vertex, that chord would cross the
+boundary, so such a vertex is skipped until a neighbour changes (DESIGN.md,
+vertex selection).  A simple ring therefore stays simple.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["relevance", "select_vertices"]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+
+def relevance(prev: F64, v: F64, nxt: F64) -> F64:
+    """DCE relevance K of vertices ``v`` (n, 2) between ``prev`` and ``nxt``, vectorised."""
+    a = v - prev
+    b = nxt - v
+    l1 = np.hypot(a[..., 0], a[..., 1])
+    l2 = np.hypot(b[..., 0], b[..., 1])
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    dot = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    beta = np.abs(np.arctan2(cross, dot))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = beta * l1 * l2 / (l1 + l2)
+    return np.where(l1 + l2 > 0, k, 0.0)
+
+
+def _triangle_holds(p: F64, a: F64, b: F64, c: F64) -> bool:
+    """Whether any of the points ``p`` (m, 2) lies in the closed triangle abc (either orientation)."""
+    if len(p) == 0:
+        return False
+    d1 = (b[0] - a[0]) * (p[:, 1] - a[1]) - (b[1] - a[1]) * (p[:, 0] - a[0])
+    d2 = (c[0] - b[0]) * (p[:, 1] - b[1]) - (c[1] - b[1]) * (p[:, 0] - b[0])
+    d3 = (a[0] - c[0]) * (p[:, 1] - c[1]) - (a[1] - c[1]) * (p[:, 0] - c[0])
+    neg = (d1 < 0) | (d2 < 0) | (d3 < 0)
+    pos = (d1 > 0) | (d2 > 0) | (d3 > 0)
+    return bool(np.any(~(neg & pos)))
+
+
+def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
+    """Indices (ascending) of the ``keep`` most relevant vertices of the closed ring (m, 2).
+
+    The ring must not repeat its first point.  Rings with ``keep`` or fewer
+    vertices come back whole.  When every remaining vertex is blocked by the
+    triangle rule the evolution stops early with more than ``keep`` vertices
+    rather than make the ring cross itself.
+    """
+    pts = np.asarray(ring, dtype=np.float64).reshape(-1, 2)
+    m = len(pts)
+    if keep < 3:
+        raise ValueError(f"keep must be >= 3, got {keep}")
+    if m <= keep:
+        return np.arange(m, dtype=np.int64)
+    prev = np.roll(np.arange(m), 1)
+    nxt = np.roll(np.arange(m), -1)
+    alive = np.ones(m, dtype=bool)
+    stamp = np.zeros(m, dtype=np.int64)  # lazy deletion: a heap entry is current when its stamp matches
+    k0 = relevance(pts[prev], pts, pts[nxt])
+    heap = [(float(k0[i]), i, 0) for i in range(m)]
+    heapq.heapify(heap)
+    blocked: list[int] = []
+    count = m
+    while count > keep and heap:
+        k, i, s = heapq.heappop(heap)
+        if not alive[i] or s != stamp[i]:
+            continue
+        p, n = prev[i], nxt[i]
+        # The triangle test only needs the vertices near it: those within its bounding box.
+        lo = np.minimum(np.minimum(pts[p], pts[i]), pts[n])
+        hi = np.maximum(np.maximum(pts[p], pts[i]), pts[n])
+        box = alive & np.all((pts >= lo) & (pts <= hi), axis=1)
+        box[[p, i, n]] = False
+        if _triangle_holds(pts[box], pts[p], pts[i], pts[n]):
+            blocked.append(i)
+            continue
+        alive[i] = False
+        count -= 1
+        nxt[p], prev[n] = n, p
+        for j in (p, n):
+            stamp[j] += 1
+            kj = relevance(pts[prev[j]], pts[j], pts[nxt[j]])
+            heapq.heappush(heap, (float(kj), j, int(stamp[j])))
+        # A neighbour changed, so vertices blocked by the old triangle may now go.
+        for j in blocked:
+            if alive[j]:
+                stamp[j] += 1
+                kj = relevance(pts[prev[j]], pts[j], pts[nxt[j]])
+                heapq.heappush(heap, (float(kj), j, int(stamp[j])))
+        blocked.clear()
+    return np.flatnonzero(alive).astype(np.int64)
