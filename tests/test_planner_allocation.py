@@ -151,5 +151,5 @@ def test_row_sweep_steps_between_neighbours() -> None:
     # Zigzag row: neighbours sqrt(3) R apart; a row left with one half (the area's edge) steps 3 R.
     ok = np.isclose(step[same], math.sqrt(3) * r) | np.isclose(step[same], 3 * r)
     assert ok.all() and np.isclose(step[same], math.sqrt(3) * r).mean() > 0.8
-    a = allocate(c, np.tile([200.0, -50.0, math.pi / 2], (3, 1)), 30.0, r, AllocationSettings(axes=("y",), rounds=1))
+    a = allocate(c, np.tile([200.0, -50.0, math.pi / 2], (3, 1)), 30.0, r, AllocationSettings(sweeps=(("y", 1),), rounds=1))
     assert sorted(np.concatenate(a.tours).tolist()) == list(range(len(c)))

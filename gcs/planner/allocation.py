@@ -100,15 +100,16 @@ class AllocationSettings:
     two_opt_passes: int = 40
     rounds: int = 3
     polish_evals: int = 60
-    axes: tuple[str, ...] = ("x", "y")
+    sweeps: tuple[tuple[str, int], ...] = (("x", 1), ("y", 1))
+    measured_sweeps: int = 1
 
     def __post_init__(self) -> None:
         if self.headings not in ("dp", "bisector"):
             raise ValueError(f"headings must be 'dp' or 'bisector', got {self.headings!r}")
-        if min(self.dp_candidates, self.tour_dp_candidates, self.two_opt_neighbours, self.rounds) < 1 or min(self.two_opt_passes, self.polish_evals) < 0:
+        if min(self.dp_candidates, self.tour_dp_candidates, self.two_opt_neighbours, self.rounds, self.measured_sweeps) < 1 or min(self.two_opt_passes, self.polish_evals) < 0:
             raise ValueError("dp_candidates, two_opt_neighbours, rounds must be >= 1 and two_opt_passes >= 0")
-        if not self.axes or any(a not in ("x", "y") for a in self.axes):
-            raise ValueError(f"axes must be a non-empty tuple of 'x' and 'y', got {self.axes!r}")
+        if not self.sweeps or any(a not in ("x", "y") or int(b) < 1 for a, b in self.sweeps):
+            raise ValueError(f"sweeps must be a non-empty tuple of (axis 'x' or 'y', bands >= 1), got {self.sweeps!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,19 +172,53 @@ def _bins(c: F64, radius: float, axis: str) -> I64:
     return np.floor((c[:, 1] - c[:, 1].min()) / (math.sqrt(3.0) * radius) + 1e-9).astype(np.intp)
 
 
-def sweep_order(centres: ArrayLike, radius: float, axis: str = "x") -> I64:
+def _band_of(c: F64, axis: str, bands: int) -> I64:
+    """Band of each point: `bands` equal slices across the sweep's columns (along y for axis "x", along x for "y")."""
+    along = c[:, 1] if axis == "x" else c[:, 0]
+    lo, hi = float(along.min()), float(along.max())
+    if bands <= 1 or hi <= lo:
+        return np.zeros(len(c), dtype=np.intp)
+    return np.minimum((bands * (along - lo) / (hi - lo)).astype(np.intp), bands - 1)
+
+
+def _run_keys(c: F64, radius: float, axis: str, bands: int) -> I64:
+    """One integer per point naming its run: the (band, column) pair, columns being `_bins`."""
+    col = _bins(c, radius, axis)
+    return _band_of(c, axis, bands) * (int(col.max()) + 1) + col
+
+
+def sweep_order(centres: ArrayLike, radius: float, axis: str = "x", bands: int = 1) -> I64:
     """Boustrophedon order of lattice centres: by column along x (or zigzag row along y), alternately up and down.
 
     Works for any points (they are binned into columns of width 1.5 R, or rows of sqrt(3) R).
+    With ``bands`` > 1 the columns are cut across into that many equal
+    bands, swept one after the other: band 0 left to right, band 1 right
+    to left above it, and so on (a serpentine of boustrophedons).  The
+    short runs of a band are a finer grain for the cuts than whole
+    columns: with vehicles spread along the columns' ends, a share can
+    then be a whole number of short runs instead of a whole number of
+    long ones, and the vehicles of the upper bands pay their transit
+    instead of a third column (see `allocate`).
     """
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
     if axis not in ("x", "y"):
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
+    if bands < 1:
+        raise ValueError(f"bands must be >= 1, got {bands}")
     if len(c) == 0:
         return np.empty(0, dtype=np.intp)
-    _, rank = np.unique(_bins(c, radius, axis), return_inverse=True)  # 0, 1, 2, ... over the non-empty bins
+    col = _bins(c, radius, axis)
+    band = _band_of(c, axis, bands)
+    # Columns left to right in even bands, right to left in odd ones.
+    scol = np.where(band % 2 == 0, col, -col)
+    _, rank = np.unique(band * (2 * int(col.max()) + 3) + scol + int(col.max()) + 1, return_inverse=True)
+    # Up in the first column of every band (towards the next band), then alternately.
+    first = np.zeros(bands + 1, dtype=np.intp)
+    np.maximum.at(first, band + 1, rank + 1)
+    first = np.maximum.accumulate(first)  # rank of each band's first column = runs before it
+    k = rank - first[band]
     along = c[:, 1] if axis == "x" else c[:, 0]
-    key = np.where(rank % 2 == 0, along, -along)
+    key = np.where(k % 2 == 0, along, -along)
     return np.lexsort((key, rank)).astype(np.intp)
 
 
@@ -344,6 +379,61 @@ def _move_gains(q: F64, h: F64, legs: F64, mi: I64, mj: I64, rho: float) -> F64:
 # --------------------------------------------------------------------------- balancing
 
 
+def _minmax_cuts(cuts: I64, piece_cost: object, steps: int = 16) -> I64:
+    """The cuts of least largest cost, by bisection on the target with a greedy left-to-right fill.
+
+    The classic linear partition: for a target T each piece in turn takes
+    the longest run with cost <= T (leaving a circle for every piece
+    after it); T is feasible when the last piece also fits.  Pairwise
+    balancing alone (`_balance_cuts`) stalls where the costs step: with
+    all vehicles at a corner, the near pieces sat at 6.6 km and the far
+    ones at 8.2 km because every single cut move raised one of the pair
+    above the other.  A piece is looked for among at most 3x the mean
+    count (one Dubins batch per piece and target).  Returns the input when
+    no better target is found.
+    """
+    f = piece_cost  # type: ignore[assignment]
+    c0 = cuts.copy()
+    P = len(c0) - 1
+    n = int(c0[-1])
+    if P < 2:
+        return c0
+    span = max(2, 3 * n // P)
+
+    def cost_now(cc: I64) -> float:
+        return max(float(f(p, cc[p : p + 1], cc[p + 1 : p + 2])[0]) for p in range(P))  # type: ignore[operator]
+
+    def greedy(t: float) -> I64 | None:
+        out = np.empty(P + 1, dtype=np.intp)
+        out[0], out[-1] = 0, n
+        a = 0
+        for p in range(P - 1):
+            top = min(n - (P - 1 - p), a + span)
+            if top <= a:
+                return None
+            b = np.arange(a + 1, top + 1)
+            ok = np.flatnonzero(f(p, np.full_like(b, a), b) <= t)  # type: ignore[operator]
+            if len(ok) == 0:
+                return None
+            a = int(b[ok[-1]])
+            out[p + 1] = a
+        if float(f(P - 1, out[-2:-1], out[-1:])[0]) > t:  # type: ignore[operator]
+            return None
+        return out
+
+    hi = cost_now(c0)
+    best = c0
+    lo = 0.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        g = greedy(mid)
+        if g is None:
+            lo = mid
+        else:
+            hi, best = mid, g
+    return best
+
+
 def _balance_cuts(cuts: I64, piece_cost: object, n_iter: int = 2000) -> I64:
     """Move each inner cut to minimise the larger neighbouring cost, sweeping until nothing moves.
 
@@ -438,10 +528,12 @@ def _polish(cuts: I64, real_cost: object, proxy: object, delta: F64, budget: int
 # --------------------------------------------------------------------------- proxy costs
 
 
-def _runs(sp: F64, radius: float, axis: str) -> tuple[I64, I64]:
-    """Start and end (exclusive) of the column (or row) run that holds each sweep position."""
-    col = _bins(sp, radius, axis)
-    n = len(sp)
+def _runs(col: I64) -> tuple[I64, I64]:
+    """Start and end (exclusive) of the run (column or row, in its band) that holds each sweep position.
+
+    ``col`` is the run key (`_run_keys`) of each sweep position, in sweep order.
+    """
+    n = len(col)
     brk = np.flatnonzero(np.diff(col) != 0) + 1
     starts = np.concatenate([[0], brk])
     ends = np.concatenate([brk, [n]])
@@ -464,7 +556,14 @@ class _SweepTables:
     tour enters at the near end of a column, not at an end of the piece.
     Entry variants (``which``): 0 forwards from a, 1 backwards from b-1,
     2 the first run reversed then forwards, 3 the last run forwards then
-    backwards.  Each costs transit + tour(a, b) - one sweep leg + one jump.
+    backwards, 4 backwards to a then the last run backwards, 5 forwards
+    from the second run then the first run forwards.  Each costs transit +
+    tour(a, b) - one sweep leg + one jump.  Variants 4 and 5 are what
+    makes partial columns cheap with vehicles spread along the columns'
+    ends: a piece [top of column 1, column 2, bottom of column 3] is flown
+    up column 2, down the top of column 1, a hop across column 2 low
+    down, and down the bottom of column 3 -- no transit, so whole columns
+    stop being the grain of a share.
     """
 
     def __init__(self, sp: F64, runs: tuple[I64, I64], st: F64, rv: F64, settings: AllocationSettings) -> None:
@@ -495,6 +594,7 @@ class _SweepTables:
             if ok.any():
                 self.jb[k, ok] = shortest_length(fwd[ok], rev[self.rs[ok] - 1], r)
         self.h = h
+        self.fwd = np.concatenate([np.broadcast_to(sp, (u, n, 2)), h[:, :, None]], axis=2)
         nv = len(st)
         g = np.empty((nv, n, 3))
         g[:, :, :2] = sp[None]
@@ -519,25 +619,55 @@ class _SweepTables:
         """Cheapest transit + tour adjustment over the entry variants, and the variant."""
         k = self.rid[v]
         leg = self.leg[k]
+        r = self.uniq[k]
         e1 = self.re[a]
         sl = self.rs[b - 1]
-        v3 = np.where(e1 < b, self.t_bwd[v, np.minimum(e1, b) - 1] - leg[np.minimum(e1, len(leg)) - 1] + self.jf[k, a], np.inf)
-        v4 = np.where(sl > a, self.t_fwd[v, np.maximum(sl, a)] - leg[np.maximum(sl, 1) - 1] + self.jb[k, b - 1], np.inf)
-        opts = np.stack([self.t_fwd[v, a], self.t_bwd[v, b - 1], v3, v4])
+        has_first = e1 < b  # the piece has more than one run
+        has_last = sl > a
+        leg_e1 = leg[np.minimum(e1, len(leg)) - 1]  # the sweep leg e1-1 -> e1
+        leg_sl = leg[np.maximum(sl, 1) - 1]  # the sweep leg sl-1 -> sl
+        v3 = np.where(has_first, self.t_bwd[v, np.minimum(e1, b) - 1] - leg_e1 + self.jf[k, a], np.inf)
+        v4 = np.where(has_last, self.t_fwd[v, np.maximum(sl, a)] - leg_sl + self.jb[k, b - 1], np.inf)
+        # Variants 4 and 5 hop across the piece: a pose pair per (a, b), one
+        # Dubins batch each.  They are the cascade of partial columns: enter
+        # in mid-piece at the near ends, fly the long part, then hop back for
+        # the short end run (see the class docstring).
+        base = np.minimum(np.minimum(self.t_fwd[v, a], self.t_bwd[v, b - 1]), np.minimum(v3, v4))
+        sp = self.fwd[k, :, :2]
+        hop_lb = np.hypot(*(sp[b - 1] - sp[a]).T)  # a Dubins hop is never shorter than the straight line
+        pre5 = np.where(has_last, self.t_bwd[v, np.maximum(sl, 1) - 1] - leg_sl, np.inf)
+        pre6 = np.where(has_first, self.t_fwd[v, np.minimum(e1, len(sp) - 1)] - leg_e1, np.inf)
+        m5 = np.flatnonzero(pre5 + hop_lb < base)  # only where the hop could win
+        m6 = np.flatnonzero(pre6 + hop_lb < base)
+        v5 = np.full(np.shape(a), np.inf)
+        v6 = np.full(np.shape(a), np.inf)
+        if len(m5) or len(m6):
+            fw = self.fwd[k]
+            turn = np.array([0.0, 0.0, np.pi])
+            hop = shortest_length(
+                np.concatenate([fw[a[m5]] + turn, fw[b[m6] - 1]]), np.concatenate([fw[b[m5] - 1] + turn, fw[a[m6]]]), r
+            )
+            v5[m5] = pre5[m5] + hop[: len(m5)]
+            v6[m6] = pre6[m6] + hop[len(m5) :]
+        opts = np.stack([self.t_fwd[v, a], self.t_bwd[v, b - 1], v3, v4, v5, v6])
         which = np.argmin(opts, axis=0)
         return np.take_along_axis(opts, which[None], axis=0)[0], which
 
     def variant(self, a: int, b: int, which: int) -> I64:
         """Sweep positions of piece [a, b) in the order of entry variant `which`."""
         idx = np.arange(a, b)
+        e1 = int(self.re[a]) - a
+        sl = int(self.rs[b - 1]) - a
         if which == 1:
             return idx[::-1]
         if which == 2:
-            e1 = int(self.re[a])
-            return np.concatenate([idx[: e1 - a][::-1], idx[e1 - a :]])
+            return np.concatenate([idx[:e1][::-1], idx[e1:]])
         if which == 3:
-            sl = int(self.rs[b - 1])
-            return np.concatenate([idx[sl - a :], idx[: sl - a][::-1]])
+            return np.concatenate([idx[sl:], idx[:sl][::-1]])
+        if which == 4:
+            return np.concatenate([idx[:sl][::-1], idx[sl:][::-1]])
+        if which == 5:
+            return np.concatenate([idx[e1:], idx[:e1]])
         return idx
 
 
@@ -574,68 +704,36 @@ def allocate(
 
     npieces = min(nv, n)
 
-    def setup(axis: str) -> tuple[float, I64, _SweepTables, I64, I64]:
-        """Sweep along `axis`, vehicles to pieces, proxy-balanced cuts, and the proxy's max/min."""
-        sw = sweep_order(c, radius, axis)
-        tb = _SweepTables(c[sw], _runs(c[sw], radius, axis), st, rv, settings)
+    def setup(axis: str, bands: int) -> _Plan:
+        """Sweep along `axis` in `bands`, vehicles to pieces, and proxy-balanced cuts."""
+        sw = sweep_order(c, radius, axis, bands)
+        tb = _SweepTables(c[sw], _runs(_run_keys(c, radius, axis, bands)[sw]), st, rv, settings)
         cu = np.rint(np.linspace(0, n, npieces + 1)).astype(np.intp)
         # Vehicles to pieces: least total transit into the equal-count pieces.
         tc = np.stack([tb.entry(v, cu[:-1], cu[1:])[0] for v in range(nv)])
         rows, cols = linear_sum_assignment(tc)
         vp = np.empty(npieces, dtype=np.intp)
         vp[cols] = rows
+        return _Plan(c, st, rv, settings, sw, tb, vp, cu)
 
-        def px(p: int, a: I64, b: I64) -> F64:
-            return tb.tour(int(vp[p]), a, b) + tb.entry(int(vp[p]), a, b)[0]
-
-        cu = _balance_cuts(cu, px)
-        pc = np.array([px(p, cu[p : p + 1], cu[p + 1 : p + 2])[0] for p in range(npieces)])
-        return float(pc.max()), sw, tb, vp, cu
-
-    # Columns or rows: whichever gives the smaller largest share (the time
-    # the search takes).  Rows can balance better where whole columns are
-    # the grain (vehicles spread along the columns' ends) but are usually
-    # much longer to fly: the makespan decides, not the ratio.
-    _, sweep, tab, veh_of_piece, cuts = min((setup(ax) for ax in settings.axes), key=lambda t: t[0])
-
-    delta = np.zeros(npieces)
-
-    def proxy(p: int, a: I64, b: I64) -> F64:
-        v = int(veh_of_piece[p])
-        return tab.tour(v, a, b) + tab.entry(v, a, b)[0] + delta[p]
-
-    cache: dict[tuple[int, int, int], tuple[I64, F64, float, float]] = {}
-
-    def real(p: int, a: int, b: int) -> tuple[I64, F64, float, float]:
-        key = (p, a, b)
-        if key not in cache:
-            v = int(veh_of_piece[p])
-            which = int(tab.entry(v, np.array([a]), np.array([b]))[1][0])
-            seq = sweep[tab.variant(a, b, which)]
-            cache[key] = _tour(c, seq, st[v], float(rv[v]), settings, tab.centre_heading(v, sweep))
-        return cache[key]
-
-    def real_cost(p: int, a: int, b: int) -> float:
-        r = real(p, a, b)
-        return r[2] + r[3]
-
-    def ratio(cost: F64) -> float:
-        return float(cost.max() / cost.min()) if cost.min() > 0 else 1.0
-
-    # Rounds: balance the proxy, measure, correct the proxy by what it missed.
-    best: tuple[float, I64] | None = None
-    for _ in range(settings.rounds):
-        cuts = _balance_cuts(cuts, proxy)
-        cost = np.array([real_cost(p, int(cuts[p]), int(cuts[p + 1])) for p in range(npieces)])
-        if best is None or ratio(cost) < best[0]:
-            best = (ratio(cost), cuts.copy())
-        delta = cost - np.array([proxy(p, cuts[p : p + 1], cuts[p + 1 : p + 2])[0] - delta[p] for p in range(npieces)])
-    assert best is not None
-    cuts = best[1]
+    # Sweeps (columns, rows, columns in bands): the proxy ranks them, but it
+    # is blind to what 2-opt finds (with vehicles spread along the columns'
+    # ends it put whole columns at 8.1 km when they flew 5.3), so the best
+    # few are measured for one round and the smallest largest share (the
+    # time the search takes) goes on.  The makespan decides, not the ratio:
+    # rows can balance better but are usually much longer to fly.
+    plans = sorted((setup(ax, int(b)) for ax, b in settings.sweeps), key=lambda pl: pl.proxy_max())
+    plans = plans[: settings.measured_sweeps]
+    for pl in plans:
+        pl.round()
+    plan = min(plans, key=lambda pl: pl.best_max)
+    for _ in range(settings.rounds - 1):
+        plan.round()
+    cuts = plan.best_cuts
     if npieces > 1:
-        cuts = _polish(cuts, real_cost, proxy, delta, settings.polish_evals)
+        cuts = _polish(cuts, plan.real_cost, plan.proxy, plan.delta, settings.polish_evals)
     piece = np.full(nv, -1, dtype=np.intp)
-    piece[veh_of_piece] = np.arange(npieces)
+    piece[plan.vp] = np.arange(npieces)
     tour_list: list[I64] = []
     pose_list: list[F64] = []
     transit = np.zeros(nv)
@@ -646,15 +744,70 @@ def allocate(
             pose_list.append(st[v : v + 1].copy())
             continue
         p = int(piece[v])
-        t, ps, transit[v], tour_len[v] = real(p, int(cuts[p]), int(cuts[p + 1]))
+        t, ps, transit[v], tour_len[v] = plan.real(p, int(cuts[p]), int(cuts[p + 1]))
         tour_list.append(t)
         pose_list.append(ps)
     for arr in (*tour_list, *pose_list):
         arr.setflags(write=False)
     return Allocation(
-        centres=c, starts=st, rho=rv, sweep=sweep, cuts=cuts, piece=piece,
+        centres=c, starts=st, rho=rv, sweep=plan.sweep, cuts=cuts, piece=piece,
         tours=tuple(tour_list), poses=tuple(pose_list), transit=transit, tour_length=tour_len,
     )
+
+
+class _Plan:
+    """One candidate sweep: its proxy tables, vehicles to pieces, cuts, and the measured tours (cached).
+
+    ``round()`` balances the cuts on the proxy, measures the tours, keeps
+    the best balance seen (``best_cuts``, ``best_max``) and corrects the
+    proxy per piece by what it missed (``delta``: 2-opt finds entries in
+    mid-column).
+    """
+
+    def __init__(
+        self, c: F64, st: F64, rv: F64, settings: AllocationSettings, sweep: I64, tab: _SweepTables, vp: I64, cuts: I64
+    ) -> None:
+        self.c, self.st, self.rv, self.settings = c, st, rv, settings
+        self.sweep, self.tab, self.vp = sweep, tab, vp
+        self.npieces = len(vp)
+        self.delta = np.zeros(self.npieces)
+        self.cuts = _balance_cuts(_minmax_cuts(cuts, self.proxy), self.proxy)
+        self.cache: dict[tuple[int, int, int], tuple[I64, F64, float, float]] = {}
+        self.best_ratio = math.inf
+        self.best_max = math.inf
+        self.best_cuts = self.cuts.copy()
+
+    def proxy(self, p: int, a: I64, b: I64) -> F64:
+        v = int(self.vp[p])
+        return self.tab.tour(v, a, b) + self.tab.entry(v, a, b)[0] + self.delta[p]
+
+    def proxy_max(self) -> float:
+        cu = self.cuts
+        return max(float(self.proxy(p, cu[p : p + 1], cu[p + 1 : p + 2])[0]) for p in range(self.npieces))
+
+    def real(self, p: int, a: int, b: int) -> tuple[I64, F64, float, float]:
+        key = (p, a, b)
+        if key not in self.cache:
+            v = int(self.vp[p])
+            which = int(self.tab.entry(v, np.array([a]), np.array([b]))[1][0])
+            seq = self.sweep[self.tab.variant(a, b, which)]
+            self.cache[key] = _tour(
+                self.c, seq, self.st[v], float(self.rv[v]), self.settings, self.tab.centre_heading(v, self.sweep)
+            )
+        return self.cache[key]
+
+    def real_cost(self, p: int, a: int, b: int) -> float:
+        r = self.real(p, a, b)
+        return r[2] + r[3]
+
+    def round(self) -> None:
+        cu = self.cuts = _balance_cuts(self.cuts, self.proxy)
+        cost = np.array([self.real_cost(p, int(cu[p]), int(cu[p + 1])) for p in range(self.npieces)])
+        ratio = float(cost.max() / cost.min()) if cost.min() > 0 else 1.0
+        if ratio < self.best_ratio:
+            self.best_ratio, self.best_max, self.best_cuts = ratio, float(cost.max()), cu.copy()
+        raw = np.array([self.proxy(p, cu[p : p + 1], cu[p + 1 : p + 2])[0] for p in range(self.npieces)]) - self.delta
+        self.delta = cost - raw
 
 
 def _tour(
