@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from gcs.geometry.splinegon import Splinegon
 from gcs.mapping.outline import OutlineSettings, outline
@@ -44,6 +43,8 @@ class FitSettings:
     fraction of the shorter neighbouring edge, at least ``min_window_m``; ``max_sweep_rad`` guard."""
 
     vertices: int = 20
+    smooth_step_m: float = 1.0
+    smooth_window_m: float = 2.5
     simplify_m: float = 0.25
     window: float = 0.5
     min_window_m: float = 3.0
@@ -84,8 +85,28 @@ def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings())
     return shapes
 
 
+def smooth_ring(ring: F64, step: float, window: float) -> F64:
+    """The closed ring resampled every ``step`` m and smoothed by a circular moving average over ``window`` m.
+
+    The raster outline is a staircase on the outer envelope of the noise;
+    DCE run on it keeps stair corners and noise spikes as "relevant"
+    vertices, and tangents from them balloon (IoU 0.01-0.66 on the bundled
+    worlds).  Smoothed first, DCE sees the shape.
+    """
+    closed = shapely.LinearRing(ring)
+    m = max(8, int(np.ceil(closed.length / step)))
+    pts = shapely.get_coordinates(shapely.line_interpolate_point(closed, np.arange(m) * (closed.length / m)))
+    k = max(1, int(round(window / (closed.length / m))))
+    if k <= 1 or 2 * k >= m:
+        return pts
+    kernel = np.ones(2 * k + 1) / (2 * k + 1)
+    padded = np.concatenate([pts[-k:], pts, pts[:k]])
+    return np.column_stack([np.convolve(padded[:, 0], kernel, "valid"), np.convolve(padded[:, 1], kernel, "valid")])
+
+
 def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F64, shapely.Polygon, str] | None:
-    thin = shapely.simplify(shapely.Polygon(ring), s.simplify_m, preserve_topology=True)
+    smooth = smooth_ring(ring, s.smooth_step_m, s.smooth_window_m)
+    thin = shapely.simplify(shapely.Polygon(smooth), s.simplify_m, preserve_topology=True)
     if not isinstance(thin, shapely.Polygon) or thin.is_empty:
         return None
     coarse = np.asarray(thin.exterior.coords, dtype=np.float64)[:-1]
@@ -93,7 +114,7 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
         return None
     v = coarse[select_vertices(coarse, s.vertices)]
     if len(pts) >= s.min_points:
-        v_fit, t_fit = refine_vertices(v, pts, s)
+        v_fit, t_fit = refine_vertices(v, pts, s, smooth)
     else:
         v_fit, t_fit = v, None
     poly = shapely.Polygon(v_fit)
@@ -111,14 +132,20 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
     return None, v_fit, poly, "polygon"
 
 
-def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings()) -> tuple[F64, F64]:
+def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings(), ring: F64 | None = None) -> tuple[F64, F64]:
     """Each vertex and its tangent from a local quadratic fit of the returns round it (see module doc).
 
-    ``vertices`` (k, 2) CCW; returns the moved vertices and unit tangents.  A
-    vertex with fewer than ``min_points`` returns in its window keeps its
-    place and gets the chord direction.
+    ``vertices`` (k, 2) CCW on the closed ``ring`` (default: the vertex
+    polygon); returns the moved vertices and unit tangents.  The window is
+    measured *along the ring*: each return is placed at its nearest point of
+    the ring, so returns from the far side of a thin wall, near in the
+    plane, are not in a vertex's window.  A vertex with fewer than
+    ``min_points`` returns in its window keeps its place and gets the chord
+    direction.
     """
     v = np.asarray(vertices, dtype=np.float64)
+    line = shapely.LinearRing(v if ring is None else ring)
+    length = line.length
     prev = np.roll(v, 1, axis=0)
     nxt = np.roll(v, -1, axis=0)
     chord = nxt - prev
@@ -127,17 +154,20 @@ def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings()) -> 
     l1 = np.linalg.norm(v - prev, axis=1)
     l2 = np.linalg.norm(nxt - v, axis=1)
     radius = np.maximum(s.window * np.minimum(l1, l2), s.min_window_m)
-    tree = cKDTree(pts)
-    near = tree.query_ball_point(v, radius)
+    s_pts = shapely.line_locate_point(line, shapely.points(pts))
+    s_v = shapely.line_locate_point(line, shapely.points(v))
+    order = np.argsort(s_pts)
+    s_sorted = s_pts[order]
     out_v = v.copy()
     out_t = tau.copy()
-    for i, idx in enumerate(near):
+    for i in range(len(v)):
+        lo, hi = s_v[i] - radius[i], s_v[i] + radius[i]
+        idx = _circular_range(s_sorted, order, lo, hi, length)
         if len(idx) < s.min_points:
             continue
         d = pts[idx] - v[i]
         u = d @ tau[i]
         h = d @ normal[i]
-        # Points behind the neighbouring vertices belong to other edges' bends.
         a = np.column_stack([np.ones_like(u), u, u * u])
         coef, *_ = np.linalg.lstsq(a, h, rcond=None)
         shift = float(np.clip(coef[0], -radius[i], radius[i]))
@@ -145,3 +175,13 @@ def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings()) -> 
         t = tau[i] + float(coef[1]) * normal[i]
         out_t[i] = t / np.linalg.norm(t)
     return out_v, out_t
+
+
+def _circular_range(s_sorted: F64, order: NDArray[np.int64], lo: float, hi: float, length: float) -> NDArray[np.int64]:
+    """Indices of the points whose ring position lies in [lo, hi], wrapping round the ring."""
+    parts = []
+    for a, b in ((lo, hi), (lo + length, hi + length), (lo - length, hi - length)):
+        i0, i1 = np.searchsorted(s_sorted, [a, b])
+        if i1 > i0:
+            parts.append(order[i0:i1])
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)

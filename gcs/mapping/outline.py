@@ -15,10 +15,14 @@ So the outline is built on a small raster round the points:
   segment, stopping `margin_m` short of the hit so heading noise does not
   carve into the obstacle), where free passes outnumber hits;
 * obstacle = (closing of the occupied cells with their enclosed holes
-  filled) or (unseen cells within `reach_m` of a return), minus the free
-  cells.  The second term fills the parts of a shape that no ray reached,
+  filled) or (unseen cells within `reach_m` of a return, minus the free
+  cells).  The second term fills the parts of a shape that no ray reached,
   a horseshoe's bay sides, instead of leaving a gap that lets the fill leak
-  out; the free cells carve the concavities that were seen back in.
+  out; the free cells carve the concavities that were seen back out of it.
+  Free space does not carve the closed region: with a noisy bearing, the
+  recorded path of a grazing ray crosses a thin wall it never entered (a
+  1 degree error is a metre at 60 m), and carving with it cut the bundled
+  `needle` down to 0.5 % IoU.
 
 The contour of that mask at half level (marching squares, `contourpy`)
 gives the ring.  Connected components of the mask are the obstacle's
@@ -104,7 +108,9 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     closed = ndimage.binary_erosion(ndimage.binary_fill_holes(ndimage.binary_dilation(occb, _CROSS, k_close)),
                                     _CROSS, k_close)
     near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
-    mask = ((closed | near) & ~freeb) | occb
+    # Free space carves only the unseen fill: a region the seen boundary closes is kept whole, because a
+    # ray's recorded path (noisy bearing) can graze through a thin wall it never entered.
+    mask = closed | (near & ~freeb) | occb
     mask = ndimage.binary_fill_holes(ndimage.binary_opening(mask, _CROSS, 2) | occb)
 
     lab, n = ndimage.label(mask)

@@ -1,0 +1,124 @@
+"""Fly one stub vehicle round each true obstacle with `gcs`, recording a tlog (test code: it reads the truth).
+
+Which obstacles to orbit comes from the world file, the one thing here
+that `gcs` would not know; everything the map is then built from is the
+vehicles' MAVLink telemetry in the tlog.  Search and the decision of what
+to map are the planner's and are tested elsewhere: this isolates how well
+the mapper turns real stub telemetry into splinegons.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+
+import numpy as np
+import shapely
+from pymavlink.dialects.v20 import common as M
+
+from gcs.estimation.frames import LocalFrame
+from gcs.fleet.fleet import Fleet, FleetSettings
+from gcs.planner.mapping_plan import standoff_orbit
+from gcs.protocol.mission import MissionItemInt
+from sitl_stub.sensors import RayCaster
+from sitl_stub.sim import TAKEOFF_RUN_M, start_poses
+from sitl_stub.world import World
+
+ALT_M = 30.0
+TURN_RADIUS_M = 40.0  # the stub plane's minimum turn radius
+
+
+def clusters(world: World, standoff: float) -> list[shapely.Polygon]:
+    """Obstacles whose stand-off orbits would touch are orbited together (a vehicle cannot fly between)."""
+    grown = [o.polygon.buffer(standoff + 15.0) for o in world.obstacles]
+    merged = shapely.union_all(grown)
+    parts = list(getattr(merged, "geoms", [merged]))
+    out = []
+    for part in parts:
+        members = [o.polygon for o, g in zip(world.obstacles, grown) if g.intersects(part)]
+        out.append(shapely.union_all(members))
+    return out
+
+
+def transit(start: np.ndarray, goal: np.ndarray, blocked: shapely.Geometry, clearance: float) -> list[np.ndarray]:
+    """Shortest path start -> goal round ``blocked`` on a visibility graph of its grown outline."""
+    grown = shapely.simplify(blocked.buffer(clearance * 1.6, quad_segs=4), 5.0)
+    check = blocked.buffer(clearance)
+    nodes = [start, goal]
+    for g in getattr(grown, "geoms", [grown]):
+        nodes.extend(np.asarray(g.exterior.coords)[:-1])
+    pts = np.array(nodes)
+    n = len(pts)
+    segs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    lines = shapely.linestrings(np.stack([pts[[i for i, _ in segs]], pts[[j for _, j in segs]]], axis=1))
+    ok = ~shapely.intersects(lines, check)
+    w = np.full((n, n), np.inf)
+    for (i, j), good in zip(segs, ok):
+        if good:
+            w[i, j] = w[j, i] = float(np.hypot(*(pts[i] - pts[j])))
+    from scipy.sparse.csgraph import dijkstra
+
+    dist, pred = dijkstra(np.where(np.isfinite(w), w, 0.0), indices=0, return_predecessors=True)
+    if not np.isfinite(dist[1]):
+        return [goal]
+    path, k = [], 1
+    while k != 0:
+        path.append(pts[k])
+        k = pred[k]
+    return path[::-1]
+
+
+def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, offset: float = 30.0,
+                laps: float = 1.1, spacing: float = 12.0) -> list[MissionItemInt]:
+    """Takeoff, a transit clear of every obstacle, the stand-off orbit of ``region``, then loiter."""
+    ring, standoff = standoff_orbit(region, offset, TURN_RADIUS_M, spacing)
+    others = shapely.union_all([o.polygon for o in world.obstacles])
+    # The stub's planes climb out along a clear run from home (test code may ask the stub where).
+    _, _, yaw = start_poses(world, 1, RayCaster([o.polygon for o in world.obstacles]))[0]
+    takeoff_end = 0.8 * TAKEOFF_RUN_M * np.array([math.sin(yaw), math.cos(yaw)])
+    near = int(np.argmin(np.hypot(ring[:, 0] - takeoff_end[0], ring[:, 1] - takeoff_end[1])))
+    legs = transit(takeoff_end, ring[near], others, 0.75 * standoff)
+    n = int(math.ceil(len(ring) * laps))
+    orbit = [ring[(near + j) % len(ring)] for j in range(1, n)]
+    home_again = transit(orbit[-1], takeoff_end, others, 0.75 * standoff)  # loiter where nothing is near
+    path = np.array([*legs, *orbit, *home_again])
+    lon, lat = world.frame.to_lonlat(path[:, 0], path[:, 1])
+
+    def item(cmd: int, p3: float = 0.0, lat_: float = 0.0, lon_: float = 0.0, p2: float = 0.0) -> MissionItemInt:
+        return MissionItemInt(len(items), M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1, 0.0, p2, p3, math.nan,
+                              int(round(lat_ * 1e7)), int(round(lon_ * 1e7)), alt)
+
+    items: list[MissionItemInt] = []
+    items.append(item(M.MAV_CMD_NAV_TAKEOFF))
+    for j in range(len(path)):
+        items.append(item(M.MAV_CMD_NAV_WAYPOINT, 0.0, lat[j], lon[j], 10.0))
+    items.append(item(M.MAV_CMD_NAV_LOITER_UNLIM, 60.0, lat[-1], lon[-1]))
+    return items
+
+
+async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0) -> dict[int, bool]:
+    """One vehicle per obstacle cluster (sysid k+1 orbits cluster k) until every mission is done or the vehicle is down."""
+    regions = clusters(world, 1.02 * TURN_RADIUS_M)
+    n = len(regions)
+    async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog))) as fleet:
+        vs = await fleet.wait_for_vehicles(n, timeout=20)
+        vs = sorted(vs, key=lambda v: v.sysid)
+
+        async def one(v, k: int) -> None:  # type: ignore[no-untyped-def]
+            await v.upload_mission(orbit_items(world, regions[k], alt=ALT_M + 8.0 * k))
+            await v.arm()
+            await v.set_mode("AUTO")
+
+        await asyncio.gather(*(one(v, k) for k, v in enumerate(vs)))
+        done = {v.sysid: False for v in vs}
+        loop = asyncio.get_running_loop()
+        t_end = loop.time() + timeout_s
+        while loop.time() < t_end and not all(done.values()):
+            for v in vs:
+                tel = v.telemetry()
+                total = tel.mission_total if hasattr(tel, "mission_total") else 0
+                if total and tel.mission_seq >= total - 1 or tel.system_status == M.MAV_STATE_EMERGENCY:
+                    done[v.sysid] = True
+            await asyncio.sleep(0.2)
+        return done
