@@ -422,7 +422,7 @@ class MessageIngest:
         if abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
             self.reject(Reason.OUT_OF_RANGE)
             return None
-        return lat_e7 * 1e-7, lon_e7 * 1e-7
+        return lat_e7 / 1e7, lon_e7 / 1e7  # division: correctly rounded, 1e-7 is not exact
 
     # ---------------------------------------------------------------- handlers
 

@@ -1,0 +1,276 @@
+"""MAVLink -> observations: every rejection reason, units and angle conventions, time rules, reboots."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.estimation.ingest import (
+    AttitudeObs,
+    DistanceReading,
+    GlobalFix,
+    LocalFix,
+    MessageIngest,
+    ObstacleSectors,
+    Reason,
+    orientation_bearing,
+    quaternion_bearing,
+)
+from gcs.protocol.dialect import mavlink as M
+
+LAT, LON = 474000000, 85500000
+U16 = 65535
+I32 = 2**31 - 1
+
+
+def gpi(ms: int = 1000, lat: int = LAT, lon: int = LON, vx: int = 100, vy: int = 0, hdg: int = 9000):
+    return M.MAVLink_global_position_int_message(ms, lat, lon, 440000, 30000, vx, vy, 0, hdg)
+
+
+def raw(us: int = 1_000_000, fix: int = M.GPS_FIX_TYPE_3D_FIX, lat: int = LAT, lon: int = LON, eph: int = 269,
+        h_acc: int = 2692, vel: int = 1500, cog: int = 9000, vel_acc: int = 100):
+    return M.MAVLink_gps_raw_int_message(us, fix, lat, lon, 440000, eph, 200, vel, cog, 14, 440000, h_acc, 2000,
+                                         vel_acc, 0, 0)
+
+
+def att(ms: int = 1000, yaw: float = 0.3, yawspeed: float = 0.1):
+    return M.MAVLink_attitude_message(ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+
+
+def ds(ms: int = 1000, d: int = 5000, lo: int = 20, hi: int = 12000, orient: int = 0, q=(0.0, 0.0, 0.0, 0.0),
+       cov: int = 25, sid: int = 0):
+    return M.MAVLink_distance_sensor_message(ms, lo, hi, d, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, cov,
+                                             0.39, 0.017, list(q), 100)
+
+
+def od(us: int = 1_000_000, distances=None, inc: int = 5, inc_f: float = 0.0, offset: float = 0.0,
+       frame: int = M.MAV_FRAME_BODY_FRD, lo: int = 20, hi: int = 12000):
+    d = [U16] * 72 if distances is None else list(distances)
+    return M.MAVLink_obstacle_distance_message(us, M.MAV_DISTANCE_SENSOR_LASER, d, inc, lo, hi, inc_f, offset, frame)
+
+
+def only(ing: MessageIngest, reason: Reason) -> None:
+    assert ing.rejects.as_dict() == {str(reason): 1}, ing.rejects
+
+
+# ---------------------------------------------------------------- positions
+
+
+def test_global_position_int_units_and_heading_convention():
+    o = MessageIngest().observe(gpi(vx=300, vy=-400, hdg=9000))
+    assert isinstance(o, GlobalFix) and o.source == "global"
+    assert (o.t, o.lat, o.lon, o.alt) == (1.0, 47.4, 8.55, 440.0)
+    assert (o.vn, o.ve) == (3.0, -4.0)  # NED cm/s -> ENU m/s
+    assert o.psi == pytest.approx(0.0)  # compass 90 deg (east) = math 0
+    o2 = MessageIngest().observe(gpi(hdg=U16))  # unknown heading: the position is still good
+    assert isinstance(o2, GlobalFix) and math.isnan(o2.psi)
+
+
+@pytest.mark.parametrize("kw,reason", [
+    ({"lat": I32}, Reason.UNKNOWN),
+    ({"lon": I32}, Reason.UNKNOWN),
+    ({"lat": 0, "lon": 0}, Reason.NO_POSITION),
+    ({"lat": 900_000_001}, Reason.OUT_OF_RANGE),
+    ({"lon": -1_800_000_001}, Reason.OUT_OF_RANGE),
+    ({"vx": 20000}, Reason.OUT_OF_RANGE),
+    ({"hdg": 36000}, Reason.OUT_OF_RANGE),
+])
+def test_global_position_int_rejections(kw, reason):
+    ing = MessageIngest()
+    assert ing.observe(gpi(**kw)) is None
+    only(ing, reason)
+
+
+def test_gps_raw_int_accuracy_fields():
+    o = MessageIngest().observe(raw())
+    assert isinstance(o, GlobalFix) and o.source == "gps_raw"
+    assert o.h_acc_m == pytest.approx(2.692) and o.hdop == pytest.approx(2.69) and o.vel_acc_mps == pytest.approx(0.1)
+    assert o.t == 1.0  # time_usec since boot
+    assert o.ve == pytest.approx(15.0) and o.vn == pytest.approx(0.0, abs=1e-12)  # cog 90 deg: east
+    o = MessageIngest().observe(raw(h_acc=0))  # h_acc not sent: eph (HDOP) is kept for the UERE rule
+    assert math.isnan(o.h_acc_m) and o.hdop == pytest.approx(2.69)
+    o = MessageIngest().observe(raw(cog=U16))  # no course: no velocity, position still used
+    assert math.isnan(o.ve) and math.isnan(o.vn)
+
+
+@pytest.mark.parametrize("kw,reason", [
+    ({"fix": M.GPS_FIX_TYPE_NO_FIX}, Reason.NO_FIX),
+    ({"fix": M.GPS_FIX_TYPE_NO_GPS}, Reason.NO_FIX),
+    ({"eph": U16, "h_acc": 0}, Reason.NO_ACCURACY),
+    ({"lat": I32}, Reason.UNKNOWN),
+    ({"lat": 0, "lon": 0}, Reason.NO_POSITION),
+    ({"lat": -900_000_001}, Reason.OUT_OF_RANGE),
+    ({"cog": 36001}, Reason.OUT_OF_RANGE),
+    ({"vel": 20000}, Reason.OUT_OF_RANGE),
+])
+def test_gps_raw_int_rejections(kw, reason):
+    ing = MessageIngest()
+    assert ing.observe(raw(**kw)) is None
+    only(ing, reason)
+
+
+def test_gps_raw_int_epoch_time_takes_the_vehicle_clock():
+    ing = MessageIngest()
+    epoch_us = 1_765_000_000_000_000
+    assert ing.observe(raw(us=epoch_us)) is None
+    only(ing, Reason.NO_CLOCK)
+    ing.observe(gpi(ms=12_345))
+    o = ing.observe(raw(us=epoch_us + 200_000))
+    assert o is not None and o.t == pytest.approx(12.345)
+
+
+def test_attitude_conventions_and_rejections():
+    o = MessageIngest().observe(att(yaw=0.0, yawspeed=0.2))
+    assert isinstance(o, AttitudeObs) and o.psi == pytest.approx(math.pi / 2) and o.rate == pytest.approx(-0.2)
+    for kw, reason in (({"yaw": math.nan}, Reason.NAN), ({"yawspeed": math.inf}, Reason.NAN),
+                       ({"yaw": 7.0}, Reason.OUT_OF_RANGE)):
+        ing = MessageIngest()
+        assert ing.observe(att(**kw)) is None
+        only(ing, reason)
+
+
+def test_local_position_ned_to_enu_and_rejections():
+    o = MessageIngest().observe(M.MAVLink_local_position_ned_message(500, 10.0, 20.0, -30.0, 1.0, 2.0, 0.0))
+    assert isinstance(o, LocalFix) and (o.x, o.y, o.z, o.vx, o.vy) == (20.0, 10.0, 30.0, 2.0, 1.0)
+    ing = MessageIngest()
+    assert ing.observe(M.MAVLink_local_position_ned_message(500, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)) is None
+    only(ing, Reason.NAN)
+    ing = MessageIngest()
+    assert ing.observe(M.MAVLink_local_position_ned_message(500, 2e6, 0.0, 0.0, 0.0, 0.0, 0.0)) is None
+    only(ing, Reason.OUT_OF_RANGE)
+
+
+# ---------------------------------------------------------------- time
+
+
+def test_duplicate_and_out_of_order_per_stream():
+    ing = MessageIngest()
+    assert ing.observe(gpi(ms=1000)) is not None
+    assert ing.observe(gpi(ms=1000)) is None
+    only(ing, Reason.DUPLICATE)
+    assert ing.observe(gpi(ms=900)) is None
+    assert ing.rejects[Reason.OUT_OF_ORDER] == 1
+    # another stream at an earlier time is its own business (the tracker refuses it as stale if needed)
+    assert ing.observe(att(ms=950)) is not None
+    # DISTANCE_SENSOR streams are per sensor id: 16 beams of one scan share a stamp
+    assert all(ing.observe(ds(ms=1000, sid=i)) is not None for i in range(16))
+    assert ing.observe(ds(ms=1000, sid=3)) is None and ing.rejects[Reason.DUPLICATE] == 2
+
+
+def test_reboot_is_confirmed_by_a_second_message_then_everything_restarts():
+    ing = MessageIngest()
+    for ms in range(0, 60_001, 100):
+        assert ing.observe(gpi(ms=ms)) is not None
+    # one stray old frame: refused, nothing reset
+    assert ing.observe(gpi(ms=3_000)) is None and ing.rejects[Reason.CLOCK_BACKWARDS] == 1
+    assert ing.observe(gpi(ms=60_100)) is not None and ing.counters.reboots == 0
+    # a reboot: the first message after it is refused, the next confirms and is accepted
+    assert ing.observe(att(ms=200)) is None and ing.rejects[Reason.CLOCK_BACKWARDS] == 2
+    o = ing.observe(gpi(ms=300))
+    assert o is not None and o.t == pytest.approx(0.3) and ing.counters.reboots == 1
+    assert ing.clock == pytest.approx(0.3)
+    assert ing.observe(att(ms=300)) is not None  # streams restarted: not out of order
+
+
+# ---------------------------------------------------------------- DISTANCE_SENSOR
+
+
+@pytest.mark.parametrize("orient,cw_deg", [(i, 45.0 * i) for i in range(8)]
+                         + [(8 + i, 45.0 * i) for i in (0, 1, 2, 3, 5, 6, 7)] + [(12, 180.0)])
+def test_distance_sensor_yaw_orientations(orient, cw_deg):
+    o = MessageIngest().observe(ds(orient=orient))
+    assert isinstance(o, DistanceReading)
+    # MAVLink: YAW_45 is 45 deg to the right (clockwise); here: math, counter-clockwise from the nose
+    assert math.cos(o.bearing + math.radians(cw_deg)) == pytest.approx(1.0)
+    assert orientation_bearing(orient) == pytest.approx(o.bearing)
+
+
+@pytest.mark.parametrize("orient", [M.MAV_SENSOR_ROTATION_PITCH_90, M.MAV_SENSOR_ROTATION_PITCH_270,
+                                    M.MAV_SENSOR_ROTATION_ROLL_90_PITCH_68_YAW_293, M.MAV_SENSOR_ROTATION_PITCH_315,
+                                    77])
+def test_distance_sensor_tilted_or_unknown_orientation_refused(orient):
+    ing = MessageIngest()
+    assert ing.observe(ds(orient=orient)) is None
+    only(ing, Reason.NOT_HORIZONTAL)
+
+
+@pytest.mark.parametrize("cw_deg", [0.0, 22.5, 100.0, 247.5, 359.0])
+def test_distance_sensor_custom_quaternion(cw_deg):
+    half = math.radians(cw_deg) / 2
+    q = (math.cos(half), 0.0, 0.0, math.sin(half))  # about body z (down): to the right
+    o = MessageIngest().observe(ds(orient=M.MAV_SENSOR_ROTATION_CUSTOM, q=q))
+    assert isinstance(o, DistanceReading)
+    assert math.cos(o.bearing + math.radians(cw_deg)) == pytest.approx(1.0)
+    # a non-unit quaternion is the same rotation
+    assert quaternion_bearing([2 * c for c in q]) == pytest.approx(o.bearing)
+
+
+def test_distance_sensor_custom_quaternion_refusals():
+    for q, reason in (((0.0, 0.0, 0.0, 0.0), Reason.BAD_QUATERNION), ((math.nan, 0.0, 0.0, 1.0), Reason.BAD_QUATERNION),
+                      ((math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0), Reason.NOT_HORIZONTAL)):
+        ing = MessageIngest()
+        assert ing.observe(ds(orient=M.MAV_SENSOR_ROTATION_CUSTOM, q=q)) is None
+        only(ing, reason)
+
+
+def test_distance_sensor_free_space_limits_and_covariance():
+    o = MessageIngest().observe(ds(d=12000))  # at max_distance: nothing within range
+    assert not o.hit and o.distance_m == 120.0
+    o = MessageIngest().observe(ds(d=11999))
+    assert o.hit and o.distance_m == pytest.approx(119.99) and o.sigma_m == pytest.approx(0.05)
+    for cov in (0, 255):  # unknown
+        assert math.isnan(MessageIngest().observe(ds(cov=cov)).sigma_m)
+    for kw, reason in (({"d": 10}, Reason.BELOW_MIN), ({"lo": 500, "hi": 500}, Reason.BAD_LIMITS),
+                       ({"d": U16, "hi": U16 - 1}, Reason.UNKNOWN)):
+        ing = MessageIngest()
+        assert ing.observe(ds(**kw)) is None
+        only(ing, reason)
+
+
+# ---------------------------------------------------------------- OBSTACLE_DISTANCE
+
+
+def test_obstacle_distance_sectors_body_frame():
+    d = [U16] * 72
+    d[0], d[18], d[36], d[9] = 1000, 12001, 500, 5  # nose hit, right free (max + 1), tail hit, below min
+    o = MessageIngest().observe(od(distances=d))
+    assert isinstance(o, ObstacleSectors) and o.body
+    assert o.unknown == 68 and o.invalid == 1
+    assert np.allclose(np.cos(o.bearing), np.cos([0.0, -math.pi / 2, math.pi]), atol=1e-12)
+    assert np.allclose(np.sin(o.bearing), np.sin([0.0, -math.pi / 2, math.pi]), atol=1e-12)
+    assert o.hit.tolist() == [True, False, True] and o.distance_m.tolist() == [10.0, 120.0, 5.0]
+
+
+def test_obstacle_distance_increment_f_offset_and_north_frame():
+    d = [U16] * 72
+    d[2] = 3000
+    # increment_f overrides increment; offset -10 deg: element 2 at -10 + 2 * 2.5 = -5 deg (5 deg left)
+    o = MessageIngest().observe(od(distances=d, inc=10, inc_f=2.5, offset=-10.0))
+    assert o.bearing[0] == pytest.approx(math.radians(5.0)) and o.increment == pytest.approx(math.radians(2.5))
+    # north-aligned frames: bearing from east; element 2 at 10 deg clockwise from north
+    for frame in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_GLOBAL):
+        o = MessageIngest().observe(od(distances=d, inc=5, frame=frame))
+        assert not o.body and o.bearing[0] == pytest.approx(math.pi / 2 - math.radians(10.0))
+
+
+@pytest.mark.parametrize("kw,reason", [
+    ({"frame": M.MAV_FRAME_BODY_NED}, Reason.BAD_FRAME),
+    ({"inc": 0, "inc_f": 0.0}, Reason.BAD_INCREMENT),
+    ({"inc_f": math.nan}, Reason.NAN),
+    ({"offset": math.nan}, Reason.NAN),
+    ({"lo": 100, "hi": 100}, Reason.BAD_LIMITS),
+    ({}, Reason.NO_SECTORS),  # every sector unknown
+])
+def test_obstacle_distance_rejections(kw, reason):
+    ing = MessageIngest()
+    d = None if not kw else [1000] * 72
+    assert ing.observe(od(distances=d, **kw)) is None
+    only(ing, reason)
+
+
+def test_unused_types_are_ignored_not_rejected():
+    ing = MessageIngest()
+    assert ing.observe(M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3)) is None
+    assert ing.rejects.total == 0 and ing.counters.ignored == 1
