@@ -301,3 +301,16 @@ def test_to_feature_keeps_ccw_under_a_mirroring_projection() -> None:
     sg = Splinegon.from_vertices(star(np.random.default_rng(10), 7))
     f = sg.to_feature(lambda xy: local_to_lonlat(xy * np.array([-1.0, 1.0])))
     assert shapely.geometry.shape(f["geometry"]).exterior.is_ccw
+
+
+@FAST
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 24))
+def test_nearest_arc_matches_the_full_matrix(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    sg = Splinegon.from_vertices(star(rng, n), sweep_limit=float(rng.choice([np.pi, 0.4])))  # some chords too
+    p = np.r_[rng.uniform(-80, 80, (500, 2)), sg.sample(2.0) + rng.normal(0, 1.0, (len(sg.sample(2.0)), 2))]
+    d, i = sg.nearest_arc(p)
+    full = sg.arcs.distance(p)
+    np.testing.assert_allclose(d, full.min(axis=1), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(full[np.arange(len(p)), i], d, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(sg.distance(p), d)

@@ -61,7 +61,7 @@ F64 = NDArray[np.float64]
 STRAIGHT_SIN: Final = 1e-9
 # Relative size under which an edge (or a biarc half) has no length.
 _ZERO_REL: Final = 1e-12
-_CHUNK: Final = 1024  # points per block in distance(): (1024, n) temporaries stay in L2
+_CHUNK: Final = 256  # points per block in distance(): (256, n) temporaries stay in L2 and off mmap
 
 
 def _pts(a: ArrayLike, name: str) -> F64:
@@ -283,32 +283,48 @@ class Arcs:
             dist[a : a + _CHUNK] = np.take_along_axis(d, k[:, None], axis=1)[:, 0]
         return dist, index
 
+    @cached_property
+    def _dist_cols(self) -> tuple[F64, ...]:
+        """Per-arc rows for `distance`: start, end, s-c and sign * (s-c), sign * (e-c), r (NaN/inf for segments)."""
+        sg = np.sign(self.sweep)[:, None]
+        sc = self.start - self.center
+        return (self.start, self.end, sc, sg * sc, sg * (self.end - self.center), self.radius,
+                bool(np.all(np.abs(self.sweep) <= np.pi)))
+
     def _distance_block(self, p: F64) -> F64:
+        s, e, sc, A, B, r, minor = self._dist_cols
         px, py = p[:, 0:1], p[:, 1:2]
-        s, e = self.start, self.end
         wx, wy = px - s[:, 0], py - s[:, 1]  # p - start, (k, n)
         ux, uy = px - e[:, 0], py - e[:, 1]  # p - end
-        d_end = np.minimum(np.hypot(wx, wy), np.hypot(ux, uy))
+        ww = wx * wx
+        ww += wy * wy
+        uu = ux * ux
+        uu += uy * uy
+        out = np.sqrt(np.minimum(ww, uu))  # to the nearer end
         seg = self.is_segment
-        out = d_end
         if not np.all(seg):
-            a = ~seg if np.any(seg) else slice(None)
-            sc = s[a] - self.center[a]  # start - center, |sc| = r
-            ec = e[a] - self.center[a]
-            r = self.radius[a]
-            sg = np.sign(self.sweep[a])
-            wxa, wya, uxa, uya = wx[:, a], wy[:, a], ux[:, a], uy[:, a]
-            ww = wxa * wxa + wya * wya
-            f = ww + 2.0 * (wxa * sc[:, 0] + wya * sc[:, 1])  # |p-c|^2 - r^2, without cancellation
-            pc = np.sqrt(np.maximum(f + r * r, 0.0))
-            radial = np.abs(f) / (pc + r)
+            # All columns at once (segment columns give NaN here and are overwritten
+            # below): cheaper than gathering the arc columns out.
+            f = wx * sc[:, 0]
+            f += wy * sc[:, 1]
+            f *= 2.0
+            f += ww  # |p-c|^2 - r^2 = |w|^2 + 2 w.(s-c), without cancellation
+            pc = np.maximum(f + r * r, 0.0)
+            np.sqrt(pc, out=pc)
+            pc += r
+            radial = np.abs(f)
+            radial /= pc
             # Inside the sector: (s-c) x (p-c) and (p-c) x (e-c) both >= 0 (times the
             # turn sign) for sweeps up to pi, either for larger sweeps.  Written as
             # (s-c) x (p-s) and (p-e) x (e-c), which are the same crosses.
-            c1 = sg * (sc[:, 0] * wya - sc[:, 1] * wxa) >= 0.0
-            c2 = sg * (uxa * ec[:, 1] - uya * ec[:, 0]) >= 0.0
-            inside = np.where(np.abs(self.sweep[a]) <= np.pi, c1 & c2, c1 | c2)
-            out[:, a] = np.where(inside, radial, d_end[:, a])
+            c1 = A[:, 0] * wy - A[:, 1] * wx >= 0.0
+            c2 = ux * B[:, 1] - uy * B[:, 0] >= 0.0
+            if minor:
+                c1 &= c2
+                inside = c1
+            else:
+                inside = np.where(np.abs(self.sweep) <= np.pi, c1 & c2, c1 | c2)
+            np.copyto(out, radial, where=inside)
         if np.any(seg):
             c = self.chord[seg]
             cc = _dot(c, c)

@@ -283,7 +283,8 @@ class Splinegon:
         shapely.prepare(poly)
         return poly
 
-    def _kernel(self, p: F64, want_dist: bool, want_in: bool) -> tuple[F64 | None, NDArray[np.bool_] | None]:
+    def _kernel(self, p: F64, want_dist: bool, want_in: bool,
+                want_idx: bool = False) -> tuple[F64 | None, NDArray[np.bool_] | None, NDArray[np.intp] | None]:
         """Distance to the curve and/or inclusion for (m, 2) points.
 
         Dense (2n, block) work is only the squared distances to the carrier
@@ -310,12 +311,14 @@ class Splinegon:
         sx, sy, ch, l2, reach, sc, ec, r, sg, big, seg = self._kern
         m = len(p)
         nn = len(sx)
+        want_dist |= want_idx
         dist = np.empty(m) if want_dist else None
         inside = np.empty(m, dtype=bool) if want_in else None
+        index = np.empty(m, dtype=np.intp) if want_idx else None
         if want_in:
             inside[:] = shapely.contains_xy(self._carrier_polygon, p[:, 0], p[:, 1])
         if m == 0:
-            return dist, inside
+            return dist, inside, index
         reach_c = reach[:, None]
         reach2 = (reach * reach)[:, None]
         PX, PY = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
@@ -329,7 +332,11 @@ class Splinegon:
             tmp = np.multiply(wy, wy, out=bl)
             d2 += tmp
             if want_dist:
-                dv = np.sqrt(d2.min(axis=0))
+                if want_idx:
+                    vi = d2.argmin(axis=0)
+                    dv = np.sqrt(d2[vi, np.arange(k)])
+                else:
+                    dv = np.sqrt(d2.min(axis=0))
                 lim = np.add(dv, reach_c, out=bl)
                 lim *= lim
                 cand = np.less(d2, lim, out=bc)  # the arc from the nearest vertex always passes
@@ -381,7 +388,13 @@ class Splinegon:
                     dp = np.where(sgp, dseg, dp)
                 np.minimum.at(dv, ip, dp)
                 dist[a : a + k] = dv
-        return dist, inside
+                if want_idx:
+                    # The nearest vertex j is the start of arc j; an arc that came
+                    # nearer (or as near) than the vertex takes its place.
+                    hit = dp <= dv[ip]
+                    vi[ip[hit]] = ia[hit]
+                    index[a : a + k] = vi
+        return dist, inside, index
 
     def _winding(self, p: F64) -> NDArray[np.bool_]:
         """Inclusion by the full winding number (carrier + segment corrections), all pairs.
@@ -413,12 +426,18 @@ class Splinegon:
 
     def signed_distance(self, points: ArrayLike) -> F64:
         """(m,) distance to the boundary, negative inside."""
-        d, ins = self._kernel(_pts(points, "points"), True, True)
+        d, ins, _ = self._kernel(_pts(points, "points"), True, True)
         return np.where(ins, -d, d)  # type: ignore[arg-type]
 
     def nearest_arc(self, points: ArrayLike) -> tuple[F64, NDArray[np.intp]]:
-        """(distance (m,), arc index (m,) into `arcs`) of the nearest arc: `Arcs.nearest` on the 2n arcs."""
-        return self._arcs.nearest(points)
+        """(distance (m,), index (m,) into `arcs`) of the nearest arc; edge = index // 2.
+
+        The same pruned kernel as `distance` (`Arcs.nearest` gives the same
+        answer from the full (m, 2n) matrix, about 8x slower).  Ties (a point
+        nearest to a joint or vertex) go to either arc that meets there.
+        """
+        d, _, i = self._kernel(_pts(points, "points"), True, False, True)
+        return d, i  # type: ignore[return-value]
 
     # ------------------------------------------------------------------ curves and polygons
 
