@@ -46,8 +46,9 @@ from gcs.protocol.mission import MissionItemInt, MissionUpload  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 REPEAT = int(os.environ.get("UPLOAD_REPEAT", "5"))
 SEED = 7
-SIZES = (100, 500)
-LOSSES = (0.0, 0.2)
+# UPLOAD_SIZES=100,500 UPLOAD_LOSSES=0 to run a part (e.g. while tuning the 0 % case).
+SIZES = tuple(int(x) for x in os.environ.get("UPLOAD_SIZES", "100,500").split(","))
+LOSSES = tuple(float(x) for x in os.environ.get("UPLOAD_LOSSES", "0,0.2").split(","))
 LOSS_RETRY_MS = int(os.environ.get("UPLOAD_LOSS_RETRY_MS", "40"))  # 250: the dev guide's (slow: minutes)
 HOME_LAT, HOME_LON = 47.397742, 8.545594
 

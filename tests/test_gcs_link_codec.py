@@ -148,3 +148,84 @@ def test_signing_required_refuses_unsigned_and_wrong_keys() -> None:
     assert dec.feed(hb.pack(wrong)) == []
     c = dec.counters
     assert c.unsigned_rejected == 1 and c.bad_signature == 1 and c.unaccounted == 0
+
+
+# ------------------------------------------------------------------ fast paths
+# The decoder builds message objects without pymavlink's decode, and the link frames
+# prepacked payloads without pymavlink's pack: both must give what pymavlink gives.
+
+
+def _fields(msg: object) -> str:
+    d = {k: v for k, v in msg.__dict__.items() if k not in ("_header", "_msgbuf", "_payload")}
+    return repr(sorted(d.items()))  # repr: NaN floats equal themselves
+
+
+def test_fast_decode_builds_what_pymavlink_builds_for_every_message() -> None:
+    rng = random.Random(11)
+    checked = 0
+    for msg_id, cls in sorted(M.mavlink_map.items()):
+        for _ in range(3):
+            payload = bytes(rng.getrandbits(8) for _ in range(cls.unpacker.size))
+            try:
+                ref = M.MAVLink(None, 0, 0).decode(bytearray(_frame(cls, payload, seq=9)))
+            except Exception:
+                continue  # a payload pymavlink refuses (e.g. bad UTF-8 in a string field)
+            got = FrameDecoder(datagram=True).feed(_frame(cls, payload, seq=9))
+            assert len(got) == 1, cls.msgname
+            msg = got[0]
+            assert type(msg) is type(ref) and _fields(msg) == _fields(ref), cls.msgname
+            h, r = msg.get_header(), ref.get_header()
+            assert (h.msgId, h.seq, h.srcSystem, h.srcComponent, h.mlen) == (r.msgId, r.seq, r.srcSystem,
+                                                                                r.srcComponent, r.mlen)
+            assert bytes(msg.get_msgbuf()) == bytes(ref.get_msgbuf()) and msg.get_crc() == ref.get_crc()
+            checked += 1
+    assert checked > 2 * len(M.mavlink_map)
+
+
+def _frame(cls: type, payload: bytes, seq: int) -> bytes:
+    """A MAVLink 2 frame of a raw payload (truncated as MAVLink 2 does), from sysid 3 comp 4."""
+    from fastcrc.crc16 import mcrf4xx
+
+    body = payload.rstrip(b"\x00") or payload[:1]
+    head = bytes((0xFD, len(body), 0, 0, seq, 3, 4)) + cls.id.to_bytes(3, "little")
+    crc = mcrf4xx(bytes([cls.crc_extra]), mcrf4xx(head[1:] + body, 0xFFFF))
+    return head + body + crc.to_bytes(2, "little")
+
+
+def test_one_frame_datagrams_and_multi_frame_datagrams_count_alike() -> None:
+    fs = frames(40)
+    one, many = FrameDecoder(datagram=True), FrameDecoder(datagram=True)
+    got_one = [m for f in fs for m in one.feed(f)]
+    got_many = many.feed(b"".join(fs))
+    assert [_fields(m) for m in got_one] == [_fields(m) for m in got_many]
+    a, b = one.counters, many.counters
+    assert (a.received, a.bytes_in, a.bytes_good, a.seq_gaps, a.unaccounted) == \
+        (b.received, b.bytes_in, b.bytes_good, b.seq_gaps, 0)
+    bad = bytearray(fs[3])
+    bad[-1] ^= 1  # bad CRC in a one-frame datagram: the scan counts it as before
+    assert one.feed(bytes(bad)) == [] and one.counters.bad_crc == 1 and one.counters.unaccounted == 0
+
+
+def test_prepacked_frames_match_pymavlink_signed_and_unsigned() -> None:
+    from gcs.link.codec import frame_v2
+    from gcs.protocol.dialect import PrepackedMissionItemInt
+
+    rng = random.Random(3)
+    key = bytes(rng.getrandbits(8) for _ in range(32))
+    for i in range(50):
+        fields = (rng.randrange(256), rng.randrange(256), rng.randrange(65536), rng.randrange(20), rng.randrange(65536),
+                  rng.randrange(2), rng.randrange(2), rng.random(), 0.0, -rng.random(), float(i), rng.randrange(-2**31, 2**31),
+                  0 if i % 3 else rng.randrange(2**31), 0.0 if i % 5 == 0 else 1.5, rng.randrange(3) if i % 2 else 0)
+        item = PrepackedMissionItemInt.of(*fields)
+        ref = PrepackedMissionItemInt(*fields)
+        assert _fields(item) == _fields(ref)
+        mav = M.MAVLink(None, 255, 190)
+        mav.seq = i
+        assert frame_v2(item._wire, i, 255, 190) == ref.pack(mav)
+        mav.seq = i
+        mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+        mav.signing.link_id, mav.signing.timestamp = 2, 10**12 + i
+        assert frame_v2(item._wire, i, 255, 190, key, 2, 10**12 + i) == ref.pack(mav)
+    # all-zero payload: MAVLink 2 keeps one byte
+    zero = PrepackedMissionItemInt.of(*([0] * 15))
+    assert frame_v2(zero._wire, 0, 1, 1) == PrepackedMissionItemInt(*([0] * 15)).pack(M.MAVLink(None, 1, 1))

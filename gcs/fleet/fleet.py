@@ -32,6 +32,7 @@ from .profiles import profile_for
 from .vehicle import EVENT_QUEUE, Vehicle, VehicleEvent, _put_latest, subscription
 
 log = logging.getLogger(__name__)
+_HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
 
 
 class Machine(Protocol):
@@ -145,10 +146,13 @@ class Fleet:
 
     # -- messages in ------------------------------------------------------------
     def _on_message(self, msg: M.MAVLink_message, link: Link) -> None:
+        # Every received message passes here (a mission upload: one per item), so it
+        # reads the header directly rather than through pymavlink's getters.
         now = time.monotonic()
-        sysid = msg.get_srcSystem()
-        if msg.get_type() == "HEARTBEAT":
-            self._liveness.observe(sysid, msg.get_srcComponent(), msg, now)
+        hdr = msg._header
+        sysid = hdr.srcSystem
+        if hdr.msgId == _HEARTBEAT:
+            self._liveness.observe(sysid, hdr.srcComponent, msg, now)
             if sysid not in self.vehicles and msg.autopilot != M.MAV_AUTOPILOT_INVALID \
                     and msg.type != M.MAV_TYPE_GCS:
                 self._discovered(sysid, msg, now)
@@ -222,8 +226,11 @@ class Fleet:
         """One receive/poll of a machine; a machine (or progress callback) that raises fails its
         own future instead of escaping into the link callback or the timer task."""
         try:
-            self._send(r.vehicle, step(*args))
-            self._after_step(r)
+            out = step(*args)
+            if out:
+                self._send(r.vehicle, out)
+            if r.progress is not None or r.machine.finished:
+                self._after_step(r)
         except Exception as exc:
             log.exception("machine %r for sysid %d failed", r.machine, r.vehicle.sysid)
             if not r.future.done():
@@ -240,8 +247,9 @@ class Fleet:
                 r.future.set_result(m.result)
 
     def _send(self, v: Vehicle, msgs: list) -> None:
+        send, sysid = self.router.send, v.sysid
         for msg in msgs:
-            self.router.send(msg, v.sysid)
+            send(msg, sysid)
 
     async def _timers(self) -> None:
         """One task wakes every machine, the heartbeat and the liveness monitor at their deadlines."""

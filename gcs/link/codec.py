@@ -17,6 +17,7 @@ pending`` at every moment (`LinkCounters.unaccounted` is zero).
 
 from __future__ import annotations
 
+import hashlib
 import struct
 from dataclasses import dataclass, field
 
@@ -28,6 +29,7 @@ SIGNED = 0x01
 MAX_FRAME = 10 + 255 + 2 + 13
 
 _MAP = mavlink.mavlink_map
+_ZEROS = [bytes(k) for k in range(256)]
 _HEADER = mavlink.MAVLink_header
 _CRC = struct.Struct("<H")
 try:  # the same CRC routine pymavlink's x25crc uses when fastcrc is there (PEERS.md)
@@ -43,9 +45,17 @@ class _Layout:
     ``crc_extra``), exactly as pymavlink's decoder reads them, so the dialect
     stays the source of truth; ``build(t)`` maps the unpacked tuple to the
     constructor's arguments (arrays as lists, strings NUL-stripped).
+
+    ``make(t, header)`` builds the message object itself. For the classes
+    whose constructor only stores its arguments (all but those with string
+    fields, which keep a ``_*_raw`` copy), it fills the instance dict in one
+    go instead of running ``MAVLink_message.__init__`` (which allocates a
+    header only for us to replace it): the same attributes, checked against
+    the real constructor on two payloads when the layout is made, else the
+    constructor is used.
     """
 
-    __slots__ = ("cls", "unpack", "size", "crc_extra", "build")
+    __slots__ = ("cls", "unpack", "size", "crc_extra", "build", "make")
 
     def __init__(self, cls: type) -> None:
         self.cls = cls
@@ -63,6 +73,55 @@ class _Layout:
             else:
                 parts.append(f"list(t[{tip}:{tip + n}])")
         self.build = eval(f"lambda t: ({', '.join(parts)}{',' if len(parts) == 1 else ''})")  # noqa: S307
+        self.make = self._direct(parts) or self._via_constructor()
+
+    def _via_constructor(self):  # type: ignore[no-untyped-def]
+        cls, build = self.cls, self.build
+
+        def make(t: tuple, header: object) -> object:
+            msg = cls(*build(t))
+            msg._header = header
+            return msg
+
+        return make
+
+    def _direct(self, parts: list[str]):  # type: ignore[no-untyped-def]
+        cls = self.cls
+        try:
+            ref = cls(*self.build(self.unpack(bytes(self.size))))
+        except Exception:
+            return None
+        names = list(cls.fieldnames)
+        if set(ref.__dict__) != set(MESSAGE_BASE_ATTRS) | set(names) | {"_instance_offset"} \
+                or len(names) != len(parts):
+            return None  # the constructor does more than store its arguments
+        consts = {k: v for k, v in ref.__dict__.items() if k not in names and k != "_header"}
+        # Attribute stores in the constructor's order (3x faster than the constructor,
+        # and than assigning a ready dict, which loses CPython's shared-key layout).
+        lines = ["def make(t, header):", "    o = _new(_cls)", "    o._header = header"]
+        lines += [f"    o.{k} = _c[{k!r}]" for k in consts]
+        lines += [f"    o.{n} = {e}" for n, e in zip(names, parts)]
+        lines.append("    return o")
+        ns = {"_c": consts, "_new": object.__new__, "_cls": cls}
+        exec("\n".join(lines), ns)  # noqa: S102
+        make = ns["make"]
+        # Check against the real constructor (two payloads, so no field is a constant by luck).
+        for fill in (0, 0x5A):
+            t = self.unpack(bytes([fill]) * self.size)
+            try:
+                want = cls(*self.build(t)).__dict__
+            except Exception:
+                return None
+            got = make(t, None).__dict__
+            want = {k: v for k, v in want.items() if k != "_header"}
+            got = {k: v for k, v in got.items() if k != "_header"}
+            if repr(want) != repr(got):  # repr: NaN floats compare unequal to themselves
+                return None
+        return make
+
+
+# The attributes `MAVLink_message.__init__` gives every message.
+MESSAGE_BASE_ATTRS = tuple(mavlink.MAVLink_message(0, "x").__dict__)
 
 
 _LAYOUTS: dict[type, _Layout] = {}
@@ -73,6 +132,31 @@ def _layout(cls: type) -> _Layout:
     if lay is None:
         lay = _LAYOUTS[cls] = _Layout(cls)
     return lay
+
+
+def frame_v2(wire: tuple[int, bytes, bytes], seq: int, sysid: int, compid: int,
+             key: bytes | None = None, link_id: int = 0, timestamp: int = 0) -> bytes:
+    """A MAVLink 2 frame around a payload packed ahead (`gcs.protocol.dialect.wire_form`).
+
+    The per-send work of a frame whose payload is known: ten header bytes,
+    the CRC (over the header after the magic, the id and payload, then
+    CRC_EXTRA) and, with a key, the signature: link id, 48-bit timestamp
+    and the first 6 bytes of SHA-256(key + frame + link id + timestamp)
+    (MAVLink 2 signing, the same bytes pymavlink's ``sign_packet`` makes).
+    Needs fastcrc (`FAST_FRAMING`); callers fall back to pymavlink without it.
+    """
+    plen, tail, crc_extra = wire
+    head = bytes((MAGIC_V2, plen, SIGNED if key is not None else 0, 0, seq, sysid, compid))
+    crc = _mcrf4xx(crc_extra, _mcrf4xx(tail, _mcrf4xx(head[1:], 0xFFFF)))
+    frame = head + tail + _CRC.pack(crc)
+    if key is None:
+        return frame
+    stamp = bytes((link_id,)) + (timestamp & 0xFFFFFFFFFFFF).to_bytes(6, "little")
+    frame += stamp
+    return frame + hashlib.sha256(key + frame).digest()[:6]
+
+
+FAST_FRAMING = _mcrf4xx is not None
 
 
 @dataclass
@@ -128,7 +212,34 @@ class FrameDecoder:
 
     def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
         c = self.counters
-        c.bytes_in += len(data)
+        n = len(data)
+        if self.datagram and n >= 12 and data[0] == MAGIC_V2 and data[2] == 0 and data[1] + 12 == n \
+                and _mcrf4xx is not None:
+            # One unsigned MAVLink 2 frame filling the datagram, the common case (and
+            # every request of a mission upload): decoded without the scan below. Any
+            # doubt (bad CRC, signing required, unknown id) takes the scan, which counts it.
+            pol = self.signing
+            sysid = data[5]
+            if pol is None or sysid not in pol.required:
+                msg = self._single(data if type(data) is bytes else bytes(data), n)
+                if msg is not None:
+                    c.bytes_in += n
+                    c.bytes_good += n
+                    c.received += 1
+                    key = (sysid, data[6])
+                    last_seq = self._last_seq
+                    last = last_seq.get(key)
+                    seq = last_seq[key] = data[4]
+                    if last is not None:
+                        gap = (seq - last - 1) & 0xFF
+                        if gap:
+                            if gap < 128:
+                                c.seq_gaps += gap
+                            else:
+                                c.seq_repeats += 1
+                    c.pending = 0
+                    return [msg]
+        c.bytes_in += n
         if self.datagram:
             buf = data
         else:
@@ -210,21 +321,21 @@ class FrameDecoder:
                     plen = length
                     payload = buf[j + hlen:pend]
                     if plen < size:  # MAVLink 2 truncates trailing zeros: pad them back
-                        payload += bytes(size - plen)
+                        payload += _ZEROS[size - plen]
                     elif plen > size:
                         payload = payload[:size]
                     try:
-                        msg = lay.cls(*lay.build(lay.unpack(payload)))
+                        msg = lay.make(lay.unpack(payload), _HEADER(msg_id, incompat, buf[j + 3] if hlen == 10 else 0,
+                                                                    length, seq, sysid, compid))
                     except Exception:  # a payload the class refuses: treat as corrupt
                         msg = None
                     else:
-                        frame = bytearray(buf[j:end])
-                        msg._signed = False
+                        # bytes, not pymavlink's bytearray: slicing a whole datagram is free,
+                        # and nobody may edit a received frame anyway.
+                        frame = buf[j:end] if type(buf) is bytes else bytes(buf[j:end])
                         msg._msgbuf = frame
                         msg._payload = frame[6:-2]  # (sic) as pymavlink's decode sets it
                         msg._crc = crc
-                        msg._header = _HEADER(msg_id, incompat, buf[j + 3] if hlen == 10 else 0, length, seq,
-                                              sysid, compid)
             else:
                 msg = self._decode(bytearray(buf[j:end]), sysid)
             if msg is None:  # bad CRC: resync one byte on
@@ -265,6 +376,34 @@ class FrameDecoder:
             self._buf = b""
         c.pending = len(self._buf)
         return out
+
+    @staticmethod
+    def _single(data: bytes, n: int) -> mavlink.MAVLink_message | None:
+        """The message of a datagram that is exactly one unsigned MAVLink 2 frame, or None."""
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        cls = _MAP.get(msg_id)
+        if cls is None:
+            return None
+        lay = _LAYOUTS.get(cls) or _layout(cls)
+        pend = n - 2
+        crc = _mcrf4xx(lay.crc_extra, _mcrf4xx(data[1:pend], 0xFFFF))
+        if crc != data[pend] | (data[n - 1] << 8):
+            return None
+        size = lay.size
+        plen = data[1]
+        payload = data[10:pend]
+        if plen < size:  # MAVLink 2 truncates trailing zeros: pad them back
+            payload += _ZEROS[size - plen]
+        elif plen > size:
+            payload = payload[:size]
+        try:
+            msg = lay.make(lay.unpack(payload), _HEADER(msg_id, 0, data[3], plen, data[4], data[5], data[6]))
+        except Exception:
+            return None
+        msg._msgbuf = data
+        msg._payload = data[6:pend]  # (sic) as pymavlink's decode sets it
+        msg._crc = crc
+        return msg
 
     def _decode(self, frame: bytearray, sysid: int) -> mavlink.MAVLink_message | None | bool:
         mav = self._mav

@@ -16,7 +16,7 @@ from typing import Callable
 from gcs.protocol.dialect import mavlink
 
 from .address import LinkAddress, parse_address
-from .codec import FrameDecoder, LinkCounters, SigningPolicy
+from .codec import FAST_FRAMING, FrameDecoder, LinkCounters, SigningPolicy, frame_v2
 from .tlog import TlogWriter
 from .transport import Peer, Transport, make_transport
 
@@ -78,14 +78,17 @@ class Link:
         if not msgs:
             return
         now = time.time()
-        self.peers.add(peer)  # only a sender of sound frames is a peer (not any stray datagram)
+        if peer not in self.peers:
+            self.peers.add(peer)  # only a sender of sound frames is a peer (not any stray datagram)
         if self.transport.datagram:
             self._peer_heard[peer] = now
         router = self.router
+        tlog = router.tlog
+        deliver = router._deliver
         for msg in msgs:
-            if router.tlog is not None:
-                router.tlog.write(bytes(msg.get_msgbuf()), now)
-            router._deliver(msg, self, peer)
+            if tlog is not None:
+                tlog.write(bytes(msg.get_msgbuf()), now)
+            deliver(msg, self, peer)
 
     def _on_peer_gone(self, peer: Peer) -> None:
         self.peers.discard(peer)
@@ -105,6 +108,18 @@ class Link:
     # -- out ------------------------------------------------------------------
     def encode(self, msg: mavlink.MAVLink_message, key: bytes | None) -> bytes:
         mav = self._mav
+        wire = getattr(msg, "_wire", None)
+        if wire is not None and FAST_FRAMING:
+            # A payload packed ahead (a mission item): framed here, a few microseconds,
+            # where pymavlink's pack would rebuild header objects and buffers per send.
+            seq = mav.seq
+            mav.seq = (seq + 1) & 0xFF
+            if key is None:
+                return frame_v2(wire, seq, mav.srcSystem, mav.srcComponent)
+            sig = mav.signing
+            ts = max(sig.timestamp, signing_timestamp_now())
+            sig.timestamp = ts + 1  # strictly increasing per frame, as pymavlink's own signing
+            return frame_v2(wire, seq, mav.srcSystem, mav.srcComponent, key, sig.link_id, ts)
         if key is not None:
             mav.signing.secret_key = key
             mav.signing.sign_outgoing = True
@@ -154,11 +169,14 @@ class Router:
         return lambda: self._subscribers.remove(fn)
 
     def _deliver(self, msg: mavlink.MAVLink_message, link: Link, peer: Peer) -> None:
-        src = msg.get_srcSystem()
-        if src == self.settings.sysid and msg.get_srcComponent() == self.settings.compid:
+        hdr = msg._header
+        src = hdr.srcSystem
+        if src == self.settings.sysid and hdr.srcComponent == self.settings.compid:
             return  # our own frame, echoed back by a radio or a broadcast
-        self.routes[src] = (link, peer)
-        for fn in list(self._subscribers):
+        route = self.routes.get(src)
+        if route is None or route[0] is not link or route[1] != peer:
+            self.routes[src] = (link, peer)
+        for fn in list(self._subscribers):  # a copy: a subscriber may (un)subscribe
             try:
                 fn(msg, link)
             except Exception:  # one subscriber's bug must not starve the others or the link

@@ -56,6 +56,9 @@ class Transport:
 class _Datagram(asyncio.DatagramProtocol):
     def __init__(self, owner: "UdpTransport") -> None:
         self.owner = owner
+        # The link's handler itself, not a method that calls it: one call less per
+        # datagram (a mission upload is one datagram per item each way).
+        self.datagram_received = owner.on_data  # type: ignore[method-assign]
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         sock = transport.get_extra_info("socket")

@@ -46,10 +46,12 @@ __all__ = [
     "MissionCount",
     "MissionCurrent",
     "PrepackedMissionItemInt",
+    "Wire",
     "mavlink",
     "mission_ack",
     "mission_count",
     "opaque_id_of",
+    "wire_form",
 ]
 
 # C type names, for the generated class's ``fieldtypes`` (used by
@@ -139,6 +141,21 @@ def opaque_id_of(msg: mavlink.MAVLink_message) -> int:
 
 _ItemInt = mavlink.MAVLink_mission_item_int_message
 
+Wire = tuple[int, bytes, bytes]
+"""A payload ready for framing: (length after MAVLink 2 truncation, the three
+message id bytes followed by that payload, the CRC_EXTRA byte)."""
+
+
+def wire_form(msg_id: int, crc_extra: int, payload: bytes) -> Wire:
+    """What a MAVLink 2 frame of this payload needs besides the header fields
+    that change per send (sequence number, source ids, signing).
+
+    MAVLink 2 drops trailing zero bytes of the payload (keeping at least
+    one; the receiver zero-fills), as pymavlink's ``_pack`` does.
+    """
+    body = payload.rstrip(b"\x00") or payload[:1]
+    return len(body), msg_id.to_bytes(3, "little") + body, bytes([crc_extra])
+
 
 class PrepackedMissionItemInt(_ItemInt):
     """MISSION_ITEM_INT whose payload is struct-packed once, at construction.
@@ -148,13 +165,23 @@ class PrepackedMissionItemInt(_ItemInt):
     header (sequence number) and CRC change per send. Packing the payload
     ahead keeps the per-request work to framing (PEERS.md: a client that
     packs every item before the transfer starts matched MAVSDK from Python).
-    The fields must not be changed after construction (they would no longer
-    match the cached payload).
+    ``_wire`` holds it in `wire_form`, which the link frames without
+    pymavlink (`gcs.link.router.Link.encode`); ``pack`` still works as
+    pymavlink's. The fields must not be changed after construction (they
+    would no longer match the cached payload).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._prepacked = self.unpacker.pack(*[getattr(self, name) for name in self.ordered_fieldnames])
+        self._wire = wire_form(self.id, self.crc_extra, self._prepacked)
+
+    @classmethod
+    def of(cls, *fields: Any) -> "PrepackedMissionItemInt":
+        """The same object from all fields in constructor order, about twice as
+        fast (a 500-item upload builds 500 at its start): the instance dict is
+        filled directly, as the generated ``__init__`` would fill it."""
+        return _make_item(fields)
 
     def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
         payload = self._prepacked
@@ -166,3 +193,31 @@ class PrepackedMissionItemInt(_ItemInt):
 
 # MISSION_ITEM_INT without its ``mission_type`` extension (37 bytes).
 _MISSION_ITEM_INT_V1_LEN = _ItemInt.unpacker.size - 1
+_ITEM_FIELDS = tuple(_ItemInt.fieldnames)
+_ITEM_WIRE_INDEX = tuple(_ITEM_FIELDS.index(name) for name in _ItemInt.ordered_fieldnames)
+_ITEM_PACK = _ItemInt.unpacker.pack
+_ITEM_CONSTS = {k: v for k, v in PrepackedMissionItemInt(*range(len(_ITEM_FIELDS))).__dict__.items()
+                if k not in _ITEM_FIELDS and k not in ("_header", "_prepacked", "_wire")}
+
+
+def _item_maker() -> Any:
+    # One generated function (field names and wire order from the dialect's class):
+    # attribute stores as the generated ``__init__`` makes them, one struct pack and
+    # the truncation, without the base constructor's throw-away header and buffers.
+    f = [f"f[{i}]" for i in range(len(_ITEM_FIELDS))]
+    lines = ["def make(f):",
+             f"    p = _pack({', '.join(f[i] for i in _ITEM_WIRE_INDEX)})",
+             "    b = p.rstrip(b'\\x00') or p[:1]",
+             "    o = _new(_cls)",
+             "    o._header = _hdr(_id)"]
+    lines += [f"    o.{k} = _c[{k!r}]" for k in _ITEM_CONSTS]
+    lines += [f"    o.{n} = {f[i]}" for i, n in enumerate(_ITEM_FIELDS)]
+    lines += ["    o._prepacked = p", "    o._wire = (len(b), _ident + b, _crcx)", "    return o"]
+    ns = {"_c": _ITEM_CONSTS, "_pack": _ITEM_PACK, "_new": object.__new__, "_cls": PrepackedMissionItemInt,
+          "_hdr": mavlink.MAVLink_header, "_id": _ItemInt.id, "_ident": _ItemInt.id.to_bytes(3, "little"),
+          "_crcx": bytes([_ItemInt.crc_extra])}
+    exec("\n".join(lines), ns)  # noqa: S102
+    return ns["make"]
+
+
+_make_item = _item_maker()

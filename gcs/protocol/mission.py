@@ -219,7 +219,7 @@ class MissionItemInt:
 
     def to_msg(self, target_system: int, target_component: int) -> PrepackedMissionItemInt:
         """MISSION_ITEM_INT with its payload packed now, once."""
-        return PrepackedMissionItemInt(
+        return PrepackedMissionItemInt.of(
             target_system,
             target_component,
             self.seq,
