@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import statistics
 import time
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import shapely
@@ -70,17 +70,17 @@ def run() -> Iterator[dict]:
     shapely.prepare(poly)
     shapely.prepare(ring)
     for label, pts in (("5000", near), ("5000_box", box)):
-        med, best = _times(lambda: sg.distance(pts), 200)
-        pmed, _ = _times(lambda: shapely.distance(ring, shapely.points(pts)), 20)
+        med, best = _times(lambda pts=pts: sg.distance(pts), 200)
+        pmed, _ = _times(lambda pts=pts: shapely.distance(ring, shapely.points(pts)), 20)
         err = float(np.abs(sg.distance(pts) - shapely.distance(ring, shapely.points(pts))).max())
         yield {"name": f"splinegon_distance_{label}", "value": round(med, 3), "unit": "ms", "best": round(best, 3),
                "peer": "shapely distance to the 0.05 m ring", "peer_value": round(pmed, 3),
                "max_diff_m": round(err, 4)}
-        med, best = _times(lambda: sg.contains(pts), 200)
-        pmed, _ = _times(lambda: shapely.contains_xy(poly, pts[:, 0], pts[:, 1]), 50)
+        med, best = _times(lambda pts=pts: sg.contains(pts), 200)
+        pmed, _ = _times(lambda pts=pts: shapely.contains_xy(poly, pts[:, 0], pts[:, 1]), 50)
         yield {"name": f"splinegon_contains_{label}", "value": round(med, 3), "unit": "ms", "best": round(best, 3),
                "peer": "shapely contains_xy, 0.05 m polygon, prepared", "peer_value": round(pmed, 3)}
-        med, best = _times(lambda: sg.signed_distance(pts), 200)
+        med, best = _times(lambda pts=pts: sg.signed_distance(pts), 200)
         yield {"name": f"splinegon_signed_distance_{label}", "value": round(med, 3), "unit": "ms",
                "best": round(best, 3)}
 

@@ -48,10 +48,10 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "STRAIGHT_SIN",
     "Arcs",
-    "vertex_tangents",
-    "biarcs",
     "biarc_parts",
+    "biarcs",
     "chords_for",
+    "vertex_tangents",
 ]
 
 F64 = NDArray[np.float64]
@@ -141,9 +141,10 @@ class Arcs:
     def from_arrays(cls, start: ArrayLike, end: ArrayLike, center: ArrayLike, radius: ArrayLike,
                     sweep: ArrayLike) -> Arcs:
         """Copy-in constructor (the dataclass constructor takes float64 arrays as they are)."""
-        f = lambda a: np.array(a, dtype=np.float64)  # noqa: E731 - a copy, so the caller's arrays stay writable
-        return cls(f(start).reshape(-1, 2), f(end).reshape(-1, 2), f(center).reshape(-1, 2),
-                   f(radius).reshape(-1), f(sweep).reshape(-1))
+        def f(a: ArrayLike, shape: tuple[int, ...]) -> F64:
+            return np.array(a, dtype=np.float64).reshape(shape)  # a copy: the caller's arrays stay writable
+
+        return cls(f(start, (-1, 2)), f(end, (-1, 2)), f(center, (-1, 2)), f(radius, (-1,)), f(sweep, (-1,)))
 
     def __len__(self) -> int:
         return len(self.radius)

@@ -42,9 +42,10 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, Callable, Final
+from typing import Any, Final
 
 import numpy as np
 import shapely
@@ -52,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs.geometry.biarc import Arcs, _pts, biarc_parts, vertex_tangents
 
-__all__ = ["MAX_SWEEP", "MAP_TOL", "Splinegon"]
+__all__ = ["MAP_TOL", "MAX_SWEEP", "Splinegon"]
 
 F64 = NDArray[np.float64]
 
@@ -242,7 +243,6 @@ class Splinegon:
         q = a.start - o
         q1 = np.roll(q, -1, axis=0)
         cr = q[:, 0] * q1[:, 1] - q1[:, 0] * q[:, 1]
-        a_car = 0.5 * cr.sum()
         m_car = ((q + q1) * cr[:, None]).sum(axis=0) / 6.0  # first moment = area x centroid
         arc = ~a.is_segment
         m = m_car
@@ -404,7 +404,7 @@ class Splinegon:
         point exactly on a carrier edge gets the same answer as its
         neighbours off the edge.
         """
-        sx, sy, ch, l2, reach, sc, ec, r, sg, big, seg = self._kern
+        sx, sy, ch, _, _, sc, *_, sg, _, _ = self._kern
         wx, wy = p[:, 0:1] - sx, p[:, 1:2] - sy
         wyn = np.roll(wy, -1, axis=1)  # p.y - end.y
         left = ch[:, 0] * wy - ch[:, 1] * wx
@@ -448,7 +448,7 @@ class Splinegon:
         L = self._arcs.length
         cum = np.cumsum(L)
         total = cum[-1]
-        m = max(3, int(math.ceil(total / step - 1e-9)))  # slack: total / (total / k) may round above k
+        m = max(3, math.ceil(total / step - 1e-9))  # slack: total / (total / k) may round above k
         s = np.arange(m) * (total / m)
         i = np.minimum(np.searchsorted(cum, s, side="right"), len(L) - 1)
         before = cum[i] - L[i]
