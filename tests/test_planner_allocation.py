@@ -11,6 +11,9 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from gcs.geometry.coverage import hex_cover
 from gcs.geometry.dubins import shortest_length
@@ -75,6 +78,67 @@ def test_every_circle_once_in_contiguous_shares(prob: tuple, headings: str) -> N
             assert math.isclose(a.tour_length[v], legs[1:].sum(), rel_tol=1e-9, abs_tol=1e-9)
             assert math.isclose(a.paths(v).length.sum(), a.cost[v], rel_tol=1e-9)
     assert np.all(a.owner >= 0)
+
+
+def _connected(points: np.ndarray, step: float) -> bool:
+    """True when the points form one piece of the graph joining points at most `step` apart."""
+    if len(points) <= 1:
+        return True
+    pairs = cKDTree(points).query_pairs(1.01 * step, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
+    return connected_components(g, directed=False)[0] == 1
+
+
+@FAST
+@given(
+    st.floats(20, 60), st.floats(3, 16), st.floats(3, 30), st.integers(1, 9), st.floats(10, 80),
+    st.sampled_from(["spread", "home", "random"]), st.integers(0, 10_000),
+)
+def test_shares_are_connected_and_disjoint(r: float, wr: float, hr: float, nv: int, rho: float, kind: str, seed: int) -> None:
+    """On a rectangle every share is one connected patch of lattice neighbours, and the shares partition the circles.
+
+    A sweep run, even one cut inside a column: consecutive circles of a
+    column sweep are lattice neighbours (sqrt(3) R apart) on a convex area.
+    A zigzag-row sweep steps 3 R along a row left with one half at the
+    area's edge (see `test_row_sweep_steps_between_neighbours`), so there
+    the neighbour distance is 3 R.  Starts spread along an edge, all at one
+    home, or anywhere around the area.
+    """
+    w, h = wr * r, hr * r
+    c = hex_cover(shapely.box(0, 0, w, h), r)
+    rng = np.random.default_rng(seed)
+    if kind == "spread":
+        starts = np.column_stack([np.linspace(0, w, nv), np.full(nv, -50.0), np.full(nv, math.pi / 2)])
+    elif kind == "home":
+        starts = np.tile([w / 2, -100.0, math.pi / 2], (nv, 1))
+    else:
+        starts = np.column_stack([rng.uniform(-200, w + 200, nv), rng.uniform(-200, h + 200, nv), rng.uniform(-np.pi, np.pi, nv)])
+    a = allocate(c, starts, rho, r, QUICK)
+    owner = a.owner
+    assert np.all(owner >= 0) and sorted(np.concatenate(a.tours).tolist()) == list(range(len(c)))
+    by_columns = np.array_equal(a.sweep, sweep_order(c, r, "x"))
+    step = math.sqrt(3.0) * r if by_columns else 3.0 * r
+    for v, t in enumerate(a.tours):
+        assert np.array_equal(np.flatnonzero(owner == v), np.sort(t))
+        assert _connected(c[t], step), (v, kind, by_columns)
+
+
+def test_spread_starts_balanced() -> None:
+    """Vehicles spread along the columns' ends: 17 long columns for 8 vehicles.
+
+    Whole columns used to be the grain of a share here (six vehicles with two
+    columns, two with three: max/min 1.31); with the mid-piece entry and the
+    min-max partition a cut inside a column costs no transit (1.04).
+    """
+    r = 50.0
+    c = hex_cover(shapely.box(0, 0, 1250, 2000), r)
+    n = 8
+    starts = np.column_stack([np.linspace(0, 1250, n), np.full(n, -50.0), np.full(n, math.pi / 2)])
+    a = allocate(c, starts, 60.0, r)
+    assert a.balance <= 1.15, a.cost
+    # Not bought by making the cheap shares dearer: the largest share is below two and a half columns' sweep.
+    column = 2000.0 + 2 * math.pi * 60.0  # one column and a turn
+    assert a.cost.max() < 2.5 * column, a.cost
 
 
 def test_sweep_is_boustrophedon() -> None:
@@ -151,5 +215,5 @@ def test_row_sweep_steps_between_neighbours() -> None:
     # Zigzag row: neighbours sqrt(3) R apart; a row left with one half (the area's edge) steps 3 R.
     ok = np.isclose(step[same], math.sqrt(3) * r) | np.isclose(step[same], 3 * r)
     assert ok.all() and np.isclose(step[same], math.sqrt(3) * r).mean() > 0.8
-    a = allocate(c, np.tile([200.0, -50.0, math.pi / 2], (3, 1)), 30.0, r, AllocationSettings(sweeps=(("y", 1),), rounds=1))
+    a = allocate(c, np.tile([200.0, -50.0, math.pi / 2], (3, 1)), 30.0, r, AllocationSettings(axes=("y",), rounds=1))
     assert sorted(np.concatenate(a.tours).tolist()) == list(range(len(c)))

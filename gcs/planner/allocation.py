@@ -10,36 +10,44 @@ short tour, join with Dubins curves):
    lattice neighbours almost everywhere, so a contiguous piece of the sweep
    is a compact band, and a "contiguous share" means exactly that: a
    vehicle's circles are one run ``sweep[cuts[p]:cuts[p+1]]``.
-2. **Proxy cost** (`_SweepTables`), O(1) per piece: headings along the
+2. **Proxy cost** (`_SweepTables`), table look-ups and at most one Dubins
+   hop per piece (batched over candidate cuts): headings along the
    whole sweep by the heading DP (when 2 rho exceeds the column spacing
    every column change is a bulb turn, and bisector headings fly ~15 %
    more there), their Dubins legs in a prefix sum, and the transit from
    every start pose to every circle.  A piece may be entered at either
-   end, or by its first or last column flown the other way round first
-   (two whole columns have both ends at the far side); the cheapest entry
-   counts.
+   end, by its first or last column flown the other way round first (two
+   whole columns have both ends at the far side), or in mid-piece with a
+   hop back for a short end column: [top of column 1, column 2, bottom of
+   column 3] is flown up 2, down the top of 1, across 2 low down and down
+   the bottom of 3.  That last entry is what lets a cut fall inside a
+   column without costing a transit, so whole columns are not the grain
+   of a share; the cheapest entry counts.
 3. **Vehicles to pieces** by `scipy.optimize.linear_sum_assignment` on the
    transit into equal-count pieces (vehicles may start anywhere).
-4. **Cut points** move one boundary at a time to where the larger of the
-   two neighbouring proxy costs is least (Gauss-Seidel sweeps back and
-   forth until nothing moves; the largest cost never rises).
+4. **Cut points**: a min-max linear partition first (`_minmax_cuts`:
+   bisection on the largest cost, each piece in turn as long as the
+   target allows), then one boundary at a time to where the larger of
+   the two neighbouring proxy costs is least (Gauss-Seidel sweeps back
+   and forth until nothing moves; the largest cost never rises).
+   Pairwise moves alone stall where the costs step.
 5. **Tours** (`_tour`): each piece in its entry order, headings by a DP
    from the fixed start pose (`dp_headings_from`, with the sweep's
    headings as extra candidates), improved by 2-opt measured with Dubins
    lengths (`two_opt`), headings again.
-6. **Iterate the cuts** with measured costs: the proxy is corrected per
-   piece by what it missed (2-opt finds entries in mid-column), the cuts
-   rebalanced, the tours rebuilt -- a few rounds, the best balance kept --
-   then a polish (`_polish`) moves single cuts next to the dearest and
-   cheapest piece, judged by measured costs, within an evaluation budget.
+6. **Iterate the cuts** with measured costs (`_Plan.round`): the proxy
+   is corrected per piece by what it missed (2-opt finds entries in
+   mid-column), the cuts rebalanced, the tours rebuilt -- a few rounds,
+   the best balance kept -- then a polish (`_polish`) moves single cuts
+   next to the dearest and cheapest piece, judged by measured costs,
+   within an evaluation budget.
 
 Cost = flying length: transit from the start pose + the tour; the way
 home (RTL or loiter) is not counted.  Each vehicle may have its own turn
-radius.  Whole columns are the grain: with vehicles spread along the
-columns' ends, pieces of two whole columns cost the same and a remainder
-column cannot be shared out without transit, so max/min can stay well
-above 1 there (the benchmark shows it); the largest share is still the
-smallest the sweep offers.  Pure: no I/O, no clock.
+radius.  Shares are runs of one sweep, so each is a compact band of
+lattice neighbours on a convex area (on a concave one the sweep can jump
+a notch between columns).  Deterministic: no randomness anywhere.  Pure:
+no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -100,16 +108,15 @@ class AllocationSettings:
     two_opt_passes: int = 40
     rounds: int = 3
     polish_evals: int = 60
-    sweeps: tuple[tuple[str, int], ...] = (("x", 1), ("y", 1))
-    measured_sweeps: int = 1
+    axes: tuple[str, ...] = ("x", "y")
 
     def __post_init__(self) -> None:
         if self.headings not in ("dp", "bisector"):
             raise ValueError(f"headings must be 'dp' or 'bisector', got {self.headings!r}")
-        if min(self.dp_candidates, self.tour_dp_candidates, self.two_opt_neighbours, self.rounds, self.measured_sweeps) < 1 or min(self.two_opt_passes, self.polish_evals) < 0:
+        if min(self.dp_candidates, self.tour_dp_candidates, self.two_opt_neighbours, self.rounds) < 1 or min(self.two_opt_passes, self.polish_evals) < 0:
             raise ValueError("dp_candidates, two_opt_neighbours, rounds must be >= 1 and two_opt_passes >= 0")
-        if not self.sweeps or any(a not in ("x", "y") or int(b) < 1 for a, b in self.sweeps):
-            raise ValueError(f"sweeps must be a non-empty tuple of (axis 'x' or 'y', bands >= 1), got {self.sweeps!r}")
+        if not self.axes or any(a not in ("x", "y") for a in self.axes):
+            raise ValueError(f"axes must be a non-empty tuple of 'x' and 'y', got {self.axes!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,53 +179,19 @@ def _bins(c: F64, radius: float, axis: str) -> I64:
     return np.floor((c[:, 1] - c[:, 1].min()) / (math.sqrt(3.0) * radius) + 1e-9).astype(np.intp)
 
 
-def _band_of(c: F64, axis: str, bands: int) -> I64:
-    """Band of each point: `bands` equal slices across the sweep's columns (along y for axis "x", along x for "y")."""
-    along = c[:, 1] if axis == "x" else c[:, 0]
-    lo, hi = float(along.min()), float(along.max())
-    if bands <= 1 or hi <= lo:
-        return np.zeros(len(c), dtype=np.intp)
-    return np.minimum((bands * (along - lo) / (hi - lo)).astype(np.intp), bands - 1)
-
-
-def _run_keys(c: F64, radius: float, axis: str, bands: int) -> I64:
-    """One integer per point naming its run: the (band, column) pair, columns being `_bins`."""
-    col = _bins(c, radius, axis)
-    return _band_of(c, axis, bands) * (int(col.max()) + 1) + col
-
-
-def sweep_order(centres: ArrayLike, radius: float, axis: str = "x", bands: int = 1) -> I64:
+def sweep_order(centres: ArrayLike, radius: float, axis: str = "x") -> I64:
     """Boustrophedon order of lattice centres: by column along x (or zigzag row along y), alternately up and down.
 
     Works for any points (they are binned into columns of width 1.5 R, or rows of sqrt(3) R).
-    With ``bands`` > 1 the columns are cut across into that many equal
-    bands, swept one after the other: band 0 left to right, band 1 right
-    to left above it, and so on (a serpentine of boustrophedons).  The
-    short runs of a band are a finer grain for the cuts than whole
-    columns: with vehicles spread along the columns' ends, a share can
-    then be a whole number of short runs instead of a whole number of
-    long ones, and the vehicles of the upper bands pay their transit
-    instead of a third column (see `allocate`).
     """
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
     if axis not in ("x", "y"):
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
-    if bands < 1:
-        raise ValueError(f"bands must be >= 1, got {bands}")
     if len(c) == 0:
         return np.empty(0, dtype=np.intp)
-    col = _bins(c, radius, axis)
-    band = _band_of(c, axis, bands)
-    # Columns left to right in even bands, right to left in odd ones.
-    scol = np.where(band % 2 == 0, col, -col)
-    _, rank = np.unique(band * (2 * int(col.max()) + 3) + scol + int(col.max()) + 1, return_inverse=True)
-    # Up in the first column of every band (towards the next band), then alternately.
-    first = np.zeros(bands + 1, dtype=np.intp)
-    np.maximum.at(first, band + 1, rank + 1)
-    first = np.maximum.accumulate(first)  # rank of each band's first column = runs before it
-    k = rank - first[band]
+    _, rank = np.unique(_bins(c, radius, axis), return_inverse=True)  # 0, 1, 2, ... over the non-empty bins
     along = c[:, 1] if axis == "x" else c[:, 0]
-    key = np.where(k % 2 == 0, along, -along)
+    key = np.where(rank % 2 == 0, along, -along)
     return np.lexsort((key, rank)).astype(np.intp)
 
 
@@ -379,7 +352,7 @@ def _move_gains(q: F64, h: F64, legs: F64, mi: I64, mj: I64, rho: float) -> F64:
 # --------------------------------------------------------------------------- balancing
 
 
-def _minmax_cuts(cuts: I64, piece_cost: object, steps: int = 16) -> I64:
+def _minmax_cuts(cuts: I64, piece_cost: object, steps: int = 13) -> I64:
     """The cuts of least largest cost, by bisection on the target with a greedy left-to-right fill.
 
     The classic linear partition: for a target T each piece in turn takes
@@ -528,12 +501,10 @@ def _polish(cuts: I64, real_cost: object, proxy: object, delta: F64, budget: int
 # --------------------------------------------------------------------------- proxy costs
 
 
-def _runs(col: I64) -> tuple[I64, I64]:
-    """Start and end (exclusive) of the run (column or row, in its band) that holds each sweep position.
-
-    ``col`` is the run key (`_run_keys`) of each sweep position, in sweep order.
-    """
-    n = len(col)
+def _runs(sp: F64, radius: float, axis: str) -> tuple[I64, I64]:
+    """Start and end (exclusive) of the column (or row) run that holds each sweep position."""
+    col = _bins(sp, radius, axis)
+    n = len(sp)
     brk = np.flatnonzero(np.diff(col) != 0) + 1
     starts = np.concatenate([[0], brk])
     ends = np.concatenate([brk, [n]])
@@ -542,7 +513,7 @@ def _runs(col: I64) -> tuple[I64, I64]:
 
 
 class _SweepTables:
-    """O(1) proxy costs of a piece sweep[a:b] for a vehicle (all tables one Dubins batch each).
+    """Proxy costs of a piece sweep[a:b] for a vehicle: tables (one Dubins batch each) and a batched hop.
 
     Headings along the whole sweep: the DP (or bisectors), one set per
     distinct turn radius.  The DP matters: when 2 rho exceeds the column
@@ -704,10 +675,10 @@ def allocate(
 
     npieces = min(nv, n)
 
-    def setup(axis: str, bands: int) -> _Plan:
-        """Sweep along `axis` in `bands`, vehicles to pieces, and proxy-balanced cuts."""
-        sw = sweep_order(c, radius, axis, bands)
-        tb = _SweepTables(c[sw], _runs(_run_keys(c, radius, axis, bands)[sw]), st, rv, settings)
+    def setup(axis: str) -> _Plan:
+        """Sweep along `axis`, vehicles to pieces, and proxy-balanced cuts."""
+        sw = sweep_order(c, radius, axis)
+        tb = _SweepTables(c[sw], _runs(c[sw], radius, axis), st, rv, settings)
         cu = np.rint(np.linspace(0, n, npieces + 1)).astype(np.intp)
         # Vehicles to pieces: least total transit into the equal-count pieces.
         tc = np.stack([tb.entry(v, cu[:-1], cu[1:])[0] for v in range(nv)])
@@ -716,18 +687,12 @@ def allocate(
         vp[cols] = rows
         return _Plan(c, st, rv, settings, sw, tb, vp, cu)
 
-    # Sweeps (columns, rows, columns in bands): the proxy ranks them, but it
-    # is blind to what 2-opt finds (with vehicles spread along the columns'
-    # ends it put whole columns at 8.1 km when they flew 5.3), so the best
-    # few are measured for one round and the smallest largest share (the
-    # time the search takes) goes on.  The makespan decides, not the ratio:
-    # rows can balance better but are usually much longer to fly.
-    plans = sorted((setup(ax, int(b)) for ax, b in settings.sweeps), key=lambda pl: pl.proxy_max())
-    plans = plans[: settings.measured_sweeps]
-    for pl in plans:
-        pl.round()
-    plan = min(plans, key=lambda pl: pl.best_max)
-    for _ in range(settings.rounds - 1):
+    # Columns or rows: whichever gives the smaller largest share (the time
+    # the search takes) on the proxy.  Rows can balance better where whole
+    # columns are the grain but are usually much longer to fly: the
+    # makespan decides, not the ratio.
+    plan = min((setup(ax) for ax in settings.axes), key=lambda pl: pl.proxy_max())
+    for _ in range(settings.rounds):
         plan.round()
     cuts = plan.best_cuts
     if npieces > 1:
