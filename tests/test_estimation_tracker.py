@@ -1,0 +1,355 @@
+"""FleetTracker and the filter on real stub flights with known truth: NEES, errors, ranges to points.
+
+The stub is driven in process (`sitl_stub.sim.Simulation`, as tests/test_sim.py does): deterministic
+per seed, every message packed and parsed back, no sockets.  Test code reads the stub's truth (the
+vehicle state at each tick); gcs never does.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # see tests/test_sim.py
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from gcs.estimation.ekf import EkfSettings, HeadingMeasurement, PositionMeasurement, VehicleEkf
+from gcs.estimation.frames import LocalFrame
+from gcs.estimation.ingest import Reason
+from gcs.estimation.tracker import FastEnu, FleetTracker, TrackerSettings, replay
+from gcs.protocol.dialect import mavlink as GM
+from sitl_stub.sensors import NoiseConfig
+from sitl_stub.sim import SimConfig, Simulation
+from tests.test_sim import WORLD, Gcs, M, build_mission
+
+HOME = LocalFrame(*WORLD.home)
+RATE = 50.0
+# a racetrack south of the default world's obstacles, flown over and over
+RACETRACK = [(0.0, 60.0), (350.0, 60.0), (350.0, 150.0), (-350.0, 150.0), (-350.0, 60.0)]
+
+
+@dataclass
+class Flight:
+    log: list  # (sim t, sysid, decoded message)
+    truth: dict[int, tuple[float, float, float]]  # tick -> (x, y, psi math)
+    crashes: int
+
+
+def fly(seed: int, seconds: float, vehicles: int = 1) -> Flight:
+    sim = Simulation(WORLD, SimConfig(autopilot="px4", frame="plane", noise=NoiseConfig(), seed=seed, streams=True,
+                                      vehicles=vehicles))
+    gcs = Gcs(sim)
+    rows = [(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 30.0, {"p1": 10.0})]
+    rows += [(M.MAV_CMD_NAV_WAYPOINT, x, y, 30.0, {}) for x, y in RACETRACK]
+    rows.append((M.MAV_CMD_DO_JUMP, 0, 0, 0, {"p1": 2, "p2": 50, "frame": M.MAV_FRAME_MISSION}))
+    for v in sim.vehicles:
+        gcs.upload(build_mission("px4", rows, ) if v.sysid == 1 else
+                   [_retarget(i, v.sysid) for i in build_mission("px4", rows)], v.sysid)
+        gcs.arm(v.sysid)
+        gcs.command(M.MAV_CMD_MISSION_START, 0, 0, sysid=v.sysid)
+    truth: dict[int, tuple[float, float, float]] = {}
+
+    def each() -> None:
+        k = round(sim.t * RATE)
+        for v in sim.vehicles:
+            s = v.state
+            truth[k * 1000 + v.sysid] = (s.x, s.y, math.pi / 2 - s.yaw)
+
+    start = len(gcs.log)
+    gcs.run(seconds, each=each)
+    return Flight(gcs.log[start:], truth, sim.counters.crashes)
+
+
+def _retarget(item, sysid: int):
+    item.target_system = sysid
+    return item
+
+
+def msg_time(m) -> float | None:
+    if hasattr(m, "time_boot_ms"):
+        return m.time_boot_ms / 1000
+    if hasattr(m, "time_usec"):
+        return m.time_usec / 1e6
+    return None
+
+
+def truth_at(f: Flight, t: float, sysid: int = 1) -> tuple[float, float, float]:
+    # message stamps are int(t * 1000) ms: up to a millisecond below the tick time
+    return f.truth[round(t * RATE) * 1000 + sysid]
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def errors(f: Flight, settings: TrackerSettings | None = None, sysid: int = 1):
+    """(errors (k, 3), covariances (k, 3, 3), raw GPS errors (j, 2), tracker) at every GLOBAL_POSITION_INT time.
+
+    The pose at time t is taken once every message of t is in (when the first later message arrives).
+    """
+    tr = FleetTracker(HOME, settings)
+    enu = FastEnu(HOME)
+    pending: float | None = None
+    E, C, R = [], [], []
+    for _, sid, m in f.log:
+        tm = msg_time(m)
+        if sid == sysid and pending is not None and tm is not None and tm > pending + 0.01:
+            p = tr.pose(sid, pending)
+            if p is not None:
+                x, y, psi = truth_at(f, pending, sysid)
+                E.append((p.x - x, p.y - y, wrap(p.psi - psi)))
+                C.append(p.cov)
+            pending = None
+        tr.feed(sid, m)
+        if sid != sysid:
+            continue
+        kind = m.get_type()
+        if kind == "GLOBAL_POSITION_INT":
+            pending = m.time_boot_ms / 1000
+        elif kind == "GPS_RAW_INT":
+            x, y = enu(m.lat / 1e7, m.lon / 1e7)
+            tx, ty, _ = truth_at(f, m.time_usec / 1e6, sysid)
+            R.append((x - tx, y - ty))
+    return np.array(E), np.array(C), np.array(R), tr
+
+
+def nees(E: np.ndarray, C: np.ndarray, dims: list[int]) -> np.ndarray:
+    e = E[:, dims]
+    c = C[np.ix_(range(len(C)), dims, dims)]
+    return np.einsum("ni,nij,nj->n", e, np.linalg.inv(c), e)
+
+
+def consistency(seeds: range, seconds: float) -> dict[str, float]:
+    runs = [fly(s, seconds) for s in seeds]
+    assert all(f.crashes == 0 for f in runs)
+    per_run = [errors(f) for f in runs]
+    k = min(len(E) for E, _, _, _ in per_run)
+    npos = np.array([nees(E[:k], C[:k], [0, 1]) for E, C, _, _ in per_run])  # (M, k)
+    nall = np.array([nees(E[:k], C[:k], [0, 1, 2]) for E, C, _, _ in per_run])
+    m = len(runs)
+    out = {"runs": m, "steps": k, "nees_pos": float(npos.mean()), "nees_pose": float(nall.mean())}
+    for name, arr, dof in (("pos", npos, 2), ("pose", nall, 3)):
+        lo, hi = chi2.ppf([0.025, 0.975], m * dof) / m
+        out[f"band_{name}"] = (float(lo), float(hi))
+        avg = arr.mean(axis=0)  # over runs, per time step
+        out[f"in_band_{name}"] = float(np.mean((avg >= lo) & (avg <= hi)))
+    out["rms_ekf"] = float(np.sqrt(np.mean([np.mean(np.sum(E[:, :2] ** 2, 1)) for E, _, _, _ in per_run])))
+    out["rms_raw"] = float(np.sqrt(np.mean([np.mean(np.sum(R ** 2, 1)) for _, _, R, _ in per_run])))
+    out["rms_heading_deg"] = float(np.degrees(np.sqrt(np.mean([np.mean(E[:, 2] ** 2) for E, _, _, _ in per_run]))))
+    out["paired_better"] = float(np.mean([np.mean(np.sum(E[:, :2] ** 2, 1)) < np.mean(np.sum(R ** 2, 1))
+                                          for E, _, R, _ in per_run]))
+    return out
+
+
+# ---------------------------------------------------------------- consistency
+
+
+def test_nees_and_error_on_short_stub_flights(capsys):
+    r = consistency(range(12), 10.0)
+    with capsys.disabled():
+        print(f"\n  short: {r}")
+    # the time-and-run average (samples within a run are correlated: M x n dof is the conservative band)
+    assert r["band_pos"][0] <= r["nees_pos"] <= r["band_pos"][1]
+    assert r["band_pose"][0] <= r["nees_pose"] <= r["band_pose"][1]
+    assert r["rms_ekf"] < r["rms_raw"] and r["paired_better"] == 1.0
+    assert r["rms_heading_deg"] < 0.5  # ATTITUDE yaw has 1 degree of white noise
+
+
+@pytest.mark.e2e
+def test_nees_consistency_over_thirty_seeded_flights(capsys):
+    r = consistency(range(30), 30.0)
+    with capsys.disabled():
+        print(f"\n  30 x 30 s: {r}")
+    assert r["band_pos"][0] <= r["nees_pos"] <= r["band_pos"][1]
+    assert r["band_pose"][0] <= r["nees_pose"] <= r["band_pose"][1]
+    # over all runs; in a few single runs the bias estimate wanders the wrong way (it is all but
+    # unobservable) and the filter ends up no better than the raw fix (docs/estimation.md)
+    assert r["rms_ekf"] < r["rms_raw"] and r["paired_better"] >= 0.8
+
+
+# ---------------------------------------------------------------- ranges on a real flight
+
+
+def test_range_points_against_the_true_hits(capsys):
+    """Points of DISTANCE_SENSOR returns against the true boundary: Mahalanobis distances of the
+    true hit points fall within the chi-square(2) range the point covariances promise."""
+    sim = Simulation(WORLD, SimConfig(autopilot="px4", frame="plane", noise=NoiseConfig(), seed=5, streams=True))
+    gcs = Gcs(sim)
+    rows = [(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 30.0, {"p1": 10.0})]
+    # the racetrack the other way round: north first, then east along the obstacles' side
+    rows += [(M.MAV_CMD_NAV_WAYPOINT, x, y, 30.0, {}) for x, y in [(0.0, 150.0), (350.0, 150.0), (350.0, 60.0)]]
+    gcs.upload(build_mission("px4", rows))
+    gcs.arm()
+    gcs.command(M.MAV_CMD_MISSION_START, 0, 0)
+    v = gcs.vehicle()
+    true_hits: dict[tuple[int, int], tuple[float, float]] = {}
+    beams = sim._beam_rad
+
+    def each() -> None:
+        if v.last_ranges is None:
+            return
+        k = round(sim.t * RATE)
+        s = v.state
+        for j, r in enumerate(v.last_ranges):
+            if math.isfinite(r):
+                g = s.yaw + beams[j]  # compass; the stored range is the noisy one, the noise is 5 cm
+                true_hits[(k, j)] = (s.x + r * math.sin(g), s.y + r * math.cos(g))
+
+    start = len(gcs.log)
+    gcs.run(50.0, each=each)
+    tr = FleetTracker(HOME, TrackerSettings(min_batch=10_000))
+    got = []
+    ids = []
+    for _, sid, m in gcs.log[start:]:
+        out = tr.feed(sid, m)
+        if out is not None:
+            got.append(out)
+        if m.get_type() == "DISTANCE_SENSOR":
+            ids.append((round(m.time_boot_ms / 1000 * RATE), m.id))
+    got.append(tr.flush())
+    from gcs.estimation.range_points import RangeReturns
+
+    rr = RangeReturns.concat(got)
+    assert tr.counters.superseded.get("obstacle_distance", 0) > 0  # the stub sends both from one scan
+    hits = rr.hits
+    assert len(hits) > 100
+    # match each returned hit with the true one of its tick and beam (order is preserved per group)
+    ds = [(k, j) for (k, j) in ids]
+    assert len(ds) == len(rr)
+    keys = [ds[i] for i in np.flatnonzero(rr.hit)]
+    truth = np.array([true_hits[k] for k in keys])
+    d = hits.points - truth
+    m2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(hits.cov), d)
+    with capsys.disabled():
+        print(f"\n  {len(hits)} hits: mean Mahalanobis^2 {m2.mean():.2f} (2 expected), "
+              f"median error {np.median(np.hypot(*d.T)):.2f} m")
+    # the common GPS bias makes the errors of one run correlated: only a loose check of the scale
+    assert 0.05 < m2.mean() < 10.0
+    assert np.all(rr.range[~rr.hit] == pytest.approx(120.0))
+
+
+# ---------------------------------------------------------------- tracker mechanics
+
+
+def _gpi(ms: int, x: float, y: float, hdg_deg: float = 0.0, sysid: int = 1):
+    lon, lat = HOME.to_lonlat(x, y)
+    return GM.MAVLink_global_position_int_message(ms, int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
+                                                  440000, 30000, 0, 0, 0, int(hdg_deg * 100) % 36000)
+
+
+def _att(ms: int, yaw: float = 0.0):
+    return GM.MAVLink_attitude_message(ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+
+
+def _ds(ms: int, d_cm: int, orient: int = 0, sid: int = 0):
+    return GM.MAVLink_distance_sensor_message(ms, 20, 12000, d_cm, 0, sid, orient, 25, 0.0, 0.0, [0.0] * 4, 100)
+
+
+def test_fast_enu_agrees_with_local_frame():
+    enu = FastEnu(HOME)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-5000, 5000, (200, 2))
+    ll = HOME.lonlat(xy)
+    back = np.array([enu(lat, lon) for lon, lat in ll])
+    assert np.abs(back - xy).max() < 1e-6
+
+
+def test_frame_from_first_home_position_or_first_fix():
+    tr = FleetTracker()
+    lon, lat, alt = WORLD.home
+    tr.feed(1, GM.MAVLink_home_position_message(int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 0, 0, 0,
+                                                [1, 0, 0, 0], 0, 0, 0, 0))
+    assert tr.frame is not None and tr.frame.lat == pytest.approx(lat) and tr.frame.alt == pytest.approx(alt)
+    tr2 = FleetTracker()
+    tr2.feed(3, _gpi(1000, 100.0, 50.0))
+    assert tr2.frame is not None and tr2.frame.lat != pytest.approx(lat)  # the fix itself
+    tr2.feed(3, _att(1000))
+    p = tr2.pose(3)
+    assert p is not None and abs(p.x) < 1e-6 and abs(p.y) < 1e-6
+
+
+def test_grouping_by_time_pose_conventions_and_batches():
+    tr = FleetTracker(HOME)
+    assert tr.feed(1, _ds(900, 1000)) is None  # before any pose
+    assert tr.feed(1, _gpi(1000, 10.0, 20.0)) is None  # closes the 0.9 s group: no pose then
+    assert tr.rejects(1)[Reason.NO_POSE] == 1
+    tr.feed(1, _att(1000, yaw=0.0))  # nose north
+    for i, orient in enumerate((0, 2)):  # forward and 90 deg right
+        assert tr.feed(1, _ds(1000, 5000, orient, sid=i)) is None  # the group stays open for t = 1.0 s
+    out = tr.feed(1, _gpi(1100, 10.0, 20.0))  # a later message closes it
+    assert out is not None and len(out) == 2
+    assert np.allclose(out.points, [[10.0, 70.0], [60.0, 20.0]], atol=0.05)
+    assert np.allclose(out.t, 1.0) and out.sysid.tolist() == [1, 1]
+    sig = np.sqrt(np.linalg.eigvalsh(out.cov[0]))
+    assert 2.0 < sig.max() < 4.0  # the GPS bias (2.5 m) dominates a 50 m return
+    p = tr.pose(1, 1.05)
+    assert p is not None and p.cov.shape == (3, 3) and p.cov_rel[0, 0] < 0.2 * p.cov[0, 0]
+    # min_batch: returns wait until enough are collected; flush hands them over
+    tr = FleetTracker(HOME, TrackerSettings(min_batch=100))
+    tr.feed(1, _gpi(1000, 0.0, 0.0))
+    tr.feed(1, _att(1000))
+    tr.feed(1, _ds(1000, 5000))
+    assert tr.feed(1, _gpi(1100, 0.0, 0.0)) is None
+    assert len(tr.flush()) == 1 and len(tr.flush()) == 0
+
+
+def test_stale_late_and_reboot():
+    tr = FleetTracker(HOME)
+    tr.feed(1, _gpi(10_000, 0.0, 0.0))
+    tr.feed(1, _att(10_000))
+    tr.feed(1, _gpi(10_100, 1.0, 0.0))
+    lon, lat = HOME.to_lonlat(0.0, 0.0)
+    late = GM.MAVLink_gps_raw_int_message(9_950_000, 3, int(float(lat) * 1e7), int(float(lon) * 1e7), 440000, 100, 100,
+                                          0, 0, 10, 0, 1000, 1000, 100, 0, 0)
+    assert tr.feed(1, late) is None and tr.rejects(1)[Reason.STALE] == 1  # a new stream, behind the filter
+    tr.feed(1, _att(10_100 - 3))  # 3 ms late: fused at the filter's time
+    assert tr.vehicles[1].ekf.counters.updates["attitude"] == 2
+    # a reboot: clock far back twice -> the filter restarts from the new fixes
+    for ms in range(10_200, 30_000, 100):
+        tr.feed(1, _gpi(ms, 0.0, 0.0))
+    tr.feed(1, _gpi(500, 200.0, 0.0))
+    tr.feed(1, _gpi(600, 200.0, 0.0))
+    tr.feed(1, _att(600))
+    assert tr.vehicles[1].ingest.counters.reboots == 1
+    p = tr.pose(1)
+    assert p is not None and p.t == pytest.approx(0.6) and p.x == pytest.approx(200.0, abs=0.5)
+
+
+def test_replay_of_a_recorded_two_vehicle_flight_is_deterministic():
+    f = fly(11, 15.0, vehicles=2)
+    assert f.crashes == 0
+    a_tr, a = replay(m for _, _, m in f.log)
+    b_tr, b = replay(((t, m) for t, _, m in f.log), frame=HOME)
+    assert a_tr.sysids() == [1, 2] and len(a) == len(b) > 0
+    # origin from the first fix vs the mission home: the same returns, shifted by the origin's offset
+    off = np.array(HOME.to_enu(a_tr.frame.lon, a_tr.frame.lat))
+    assert np.abs((a.points + off) - b.points).max() < 0.01
+    assert b_tr.rejects(1).total == b_tr.rejects(2).total == 0
+
+
+def test_ekf_gate_and_track_reset():
+    ekf = VehicleEkf(EkfSettings(gate_reset_after=3))
+    ekf.update_position(PositionMeasurement(0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.1))
+    ekf.update_heading(HeadingMeasurement(0.0, 0.0, 0.02))
+    for i in range(1, 10):
+        assert ekf.update_position(PositionMeasurement(i * 0.1, 0.0, 0.0, 0.3, 0.0, 0.0, 0.1))
+    assert not ekf.update_position(PositionMeasurement(1.0, 500.0, 0.0, 0.3, 0.0, 0.0, 0.1))  # a glitch
+    assert ekf.pose().x == pytest.approx(0.0, abs=0.1)
+    for i in range(2):
+        ekf.update_position(PositionMeasurement(1.1 + 0.1 * i, 500.0, 0.0, 0.3, 0.0, 0.0, 0.1))
+    ekf.update_position(PositionMeasurement(1.3, 500.0, 0.0, 0.3, 0.0, 0.0, 0.1))  # lost: restart here
+    assert ekf.pose().x == pytest.approx(500.0) and ekf.counters.resets == 1
+    assert sum(ekf.counters.gated.values()) == 3
+    # heading wraps the short way round
+    ekf = VehicleEkf()
+    ekf.update_position(PositionMeasurement(0.0, 0.0, 0.0, 0.3))
+    ekf.update_heading(HeadingMeasurement(0.0, math.pi - 0.01, 0.02, 0.0, 0.005))
+    assert ekf.update_heading(HeadingMeasurement(0.1, -math.pi + 0.01, 0.02, 0.0, 0.005))
+    assert abs(wrap(ekf.pose().psi - math.pi)) < 0.011 and -math.pi <= ekf.pose().psi < math.pi
+    with pytest.raises(ValueError):
+        ekf.predict_to(0.05)  # the filter does not go back
