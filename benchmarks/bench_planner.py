@@ -6,9 +6,13 @@ south of the middle of the south edge, heading north (the CLI's setting:
 everyone takes off at home).  Also two other starts: a corner, and the
 vehicles spread along the south edge.  Goals (issue 4): max/min share
 cost <= 1.15, plan time < 1 s (allocation: sweep, cuts, 2-opt, headings;
-best of 3 runs).  The spread start is the hard case (whole columns are the
-grain of a share; see gcs/planner/allocation.py).  Then the missions: items per vehicle with the default
-2 m deviation bound, and the largest deviation measured on the items.
+best of 3 runs, wall clock, and the CPU time of that run beside it, since
+the machine is shared).  The spread start was the hard case while whole
+columns were the grain of a share (1.47); the largest share and the
+total flown are given with each balance, so that a better ratio bought
+by making the cheap shares dearer would show.  Then the missions: items
+per vehicle with the default 2 m deviation bound, and the largest
+deviation measured on the items.
 """
 
 from __future__ import annotations
@@ -44,16 +48,17 @@ def run() -> Iterator[dict]:
     centres = hex_cover(shapely.box(0, 0, SIDE, SIDE), R)
     keep = None
     for name, starts in _starts().items():
-        best = math.inf
+        best, cpu = math.inf, math.inf
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             a = allocate(centres, starts, RHO, R)
-            best = min(best, time.perf_counter() - t0)
+            if time.perf_counter() - t0 < best:
+                best, cpu = time.perf_counter() - t0, time.process_time() - c0
         yield {"name": f"allocation_balance_{name}", "value": round(a.balance, 4), "unit": "max/min",
                "goal": "<= 1.15", "circles": len(centres), "vehicles": N,
-               "max_share_km": round(float(a.cost.max()) / 1000, 2),
+               "max_share_km": round(float(a.cost.max()) / 1000, 2), "total_km": round(float(a.cost.sum()) / 1000, 1),
                "cost_km": [round(float(c) / 1000, 2) for c in a.cost]}
-        yield {"name": f"plan_time_{name}", "value": round(best, 3), "unit": "s", "goal": "< 1",
+        yield {"name": f"plan_time_{name}", "value": round(best, 3), "unit": "s", "goal": "< 1", "cpu_s": round(cpu, 3),
                "circles": len(centres), "vehicles": N}
         if keep is None:
             keep = a
