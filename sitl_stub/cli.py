@@ -121,6 +121,9 @@ def run_parser() -> argparse.ArgumentParser:
     s.add_argument("--range", type=_nonneg, default=120.0, help="range sensor max range, m (default 120)")
     s.add_argument("--scan-hz", type=_nonneg, default=10.0, help="scans per simulated second (default 10)")
     s.add_argument("--no-noise", action="store_true", help="turn GPS, heading and range noise off")
+    s.add_argument("--no-gps-bias", action="store_true",
+                   help="keep the white GPS, heading and range noise but no GPS bias (what a map is scored "
+                        "against when the bias, unobservable from GPS alone, should not count)")
     o = p.add_argument_group("output")
     o.add_argument("--truth-log", type=Path, default=None, help="JSON lines of true poses and hits (tests, scoring)")
     o.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary as JSON")
@@ -130,6 +133,8 @@ def run_parser() -> argparse.ArgumentParser:
 
 def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
     noise = NoiseConfig.off() if args.no_noise else NoiseConfig()
+    if args.no_gps_bias:
+        noise = noise.without_bias()
     sensor = dataclasses.replace(RangeSensorConfig(), beams=args.beams, fov_deg=args.fov, max_range_m=args.range,
                                  scan_hz=args.scan_hz or 10.0)
     streams = {"auto": None, "on": True, "off": False}[args.streams]

@@ -70,8 +70,11 @@ def transit(start: np.ndarray, goal: np.ndarray, blocked: shapely.Geometry, clea
 
 
 def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, offset: float = 30.0,
-                laps: float = 1.1, spacing: float = 12.0) -> list[MissionItemInt]:
-    """Takeoff, a transit clear of every obstacle, the stand-off orbit of ``region``, then loiter."""
+                laps: float = 1.1, spacing: float = 12.0) -> tuple[list[MissionItemInt], int]:
+    """Takeoff, a transit clear of every obstacle, the stand-off orbit of ``region``, back, loiter.
+
+    Also returns the seq of the first item after the orbit: the mapping is done when it is current.
+    """
     ring, standoff = standoff_orbit(region, offset, TURN_RADIUS_M, spacing)
     others = shapely.union_all([o.polygon for o in world.obstacles])
     # The stub's planes climb out along a clear run from home (test code may ask the stub where).
@@ -83,6 +86,7 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
     orbit = [ring[(near + j) % len(ring)] for j in range(1, n)]
     home_again = transit(orbit[-1], takeoff_end, others, 0.75 * standoff)  # loiter where nothing is near
     path = np.array([*legs, *orbit, *home_again])
+    after_orbit = 1 + len(legs) + len(orbit)
     lon, lat = world.frame.to_lonlat(path[:, 0], path[:, 1])
 
     def item(cmd: int, p3: float = 0.0, lat_: float = 0.0, lon_: float = 0.0, p2: float = 0.0) -> MissionItemInt:
@@ -94,7 +98,7 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
     for j in range(len(path)):
         items.append(item(M.MAV_CMD_NAV_WAYPOINT, 0.0, lat[j], lon[j], 10.0))
     items.append(item(M.MAV_CMD_NAV_LOITER_UNLIM, 60.0, lat[-1], lon[-1]))
-    return items
+    return items, after_orbit
 
 
 async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0) -> dict[int, bool]:
@@ -105,8 +109,11 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
         vs = await fleet.wait_for_vehicles(n, timeout=20)
         vs = sorted(vs, key=lambda v: v.sysid)
 
+        finish: dict[int, int] = {}
+
         async def one(v, k: int) -> None:  # type: ignore[no-untyped-def]
-            await v.upload_mission(orbit_items(world, regions[k], alt=ALT_M + 8.0 * k))
+            items, finish[v.sysid] = orbit_items(world, regions[k], alt=ALT_M + 8.0 * k)
+            await v.upload_mission(items)
             await v.arm()
             await v.set_mode("AUTO")
 
@@ -117,8 +124,7 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
         while loop.time() < t_end and not all(done.values()):
             for v in vs:
                 tel = v.telemetry()
-                total = tel.mission_total if hasattr(tel, "mission_total") else 0
-                if total and tel.mission_seq >= total - 1 or tel.system_status == M.MAV_STATE_EMERGENCY:
+                if tel.mission_seq >= finish[v.sysid] or tel.system_status == M.MAV_STATE_EMERGENCY:
                     done[v.sysid] = True
             await asyncio.sleep(0.2)
         return done

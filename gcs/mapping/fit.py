@@ -27,6 +27,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
+from gcs.geometry.biarc import vertex_tangents
 from gcs.geometry.splinegon import Splinegon
 from gcs.mapping.outline import OutlineSettings, outline
 from gcs.mapping.vertices import select_vertices
@@ -50,6 +51,7 @@ class FitSettings:
     min_window_m: float = 3.0
     min_points: int = 6
     max_sweep_rad: float = np.pi
+    max_turn_rad: float = np.radians(45.0)
     outline: OutlineSettings = field(default_factory=OutlineSettings)
 
     def __post_init__(self) -> None:
@@ -115,6 +117,7 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
     v = coarse[select_vertices(coarse, s.vertices)]
     if len(pts) >= s.min_points:
         v_fit, t_fit = refine_vertices(v, pts, s, smooth)
+        t_fit = guard_tangents(v_fit, t_fit, s.max_turn_rad)
     else:
         v_fit, t_fit = v, None
     poly = shapely.Polygon(v_fit)
@@ -175,6 +178,28 @@ def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings(), rin
         t = tau[i] + float(coef[1]) * normal[i]
         out_t[i] = t / np.linalg.norm(t)
     return out_v, out_t
+
+
+def guard_tangents(v: F64, t: F64, max_turn: float) -> F64:
+    """Replace a fitted tangent that turns more than ``max_turn`` from either neighbouring chord.
+
+    On a sparsely seen stretch (the side of an obstacle facing a close
+    neighbour) two vertices can end up a few metres apart with fitted
+    tangents across their chord, and the biarc between them folds into a
+    spike.  There the circle-through-neighbours tangent, which always lies
+    between the two chords, is used instead.
+    """
+    prev = np.roll(v, 1, axis=0)
+    nxt = np.roll(v, -1, axis=0)
+    d_in = (v - prev) / np.linalg.norm(v - prev, axis=1, keepdims=True)
+    d_out = (nxt - v) / np.linalg.norm(nxt - v, axis=1, keepdims=True)
+    cos_max = np.cos(max_turn)
+    bad = (np.sum(t * d_in, axis=1) < cos_max) | (np.sum(t * d_out, axis=1) < cos_max)
+    if not bad.any():
+        return t
+    out = t.copy()
+    out[bad] = vertex_tangents(v)[bad]
+    return out
 
 
 def _circular_range(s_sorted: F64, order: NDArray[np.int64], lo: float, hi: float, length: float) -> NDArray[np.int64]:

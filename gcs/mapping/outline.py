@@ -31,13 +31,14 @@ pieces: an obstacle whose points fall apart into two pieces is two.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import contourpy
 import numpy as np
 import shapely
 from numpy.typing import NDArray
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 __all__ = ["OutlineSettings", "Outline", "outline"]
 
@@ -49,13 +50,18 @@ _CROSS = ndimage.generate_binary_structure(2, 1)
 class OutlineSettings:
     """``cell_m`` raster cell; ``close_m`` gaps in the seen boundary up to twice this are bridged;
     ``reach_m`` unseen cells this close to a return count as obstacle; ``margin_m`` rays stop this
-    short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise)."""
+    short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise); ``open_m``
+    spurs thinner than twice this are cut off (a few stray returns in a gap between two obstacles
+    otherwise grow a spike that DCE keeps as a vertex); ``min_neighbours`` returns with fewer other
+    returns within ``close_m`` are strays and left out."""
 
     cell_m: float = 0.5
     close_m: float = 4.0
     reach_m: float = 15.0
     margin_m: float = 1.0
     min_area_m2: float = 4.0
+    open_m: float = 1.5
+    min_neighbours: int = 3
     max_cells: int = 4_000_000
 
     def __post_init__(self) -> None:
@@ -96,11 +102,15 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     if nx * ny > s.max_cells:
         # A scattered cloud (a bad association, or a wall kilometres long): coarser cells, same logic.
         scale = float(np.sqrt(nx * ny / s.max_cells))
-        return outline(pts, org, OutlineSettings(c * scale, s.close_m, s.reach_m, s.margin_m, s.min_area_m2,
-                                                 s.max_cells))
+        return outline(pts, org, replace(s, cell_m=c * scale))
     occ = np.zeros((ny, nx), dtype=np.int32)
     ij = np.floor((pts - lo) / c).astype(np.int64)
-    np.add.at(occ, (ij[:, 1], ij[:, 0]), 1)
+    if s.min_neighbours > 0:
+        counts = np.asarray(cKDTree(pts).query_ball_point(pts, s.close_m, return_length=True)) - 1
+        solid = counts >= s.min_neighbours
+    else:
+        solid = np.ones(len(pts), dtype=bool)
+    np.add.at(occ, (ij[solid, 1], ij[solid, 0]), 1)
     free = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
 
     occb = occ > 0
@@ -111,7 +121,8 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     # Free space carves only the unseen fill: a region the seen boundary closes is kept whole, because a
     # ray's recorded path (noisy bearing) can graze through a thin wall it never entered.
     mask = closed | (near & ~freeb) | occb
-    mask = ndimage.binary_fill_holes(ndimage.binary_opening(mask, _CROSS, 2) | occb)
+    k_open = max(1, int(round(s.open_m / c)))
+    mask = ndimage.binary_fill_holes(ndimage.binary_opening(mask, _CROSS, k_open))
 
     lab, n = ndimage.label(mask)
     if n == 0:

@@ -1,0 +1,68 @@
+"""The whole mapping pipeline for a fleet: returns in, local maps per vehicle, one global map out (pure).
+
+Fed `RangeReturns` batches (from `gcs.estimation.tracker.FleetTracker`),
+"vehicle reached a waypoint" events and the time; each vehicle's local map
+is refitted at its waypoints, and the global map is fused from the local
+maps when asked (`fuse`).  The live application and `gcs replay` drive the
+same object, so a replayed tlog rebuilds the same map.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.estimation.range_points import RangeReturns
+from gcs.mapping.global_map import GlobalMap
+from gcs.mapping.local_map import LocalMap, MapSettings
+
+__all__ = ["MapBuilder"]
+
+
+class MapBuilder:
+    def __init__(self, settings: MapSettings = MapSettings()) -> None:
+        self.settings = settings
+        self.local: dict[int, LocalMap] = {}
+        self.global_map = GlobalMap(settings)
+        self.counters = {"returns": 0, "hits": 0, "free": 0, "waypoints": 0}
+
+    def local_map(self, sysid: int) -> LocalMap:
+        lm = self.local.get(sysid)
+        if lm is None:
+            lm = self.local[sysid] = LocalMap(sysid, self.settings)
+        return lm
+
+    def add(self, returns: RangeReturns) -> set[tuple[int, int]]:
+        """Associate a batch; the (sysid, local obstacle) pairs it touched."""
+        self.counters["returns"] += len(returns)
+        hits = returns.hit
+        self.counters["hits"] += int(hits.sum())
+        self.counters["free"] += int((~hits).sum())
+        touched: set[tuple[int, int]] = set()
+        if not hits.any():
+            return touched
+        sysids: NDArray[np.int64] = returns.sysid[hits]
+        for sysid in np.unique(sysids).tolist():
+            m = np.flatnonzero(hits)[sysids == sysid]
+            t = float(returns.t[m].max())
+            lm = self.local_map(int(sysid))
+            for oid in lm.add(returns.points[m], returns.cov[m], returns.origin[m], t):
+                touched.add((int(sysid), oid))
+        return touched
+
+    def waypoint(self, sysid: int, t: float) -> list[int]:
+        """``sysid`` reached a waypoint at ``t``: refit its changed obstacles; the local ids refitted."""
+        self.counters["waypoints"] += 1
+        return self.local_map(sysid).update(t)
+
+    def fuse(self, t: float) -> list[int]:
+        """Refit every dirty local map, then fuse; the global ids new or changed."""
+        for lm in self.local.values():
+            lm.update(t)
+        return self.global_map.fuse(self.local, t)
+
+    def to_geojson(self, to_lonlat: Callable[[NDArray[np.float64]], NDArray[np.float64]]) -> dict[str, Any]:
+        return self.global_map.to_geojson(to_lonlat)
