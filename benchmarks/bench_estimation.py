@@ -23,16 +23,16 @@ from __future__ import annotations
 import math
 import os
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from gcs.estimation.frames import LocalFrame  # noqa: E402
-from gcs.estimation.range_points import distance_sensor_polar, polar_to_points  # noqa: E402
-from gcs.estimation.tracker import FleetTracker, TrackerSettings  # noqa: E402
-from gcs.protocol.dialect import mavlink as M  # noqa: E402
+from gcs.estimation.frames import LocalFrame
+from gcs.estimation.range_points import distance_sensor_polar, polar_to_points
+from gcs.estimation.tracker import FleetTracker, TrackerSettings
+from gcs.protocol.dialect import mavlink as M
 
 REPEAT = int(os.environ.get("ESTIMATION_REPEAT", "5"))
 N_RETURNS = 200_000
@@ -60,6 +60,7 @@ def raw_fields(n: int, seed: int = 0) -> dict[str, np.ndarray]:
 def batch(f: dict[str, np.ndarray]) -> int:
     beta, r, hit, sr, sb, valid = distance_sensor_polar(f["d"], 20, 12000, f["orient"], f["q"], 25)
     out = polar_to_points(0.0, 1, f["x"], f["y"], f["psi"], f["P"], r, beta, sr, sb, hit)
+    assert valid.all()
     return len(out)
 
 

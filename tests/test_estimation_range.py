@@ -83,7 +83,7 @@ def test_distance_sensor_polar_matches_the_ingest_per_message():
     q = np.stack([np.cos(ang / 2), np.zeros(n), np.zeros(n), np.sin(ang / 2)], axis=1)
     d = rng.integers(0, 13000, n)
     cov = rng.choice([0, 25, 100, 255], size=n)
-    beta, r, hit, sigma_r, sigma_b, valid = distance_sensor_polar(d, 20, 12000, orient, q, cov)
+    beta, r, hit, sigma_r, _, valid = distance_sensor_polar(d, 20, 12000, orient, q, cov)
     for i in range(n):
         msg = M.MAVLink_distance_sensor_message(1000, 20, 12000, int(d[i]), 0, 0, int(orient[i]), int(cov[i]), 0.0,
                                                 0.0, q[i].tolist(), 100)
@@ -106,7 +106,7 @@ def test_quaternion_bearings_batch_and_orientation_table():
 def test_obstacle_distance_polar_sector_rules():
     d = np.full(72, U16, dtype=float)
     d[[0, 1, 2, 3]] = [1000, 12001, 10, 12000]
-    beta, r, hit, sigma_r, sigma_b, valid = obstacle_distance_polar(d, 5.0, 0.0, 20, 12000, body=True)
+    beta, r, hit, _, sigma_b, valid = obstacle_distance_polar(d, 5.0, 0.0, 20, 12000, body=True)
     assert valid[:4].tolist() == [True, True, False, True] and not valid[4:].any()
     assert hit[:4].tolist() == [True, False, False, True]  # max_distance itself is still a reading
     assert r[1] == 120.0 and beta[1] == pytest.approx(-math.radians(5.0))
@@ -122,7 +122,7 @@ def test_range_rate_report(capsys):
     rng = np.random.default_rng(0)
     P = np.broadcast_to(np.diag([6.0, 6.0, 1e-4]), (n, 3, 3))
     t0 = time.perf_counter()
-    beta, r, hit, sr, sb, valid = distance_sensor_polar(rng.integers(20, 13000, n), 20, 12000,
+    beta, r, hit, sr, sb, _ = distance_sensor_polar(rng.integers(20, 13000, n), 20, 12000,
                                                         rng.integers(0, 8, n), None, 25)
     out = polar_to_points(0.0, 1, rng.normal(size=n), rng.normal(size=n), rng.normal(size=n), P, r, beta, sr, sb, hit)
     dt = time.perf_counter() - t0

@@ -18,7 +18,12 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from gcs.estimation.ekf import EkfSettings, HeadingMeasurement, PositionMeasurement, VehicleEkf
+from gcs.estimation.ekf import (
+    EkfSettings,
+    HeadingMeasurement,
+    PositionMeasurement,
+    VehicleEkf,
+)
 from gcs.estimation.frames import LocalFrame
 from gcs.estimation.ingest import Reason
 from gcs.estimation.tracker import FastEnu, FleetTracker, TrackerSettings, replay
@@ -238,7 +243,7 @@ def test_range_points_against_the_true_hits(capsys):
 
 def _gpi(ms: int, x: float, y: float, hdg_deg: float = 0.0, sysid: int = 1):
     lon, lat = HOME.to_lonlat(x, y)
-    return GM.MAVLink_global_position_int_message(ms, int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
+    return GM.MAVLink_global_position_int_message(ms, round(float(lat) * 1e7), round(float(lon) * 1e7),
                                                   440000, 30000, 0, 0, 0, int(hdg_deg * 100) % 36000)
 
 

@@ -50,21 +50,21 @@ from filterpy.kalman import predict as kf_predict
 from numpy.typing import NDArray
 
 __all__ = [
-    "EkfSettings",
-    "Pose",
-    "EkfCounters",
-    "VehicleEkf",
-    "PositionMeasurement",
-    "HeadingMeasurement",
-    "wrap_pi",
-    "IX",
-    "IY",
-    "IVX",
-    "IVY",
     "IBX",
     "IBY",
     "IPSI",
     "IR",
+    "IVX",
+    "IVY",
+    "IX",
+    "IY",
+    "EkfCounters",
+    "EkfSettings",
+    "HeadingMeasurement",
+    "Pose",
+    "PositionMeasurement",
+    "VehicleEkf",
+    "wrap_pi",
 ]
 
 F64 = NDArray[np.float64]
@@ -233,6 +233,10 @@ _H_PSIR[1, IR] = 1.0
 _I3 = np.eye(3)
 # rows (x, y, psi) of the state, and the reported-position rows (x + b) for cov_rel
 _POSE_ROWS = np.array([IX, IY, IPSI])
+_T_REL = np.zeros((3, N))
+_T_REL[0, IX] = _T_REL[0, IBX] = 1.0
+_T_REL[1, IY] = _T_REL[1, IBY] = 1.0
+_T_REL[2, IPSI] = 1.0
 
 
 class VehicleEkf:
@@ -484,12 +488,8 @@ class VehicleEkf:
         tt = self.t if t is None else float(t)
         x, P = self.state_at(tt)
         cov = P[np.ix_(_POSE_ROWS, _POSE_ROWS)]
-        # relative to the vehicle's GPS frame: covariance of (x + b, y + b, psi)
-        T = np.zeros((3, N))
-        T[0, IX] = T[0, IBX] = 1.0
-        T[1, IY] = T[1, IBY] = 1.0
-        T[2, IPSI] = 1.0
-        cov_rel = T @ P @ T.T
+        # relative to the vehicle's GPS frame: covariance of (x + bx, y + by, psi)
+        cov_rel = _T_REL @ P @ _T_REL.T
         return Pose(t=tt, x=float(x[IX]), y=float(x[IY]), psi=float(x[IPSI]), vx=float(x[IVX]),
                     vy=float(x[IVY]), cov=cov, cov_rel=cov_rel, yaw_rate=float(x[IR]))
 

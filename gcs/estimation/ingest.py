@@ -47,20 +47,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.protocol.dialect import mavlink as M  # noqa: F401  (enum values; protocol is a pure layer too)
+# enum values straight from pymavlink: gcs.protocol sits below this layer (DESIGN.md, "Layers")
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 __all__ = [
+    "AttitudeObs",
+    "DistanceReading",
+    "GlobalFix",
+    "HomeFix",
+    "IngestSettings",
+    "LocalFix",
+    "MessageIngest",
+    "Observation",
+    "ObstacleSectors",
     "Reason",
     "RejectCounts",
-    "IngestSettings",
-    "GlobalFix",
-    "LocalFix",
-    "AttitudeObs",
-    "HomeFix",
-    "DistanceReading",
-    "ObstacleSectors",
-    "Observation",
-    "MessageIngest",
     "orientation_bearing",
     "quaternion_bearing",
 ]
@@ -262,7 +263,7 @@ def _orientation_table() -> dict[int, tuple[float, float]]:
     out: dict[int, tuple[float, float]] = {}
     for value, entry in M.enums["MAV_SENSOR_ORIENTATION"].items():
         name = entry.name
-        if name.endswith("ENUM_END") or name.endswith("CUSTOM"):
+        if name.endswith(("ENUM_END", "CUSTOM")):
             continue
         ang = {"ROLL": 0.0, "PITCH": 0.0, "YAW": 0.0}
         for axis, deg in re.findall(r"(ROLL|PITCH|YAW)_(\d+)", name):
@@ -369,7 +370,7 @@ class MessageIngest:
         """Accept a boot-time stamp ``t`` (s) for stream (kind, key), or count why not (None)."""
         clock = self.clock
         s = self.settings
-        if clock == clock and t < clock - s.reboot_backstep_s:  # clock is not NaN and far ahead
+        if not math.isnan(clock) and t < clock - s.reboot_backstep_s:  # clock is not NaN and far ahead
             cand = self._reboot_candidate
             if cand is not None and cand <= t <= cand + s.reboot_confirm_s:
                 # confirmed: the vehicle rebooted.  Start over with this message.
@@ -405,7 +406,7 @@ class MessageIngest:
         if t < self.settings.boot_time_max_s:
             return self._boot_time(kind, key, t)
         # UNIX epoch: ordered by its own stamp, timed by the vehicle clock
-        if self.clock != self.clock:
+        if math.isnan(self.clock):
             self.reject(Reason.NO_CLOCK)
             return None
         return self._stream_order(kind, key, t, self.clock)
@@ -460,7 +461,7 @@ class MessageIngest:
         h_acc = getattr(m, "h_acc", 0) or 0
         h_acc_m = h_acc * 1e-3 if h_acc > 0 else math.nan
         hdop = m.eph * 0.01 if 0 < m.eph < UINT16_MAX else math.nan
-        if h_acc_m != h_acc_m and hdop != hdop:
+        if math.isnan(h_acc_m) and math.isnan(hdop):
             self.reject(Reason.NO_ACCURACY)
             return None
         if m.vel != UINT16_MAX and m.cog != UINT16_MAX:
@@ -578,7 +579,9 @@ class MessageIngest:
         if lo >= hi:
             self.reject(Reason.BAD_LIMITS)
             return None
-        from .range_points import obstacle_distance_polar  # one formula for the bearings (range_points)
+        from .range_points import (
+            obstacle_distance_polar,  # one formula for the bearings (range_points)
+        )
 
         d = np.asarray(m.distances, dtype=np.float64)
         beta, dist, hit, _, _, use = obstacle_distance_polar(d, inc_deg, m.angle_offset, lo, hi, body)

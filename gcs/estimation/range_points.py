@@ -35,12 +35,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
-    "RangeSettings",
     "RangeReturns",
-    "polar_to_points",
-    "quaternion_bearings",
+    "RangeSettings",
     "distance_sensor_polar",
     "obstacle_distance_polar",
+    "polar_to_points",
+    "quaternion_bearings",
 ]
 
 F64 = NDArray[np.float64]

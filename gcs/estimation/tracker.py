@@ -56,7 +56,7 @@ from .ingest import (
 )
 from .range_points import RangeReturns, RangeSettings, polar_to_points
 
-__all__ = ["TrackerSettings", "FleetTracker", "VehicleTrack", "TrackerCounters", "FastEnu", "replay"]
+__all__ = ["FastEnu", "FleetTracker", "TrackerCounters", "TrackerSettings", "VehicleTrack", "replay"]
 
 
 class FastEnu:
@@ -73,7 +73,7 @@ class FastEnu:
     F = 1.0 / 298.257223563
     E2 = F * (2.0 - F)
 
-    __slots__ = ("frame", "_h", "_o", "_r")
+    __slots__ = ("_h", "_o", "_r", "frame")
 
     def __init__(self, frame: LocalFrame) -> None:
         self.frame = frame
@@ -203,7 +203,7 @@ class FleetTracker:
         if obs is None:
             return None
         t = obs.t
-        if v.open and t == t:  # a later message closes the earlier groups of this vehicle
+        if v.open and not math.isnan(t):  # a later message closes the earlier groups of this vehicle
             for tg in [tg for tg in v.open if tg < t]:
                 self._close(v, tg)
         if isinstance(obs, GlobalFix):
@@ -216,9 +216,8 @@ class FleetTracker:
             self._sectors(v, obs)
         elif isinstance(obs, LocalFix):
             self._local(v, obs)
-        elif isinstance(obs, HomeFix):
-            if self._frame is None:
-                self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
+        elif isinstance(obs, HomeFix) and self._frame is None:
+            self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
         if self._pending >= self.settings.min_batch:
             return self._convert()
         return None
@@ -239,7 +238,7 @@ class FleetTracker:
     def _when(self, v: VehicleTrack, t: float) -> float | None:
         """The time to fuse a measurement stamped ``t`` at, or None (refused as stale)."""
         te = v.ekf.t
-        if te == te and t < te:
+        if not math.isnan(te) and t < te:
             if te - t <= self.settings.late_tolerance_s:
                 return te
             v.ingest.reject(Reason.STALE)
@@ -258,7 +257,7 @@ class FleetTracker:
 
     def _global(self, v: VehicleTrack, o: GlobalFix) -> None:
         if self._frame is None:
-            self._set_frame(LocalFrame(o.lon, o.lat, o.alt if o.alt == o.alt else 0.0))
+            self._set_frame(LocalFrame(o.lon, o.lat, 0.0 if math.isnan(o.alt) else o.alt))
         if o.source == "gps_raw" and not self.settings.use_gps_raw:
             return
         t = self._when(v, o.t)
@@ -272,14 +271,13 @@ class FleetTracker:
             m = PositionMeasurement(t, x, y, es.fused_pos_sigma_m, o.ve, o.vn, es.fused_vel_sigma_mps, "global")
         else:
             # the receiver's claim covers bias + noise; the bias is a state, the rest is white
-            claim = o.h_acc_m if o.h_acc_m == o.h_acc_m else o.hdop * es.gps_uere_m
+            claim = o.hdop * es.gps_uere_m if math.isnan(o.h_acc_m) else o.h_acc_m
             white = math.sqrt(max(claim * claim - es.bias_sigma_m ** 2, es.gps_white_min_m ** 2))
-            sv = o.vel_acc_mps if o.vel_acc_mps == o.vel_acc_mps else es.gps_vel_sigma_mps
+            sv = es.gps_vel_sigma_mps if math.isnan(o.vel_acc_mps) else o.vel_acc_mps
             m = PositionMeasurement(t, x, y, white, o.ve, o.vn, sv, "gps_raw")
         v.ekf.update_position(m)
-        if o.source == "global" and o.psi == o.psi:
-            if not self._superseded(v, "attitude", t, "hdg"):
-                v.ekf.update_heading(HeadingMeasurement(t, o.psi, es.heading_sigma_rad, source="hdg"))
+        if o.source == "global" and not math.isnan(o.psi) and not self._superseded(v, "attitude", t, "hdg"):
+            v.ekf.update_heading(HeadingMeasurement(t, o.psi, es.heading_sigma_rad, source="hdg"))
 
     def _local(self, v: VehicleTrack, o: LocalFix) -> None:
         if self._superseded(v, _FUSED, o.t, "local_position_ned"):
@@ -306,7 +304,7 @@ class FleetTracker:
     def _distance(self, v: VehicleTrack, o: DistanceReading) -> None:
         v.last_seen["distance_sensor"] = o.t
         rs = self.settings.ranges
-        sr = o.sigma_m if o.sigma_m == o.sigma_m else rs.range_sigma_m
+        sr = rs.range_sigma_m if math.isnan(o.sigma_m) else o.sigma_m
         sr = math.sqrt(sr * sr + rs.quantum_m ** 2 / 12.0)
         sb = math.radians(rs.beam_sigma_deg)
         if rs.use_fov and o.fov > 0:
