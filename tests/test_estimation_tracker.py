@@ -241,10 +241,10 @@ def test_range_points_against_the_true_hits(capsys):
 # ---------------------------------------------------------------- tracker mechanics
 
 
-def _gpi(ms: int, x: float, y: float, hdg_deg: float = 0.0, sysid: int = 1):
+def _gpi(ms: int, x: float, y: float, hdg_deg: float | None = None, sysid: int = 1):
     lon, lat = HOME.to_lonlat(x, y)
     return GM.MAVLink_global_position_int_message(ms, round(float(lat) * 1e7), round(float(lon) * 1e7),
-                                                  440000, 30000, 0, 0, 0, int(hdg_deg * 100) % 36000)
+                                                  440000, 30000, 0, 0, 0, 65535 if hdg_deg is None else int(hdg_deg * 100) % 36000)
 
 
 def _att(ms: int, yaw: float = 0.0):
@@ -358,3 +358,46 @@ def test_ekf_gate_and_track_reset():
     assert abs(wrap(ekf.pose().psi - math.pi)) < 0.011 and -math.pi <= ekf.pose().psi < math.pi
     with pytest.raises(ValueError):
         ekf.predict_to(0.05)  # the filter does not go back
+
+
+def _od(us: int, sectors: dict[int, int], frame: int = GM.MAV_FRAME_BODY_FRD):
+    d = [65535] * 72
+    for i, v in sectors.items():
+        d[i] = v
+    return GM.MAVLink_obstacle_distance_message(us, 0, d, 5, 20, 12000, 0.0, 0.0, frame)
+
+
+def test_one_source_per_quantity():
+    # LOCAL_POSITION_NED and GLOBAL_POSITION_INT.hdg only stand in while the preferred source is silent
+    tr = FleetTracker(HOME)
+    tr.feed(1, GM.MAVLink_local_position_ned_message(1000, 20.0, 10.0, -30.0, 0.0, 0.0, 0.0))
+    tr.feed(1, _gpi(1000, 10.0, 20.0, hdg_deg=90.0))  # heading east = math 0
+    p = tr.pose(1)
+    assert p is not None and p.x == pytest.approx(10.0, abs=0.01) and p.psi == pytest.approx(0.0, abs=1e-9)
+    tr.feed(1, _att(1100, yaw=math.pi / 2))
+    tr.feed(1, _gpi(1200, 10.0, 20.0, hdg_deg=90.0))
+    tr.feed(1, GM.MAVLink_local_position_ned_message(1200, 20.0, 10.0, -30.0, 0.0, 0.0, 0.0))
+    assert tr.counters.superseded == {"hdg": 1, "local_position_ned": 1}
+    u = tr.vehicles[1].ekf.counters.updates
+    assert u["local"] == 1 and u["hdg"] == 1 and u["attitude"] == 1 and u["global"] == 2
+
+
+@pytest.mark.parametrize("mode,expect", [("fallback", 1), ("always", 3), ("never", 1)])
+def test_obstacle_distance_modes_and_frames(mode, expect):
+    tr = FleetTracker(HOME, TrackerSettings(obstacle_distance=mode))
+    tr.feed(1, _gpi(1000, 0.0, 0.0))
+    tr.feed(1, _att(1000, yaw=math.pi / 2))  # nose east
+    tr.feed(1, _ds(1000, 5000))
+    tr.feed(1, _od(1_000_000, {0: 3000, 18: 12001}))  # nose: hit at 30 m; right (south): free
+    out = tr.feed(1, _gpi(1100, 0.0, 0.0))
+    assert out is not None and len(out) == expect
+    if mode == "always":
+        assert np.allclose(out.points[1], [30.0, 0.0], atol=0.05) and out.hit[1]
+        assert np.allclose(out.points[2], [0.0, -120.0], atol=0.05) and not out.hit[2]
+    # a north-aligned sector ignores the heading: element 0 points north
+    tr = FleetTracker(HOME, TrackerSettings(obstacle_distance="always"))
+    tr.feed(1, _gpi(1000, 0.0, 0.0))
+    tr.feed(1, _att(1000, yaw=math.pi / 2))
+    tr.feed(1, _od(1_000_000, {0: 3000}, frame=GM.MAV_FRAME_LOCAL_NED))
+    out = tr.flush()
+    assert np.allclose(out.points, [[0.0, 30.0]], atol=0.05)
