@@ -213,3 +213,22 @@ def test_asymptotic_count() -> None:
     r = 60.0
     big = len(hex_cover(shapely.box(0, 0, 20_000, 20_000), r))
     assert big / kershner_count_asymptotic(20_000**2, r) == pytest.approx(1.0, abs=0.02)
+
+
+@FAST
+@given(side=st.floats(3.0, 80.0), r=st.floats(0.5, 100.0), fx=st.floats(0.0, 1.0), fy=st.floats(0.0, 1.0))
+def test_square_count_obeys_the_lattice_bound(side: float, r: float, fx: float, fy: float) -> None:
+    """docs/algorithms.md: a lattice cover of an L x L square has at least
+    (L/(1.5R) + 1/3) (L/(sqrt(3)R) + 1/2) circles, whatever the lattice's offset,
+    which is why 5 % over Kershner's asymptote is out of reach at 1 km for R = 60 m."""
+    L = side * r
+    bound = (L / (1.5 * r) + 1.0 / 3.0) * (L / (SQ3 * r) + 0.5)
+    area = shapely.box(0, 0, L, L)
+    assert len(hex_cover(area, r)) >= bound - 1e-9
+    # The same lattice shifted by a fraction of its period (3R along x, sqrt(3)R along y) against the square.
+    cand = kershner_rectangle(L + 3.0 * r, L + SQ3 * r, r, origin=(-3.0 * r * fx, -SQ3 * r * fy))
+    cells = hex_cells(cand, r)
+    hit = shapely.intersects(area, cells)
+    hit[hit] = ~shapely.touches(area, cells[hit])
+    assert is_covered(area, cand[hit], r)
+    assert hit.sum() >= bound - 1e-9

@@ -139,6 +139,9 @@ def test_spread_starts_balanced() -> None:
     # Not bought by making the cheap shares dearer: the largest share is below two and a half columns' sweep.
     column = 2000.0 + 2 * math.pi * 60.0  # one column and a turn
     assert a.cost.max() < 2.5 * column, a.cost
+    # Deterministic: the same plan again.
+    b = allocate(c, starts, 60.0, r)
+    assert np.array_equal(a.cuts, b.cuts) and all(np.array_equal(x, y) for x, y in zip(a.tours, b.tours))
 
 
 def test_sweep_is_boustrophedon() -> None:
