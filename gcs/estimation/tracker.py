@@ -40,7 +40,16 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .ekf import EkfSettings, HeadingMeasurement, Pose, PositionMeasurement, VehicleEkf
+from .ekf import (
+    IPSI,
+    IX,
+    IY,
+    EkfSettings,
+    HeadingMeasurement,
+    Pose,
+    PositionMeasurement,
+    VehicleEkf,
+)
 from .frames import LocalFrame
 from .ingest import (
     AttitudeObs,
@@ -150,6 +159,7 @@ class VehicleTrack:
 
 
 _FUSED = "global"
+_POSE = np.array([IX, IY, IPSI])
 
 
 class FleetTracker:
@@ -337,10 +347,7 @@ class FleetTracker:
         except ValueError:  # older than the pose history
             v.ingest.reject(Reason.STALE)
             return
-        from .ekf import IPSI, IX, IY
-
-        idx = np.array([IX, IY, IPSI])
-        self._poses.append((float(x[IX]), float(x[IY]), float(x[IPSI]), P[np.ix_(idx, idx)]))
+        self._poses.append((float(x[IX]), float(x[IY]), float(x[IPSI]), P[np.ix_(_POSE, _POSE)]))
         k = len(self._poses) - 1
         c = self._cols
         n = len(rows)
