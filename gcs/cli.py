@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
         add_plan = None
     if add_plan is not None:
         add_plan(sub)
+    from .cli_replay import add_parser as add_replay
+
+    add_replay(sub)
     return p
 
 
@@ -231,6 +234,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .cli_plan import run as run_plan
 
             return run_plan(args)
+        if args.command == "replay":
+            from .cli_replay import run as run_replay
+
+            return run_replay(args)
     except (TransportError, AddressError) as exc:
         print(f"gcs: {exc}", file=sys.stderr)
         return 2

@@ -58,10 +58,16 @@ class MapBuilder:
         self.counters["waypoints"] += 1
         return self.local_map(sysid).update(t)
 
-    def fuse(self, t: float) -> list[int]:
-        """Refit every dirty local map, then fuse; the global ids new or changed."""
-        for lm in self.local.values():
-            lm.update(t)
+    def fuse(self, t: float, *, final: bool = False) -> list[int]:
+        """Fuse the local maps into the global map; the global ids new or changed.
+
+        ``final`` first refits every obstacle that got returns since its last
+        fit (the end of a mission or of a replay); otherwise the local maps
+        are taken as their waypoint updates left them.
+        """
+        if final:
+            for lm in self.local.values():
+                lm.update(t, force=True)
         return self.global_map.fuse(self.local, t)
 
     def to_geojson(self, to_lonlat: Callable[[NDArray[np.float64]], NDArray[np.float64]]) -> dict[str, Any]:

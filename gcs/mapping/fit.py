@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from gcs.geometry.biarc import vertex_tangents
 from gcs.geometry.splinegon import Splinegon
@@ -87,6 +88,21 @@ def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings())
     return shapes
 
 
+def resample_ring(ring: F64, step: float) -> tuple[F64, float]:
+    """Points every ~``step`` m along the closed ring (first point not repeated), and their exact spacing.
+
+    numpy interpolation on the cumulative length: GEOS' line_interpolate_point
+    walks the ring once per point, which made it most of a fit's time.
+    """
+    closed = np.vstack([ring, ring[:1]])
+    seg = np.hypot(*np.diff(closed, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(cum[-1])
+    m = max(8, int(np.ceil(length / step)))
+    s = np.arange(m) * (length / m)
+    return np.column_stack([np.interp(s, cum, closed[:, 0]), np.interp(s, cum, closed[:, 1])]), length / m
+
+
 def smooth_ring(ring: F64, step: float, window: float) -> F64:
     """The closed ring resampled every ``step`` m and smoothed by a circular moving average over ``window`` m.
 
@@ -95,10 +111,9 @@ def smooth_ring(ring: F64, step: float, window: float) -> F64:
     vertices, and tangents from them balloon (IoU 0.01-0.66 on the bundled
     worlds).  Smoothed first, DCE sees the shape.
     """
-    closed = shapely.LinearRing(ring)
-    m = max(8, int(np.ceil(closed.length / step)))
-    pts = shapely.get_coordinates(shapely.line_interpolate_point(closed, np.arange(m) * (closed.length / m)))
-    k = max(1, int(round(window / (closed.length / m))))
+    pts, spacing = resample_ring(ring, step)
+    m = len(pts)
+    k = max(1, int(round(window / spacing)))
     if k <= 1 or 2 * k >= m:
         return pts
     kernel = np.ones(2 * k + 1) / (2 * k + 1)
@@ -147,8 +162,12 @@ def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings(), rin
     direction.
     """
     v = np.asarray(vertices, dtype=np.float64)
-    line = shapely.LinearRing(v if ring is None else ring)
-    length = line.length
+    # Ring positions from the nearest of dense samples along the ring (KD-tree): GEOS' line_locate_point
+    # is a scan of every segment per point, a third of the whole fit's time.
+    dense, spacing = resample_ring(v if ring is None else np.asarray(ring, dtype=np.float64), 0.5)
+    length = spacing * len(dense)
+    s_grid = np.arange(len(dense)) * spacing
+    tree = cKDTree(dense)
     prev = np.roll(v, 1, axis=0)
     nxt = np.roll(v, -1, axis=0)
     chord = nxt - prev
@@ -157,8 +176,8 @@ def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings(), rin
     l1 = np.linalg.norm(v - prev, axis=1)
     l2 = np.linalg.norm(nxt - v, axis=1)
     radius = np.maximum(s.window * np.minimum(l1, l2), s.min_window_m)
-    s_pts = shapely.line_locate_point(line, shapely.points(pts))
-    s_v = shapely.line_locate_point(line, shapely.points(v))
+    s_pts = s_grid[tree.query(pts)[1]]
+    s_v = s_grid[tree.query(v)[1]]
     order = np.argsort(s_pts)
     s_sorted = s_pts[order]
     out_v = v.copy()

@@ -24,12 +24,17 @@ F64 = NDArray[np.float64]
 @dataclass(frozen=True, slots=True)
 class MapSettings:
     """``min_points`` returns before an obstacle is fitted and reported (single stray returns are not
-    obstacles); ``max_points`` per obstacle, oldest dropped first beyond it (bounded memory)."""
+    obstacles); ``max_points`` per obstacle, oldest dropped first beyond it (bounded memory);
+    an obstacle is refitted at a waypoint once it has ``refit_growth`` (fraction) more returns than
+    at its last fit, and at least ``refit_min_new``: a refit over a handful of new returns moves
+    nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms)."""
 
     association: AssociationSettings = field(default_factory=AssociationSettings)
     fit: FitSettings = field(default_factory=FitSettings)
     min_points: int = 40
     max_points: int = 20_000
+    refit_growth: float = 0.15
+    refit_min_new: int = 40
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,17 +102,27 @@ class LocalMap:
         self.tracks: dict[int, ObstacleTrack] = {}
         self._next_id = 1
         self.dirty: set[int] = set()
-        self.counters = {"returns": 0, "merges": 0, "splits": 0, "refits": 0}
+        self._fitted_size: dict[int, int] = {}
+        self.counters = {"returns": 0, "rejected": 0, "merges": 0, "splits": 0, "refits": 0}
 
     # -- returns --------------------------------------------------------------
 
     def add(self, points: F64, cov: F64, origins: F64, t: float) -> set[int]:
         """Associate a batch of hit returns (n, 2) with covariances (n, 2, 2) and sensor origins (n, 2)."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        if len(pts) == 0:
-            return set()
         cov = np.asarray(cov, dtype=np.float64).reshape(-1, 2, 2)
         org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+        if not (len(cov) == len(org) == len(pts)):
+            raise ValueError(f"LocalMap.add: {len(pts)} points, {len(cov)} covariances, {len(org)} origins")
+        # The estimation layer rejects bad values before they become points; this is the last line:
+        # a NaN in the cell table would poison every later gate test.
+        good = (np.isfinite(pts).all(axis=1) & np.isfinite(org).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+                & (cov[:, 0, 0] >= 0) & (cov[:, 1, 1] >= 0))
+        if not good.all():
+            self.counters["rejected"] += int((~good).sum())
+            pts, cov, org = pts[good], cov[good], org[good]
+        if len(pts) == 0:
+            return set()
         comp, gated = associate(self.cells, pts, cov, self.settings.association)
         owner = np.empty(len(pts), dtype=np.int64)
         alias: dict[int, int] = {}  # obstacles merged away during this batch -> where they went
@@ -149,6 +164,7 @@ class LocalMap:
         keep = self.tracks[into]
         for oid in others:
             gone = self.tracks.pop(oid)
+            self._fitted_size.pop(oid, None)
             p, c, o, s = gone.arrays()
             keep.add(p, c, o, s, gone.updated)
             self.dirty.discard(oid)
@@ -158,18 +174,29 @@ class LocalMap:
 
     # -- fitting --------------------------------------------------------------
 
-    def update(self, t: float) -> list[int]:
-        """Refit the obstacles that got returns since the last update (the waypoint event); the ids refitted."""
+    def update(self, t: float, *, force: bool = False) -> list[int]:
+        """The waypoint event: refit the obstacles that grew enough since their last fit (all that changed
+        with ``force``); the ids refitted.  Obstacles not refitted stay dirty for the next update."""
         done: list[int] = []
+        keep: set[int] = set()
+        s = self.settings
         for oid in sorted(self.dirty):
             track = self.tracks.get(oid)
             if track is None:
                 continue
-            track.trim(self.settings.max_points)
-            if len(track) < self.settings.min_points:
+            track.trim(s.max_points)
+            n = len(track)
+            if n < s.min_points:
+                keep.add(oid)
+                continue
+            before = self._fitted_size.get(oid, 0)
+            if not force and before and n - before < max(s.refit_min_new, s.refit_growth * before):
+                keep.add(oid)
                 continue
             done.extend(self._refit(track, t))
-        self.dirty.clear()
+        self.dirty = keep
+        for oid in done:
+            self._fitted_size[oid] = len(self.tracks[oid])
         return done
 
     def _refit(self, track: ObstacleTrack, t: float) -> list[int]:

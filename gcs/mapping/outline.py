@@ -103,14 +103,13 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         # A scattered cloud (a bad association, or a wall kilometres long): coarser cells, same logic.
         scale = float(np.sqrt(nx * ny / s.max_cells))
         return outline(pts, org, replace(s, cell_m=c * scale))
-    occ = np.zeros((ny, nx), dtype=np.int32)
     ij = np.floor((pts - lo) / c).astype(np.int64)
     if s.min_neighbours > 0:
         counts = np.asarray(cKDTree(pts).query_ball_point(pts, s.close_m, return_length=True)) - 1
         solid = counts >= s.min_neighbours
     else:
         solid = np.ones(len(pts), dtype=bool)
-    np.add.at(occ, (ij[solid, 1], ij[solid, 0]), 1)
+    occ = np.bincount(ij[solid, 1] * nx + ij[solid, 0], minlength=ny * nx).reshape(ny, nx).astype(np.int32)
     free = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
 
     occb = occ > 0
@@ -150,10 +149,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     return Outline(tuple(rings), labels)
 
 
-def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int32]:
+def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int64]:
     """How many ray samples fall in each cell, sampling each sensor -> hit segment every 0.7 cell."""
     ny, nx = shape
-    free = np.zeros(shape, dtype=np.int32)
+    free = np.zeros(shape, dtype=np.int64)
     d = pts - org
     length = np.hypot(d[:, 0], d[:, 1])
     ok = length > margin
@@ -181,5 +180,4 @@ def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], 
     q = o[ray] + u[ray] * tt[:, None]
     ij = np.floor((q - lo) / c).astype(np.int64)
     inb = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-    np.add.at(free, (ij[inb, 1], ij[inb, 0]), 1)
-    return free
+    return np.bincount(ij[inb, 1] * nx + ij[inb, 0], minlength=ny * nx).reshape(shape)

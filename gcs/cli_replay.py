@@ -1,0 +1,159 @@
+"""``gcs replay``: rebuild the EKF tracks and the obstacle map from a recorded tlog.
+
+    gcs replay TLOG --out DIR [--home LON,LAT[,ALT]] [--vertices N] [--quiet]
+
+Writes ``DIR/map.geojson`` (the map file of DESIGN.md: one Polygon per
+obstacle, arcs in the properties) and ``DIR/replay.json`` (what was read,
+what was rejected and why, what was mapped, how long it took).  The map
+is a function of the telemetry: the same tlog gives the same map, because
+every step downstream of the tlog reader is pure and runs on the
+vehicles' own message time.
+
+Each vehicle's local map is refitted when the vehicle reports a reached
+waypoint (MISSION_ITEM_REACHED), or after ``--update-every`` seconds of
+its time without one (a loitering or a manually flown vehicle still gets
+a map); the global map is fused at the end.  Progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+from gcs.estimation.frames import LocalFrame
+from gcs.estimation.tracker import FleetTracker, TrackerSettings
+from gcs.link.tlog import decode_tlog
+from gcs.mapping.builder import MapBuilder
+from gcs.mapping.fit import FitSettings
+from gcs.mapping.local_map import MapSettings
+
+__all__ = ["add_parser", "run", "replay_tlog", "ReplayResult"]
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        parts = [float(p) for p in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"--home wants LON,LAT or LON,LAT,ALT in degrees and metres, got {text!r}")
+    return (parts[0], parts[1], parts[2] if len(parts) == 3 else 0.0)
+
+
+def add_parser(sub: Any) -> None:
+    r = sub.add_parser("replay", help="rebuild tracks and the obstacle map from a .tlog")
+    r.add_argument("tlog", type=Path, help="a .tlog (8-byte big-endian microseconds + raw MAVLink frame)")
+    r.add_argument("--out", type=Path, required=True, help="directory for map.geojson and replay.json")
+    r.add_argument("--home", type=_home, default=None,
+                   help="local frame origin LON,LAT[,ALT] (default: the first HOME_POSITION or fix heard)")
+    r.add_argument("--vertices", type=int, default=20, help="splinegon vertices per obstacle (16-64, default 20)")
+    r.add_argument("--update-every", type=float, default=10.0,
+                   help="refit a vehicle's local map after this many seconds without a waypoint (default 10)")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+class ReplayResult:
+    """What a replay produced: the tracker, the map builder and a summary dict."""
+
+    def __init__(self, tracker: FleetTracker, builder: MapBuilder, summary: dict[str, Any]) -> None:
+        self.tracker = tracker
+        self.builder = builder
+        self.summary = summary
+
+    def map_geojson(self) -> dict[str, Any]:
+        frame = self.tracker.frame
+        if frame is None:
+            return {"type": "FeatureCollection", "features": []}
+        return self.builder.to_geojson(frame.lonlat)
+
+
+def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
+                settings: MapSettings = MapSettings(), update_every_s: float = 10.0,
+                progress: bool = False) -> ReplayResult:
+    """Stream a tlog through a `FleetTracker` and a `MapBuilder` (the I/O shell round the pure layers)."""
+    frame = LocalFrame(*home) if home is not None else None
+    tracker = FleetTracker(frame, TrackerSettings(min_batch=512))
+    builder = MapBuilder(settings)
+    last_update: dict[int, float] = {}
+    t0 = time.perf_counter()
+    last_report = t0
+    size = path.stat().st_size
+    messages = skipped = 0
+    t_end = 0.0
+    for _, msg in decode_tlog(path):
+        messages += 1
+        if msg.get_srcComponent() != 1:  # a component has its own boot clock; the autopilot's is the one
+            skipped += 1
+            continue
+        sysid = msg.get_srcSystem()
+        got = tracker.feed(sysid, msg)
+        if got is not None and len(got):
+            builder.add(got)
+        if msg.get_type() == "MISSION_ITEM_REACHED" or msg.get_type() == "GLOBAL_POSITION_INT":
+            pose = tracker.pose(sysid)
+            if pose is None:
+                continue
+            t = pose.t
+            t_end = max(t_end, t)
+            reached = msg.get_type() == "MISSION_ITEM_REACHED"
+            if reached or t - last_update.get(sysid, t) >= update_every_s:
+                builder.waypoint(sysid, t)
+                last_update[sysid] = t
+            last_update.setdefault(sysid, t)
+        if progress and time.perf_counter() - last_report > 2.0:
+            last_report = time.perf_counter()
+            print(f"replay: {messages} messages, {len(tracker.sysids())} vehicles, "
+                  f"{builder.counters['hits']} hits", file=sys.stderr)
+    got = tracker.flush()
+    if len(got):
+        builder.add(got)
+    builder.fuse(t_end, final=True)
+    wall = time.perf_counter() - t0
+    rejects = {str(s): {str(k): v for k, v in tracker.rejects(s).items()} for s in tracker.sysids()}
+    obstacles = builder.global_map.obstacles
+    summary: dict[str, Any] = {
+        "tlog": str(path),
+        "bytes": size,
+        "messages": messages,
+        "skipped_other_components": skipped,
+        "vehicles": tracker.sysids(),
+        "frame": None if tracker.frame is None else
+        {"lon": tracker.frame.lon, "lat": tracker.frame.lat, "alt": tracker.frame.alt},
+        "returns": builder.counters["returns"],
+        "hits": builder.counters["hits"],
+        "waypoint_updates": builder.counters["waypoints"],
+        "rejected": rejects,
+        "obstacles_mapped": len(obstacles),
+        "obstacles": [{"id": g.id, "kind": g.shape.kind, "vertices": len(g.shape.vertices),
+                       "area_m2": round(g.shape.polygon.area, 1), "observed_by": sorted(g.observed_by)}
+                      for g in obstacles.values()],
+        "sim_time_s": round(t_end, 3),
+        "wall_time_s": round(wall, 3),
+    }
+    return ReplayResult(tracker, builder, summary)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.tlog.is_file():
+        print(f"gcs replay: {args.tlog}: no such file", file=sys.stderr)
+        return 2
+    try:
+        settings = MapSettings(fit=FitSettings(vertices=args.vertices))
+    except ValueError as exc:
+        print(f"gcs replay: {exc}", file=sys.stderr)
+        return 2
+    result = replay_tlog(args.tlog, home=args.home, settings=settings, update_every_s=args.update_every,
+                         progress=not args.quiet)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "map.geojson").write_text(json.dumps(result.map_geojson()))
+    (args.out / "replay.json").write_text(json.dumps(result.summary, indent=2))
+    s = result.summary
+    print(f"gcs replay: {s['messages']} messages from {len(s['vehicles'])} vehicle(s), {s['hits']} obstacle "
+          f"returns -> {s['obstacles_mapped']} obstacle(s) in {args.out / 'map.geojson'} "
+          f"({s['wall_time_s']:.1f} s)")
+    return 0

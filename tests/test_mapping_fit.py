@@ -1,0 +1,92 @@
+"""Outline and splinegon fit on range returns: synthetic stub scans of the bundled worlds (tests/scenes.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from gcs.mapping.fit import FitSettings, fit_pieces, refine_vertices
+from gcs.mapping.outline import outline
+from sitl_stub.world import load_world
+from tests.scenes import scan_world
+
+
+def iou(a: shapely.Geometry, b: shapely.Geometry) -> float:
+    return a.intersection(b).area / a.union(b).area
+
+
+@pytest.fixture(scope="module")
+def convex() -> tuple:
+    w = load_world("convex")
+    return w, scan_world(w, seed=4, bias_sigma=0.0)
+
+
+def test_every_convex_world_obstacle_is_fitted_with_twenty_vertices_and_beats_the_polygon(convex) -> None:
+    w, s = convex
+    for k, ob in enumerate(w.obstacles):
+        m = s.obstacle == k
+        shapes = fit_pieces(s.points[m], s.origin[m])
+        f = shapes[0]
+        assert f.kind == "splinegon" and f.splinegon is not None
+        assert len(f.vertices) == 20
+        assert f.splinegon.is_simple()
+        sg, poly = iou(f.polygon, ob.polygon), iou(shapely.Polygon(f.vertices), ob.polygon)
+        assert sg >= 0.97, (ob.name, sg)
+        assert sg > poly, (ob.name, sg, poly)  # the arcs buy accuracy on curved shapes
+
+
+def test_points_on_a_circle_give_the_circle_back() -> None:
+    rng = np.random.default_rng(1)
+    a = np.sort(rng.uniform(0, 2 * np.pi, 900))
+    pts = np.column_stack([40 * np.cos(a) + 5, 40 * np.sin(a) - 3])
+    origins = np.column_stack([90 * np.cos(a) + 5, 90 * np.sin(a) - 3])
+    f = fit_pieces(pts, origins)[0]
+    assert f.kind == "splinegon"
+    r = f.splinegon.arcs.radius
+    assert np.all(np.abs(r[np.isfinite(r)] - 40) < 0.4)
+    truth = shapely.Point(5, -3).buffer(40, quad_segs=256)
+    assert iou(f.polygon, truth) > 0.997
+
+
+def test_the_horseshoe_keeps_its_bay() -> None:
+    w = load_world("concave")
+    k = [o.name for o in w.obstacles].index("horseshoe")
+    s = scan_world(w, seed=2, bias_sigma=0.0, obstacles=[k])
+    m = s.obstacle == k
+    f = fit_pieces(s.points[m], s.origin[m])[0]
+    assert iou(f.polygon, w.obstacles[k].polygon) > 0.93
+    # a concave hull of the points or a convex hull would fill the bay
+    assert iou(shapely.MultiPoint(s.points[m]).convex_hull, w.obstacles[k].polygon) < 0.7
+
+
+def test_two_clouds_are_two_pieces_and_strays_join_neither() -> None:
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 2 * np.pi, 600)
+    c1 = np.column_stack([20 * np.cos(a), 20 * np.sin(a)])
+    c2 = c1 + [70.0, 0.0]
+    strays = np.array([[35.0, 40.0], [36.0, -41.0]])
+    pts = np.vstack([c1, c2, strays])
+    origins = pts * 2.0 - np.vstack([np.zeros_like(c1), np.tile([[70.0, 0.0]], (600, 1)), strays])
+    out = outline(pts, origins)
+    assert len(out.rings) == 2
+    assert set(out.labels[:600]) == {out.labels[0]} and set(out.labels[600:1200]) == {out.labels[600]}
+    assert out.labels[0] != out.labels[600]
+    assert (out.labels[-2:] == -1).all()
+
+
+def test_refined_vertices_move_onto_the_middle_of_the_noise() -> None:
+    rng = np.random.default_rng(5)
+    a = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    r = 30 + rng.normal(0, 0.5, len(a))
+    pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    va = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+    v = 31.5 * np.column_stack([np.cos(va), np.sin(va)])  # outlines sit on the outer envelope
+    vf, tf = refine_vertices(v, pts, FitSettings())
+    assert np.abs(np.hypot(*vf.T) - 30).max() < 0.25
+    truth_t = np.column_stack([-np.sin(va), np.cos(va)])
+    assert np.degrees(np.arccos(np.clip(np.sum(tf * truth_t, axis=1), -1, 1))).max() < 5.0
+
+
+def test_fewer_than_three_returns_give_nothing() -> None:
+    assert fit_pieces(np.zeros((2, 2)), np.ones((2, 2))) == []

@@ -1,0 +1,142 @@
+"""Association, local maps and global fusion, on synthetic returns (no sockets, no clock)."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from gcs.mapping.association import AssociationSettings, CellTable, associate
+from gcs.mapping.builder import MapBuilder
+from gcs.mapping.global_map import GlobalMap
+from gcs.mapping.local_map import LocalMap, MapSettings
+from sitl_stub.score import score_map
+from sitl_stub.world import load_world
+from tests.scenes import scan_world
+
+EYE = np.eye(2) * 0.04
+
+
+def ring_points(cx: float, cy: float, r: float, n: int, a0: float = 0.0, a1: float = 2 * np.pi,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(a0, a1, n)
+    pts = np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a)]) + rng.normal(0, 0.1, (n, 2))
+    org = np.column_stack([cx + (r + 40) * np.cos(a), cy + (r + 40) * np.sin(a)])
+    return pts, np.repeat(EYE[None], n, axis=0), org
+
+
+def test_gating_is_mahalanobis_a_confident_return_far_from_every_cell_is_new() -> None:
+    table = CellTable(2.0)
+    p, c, _ = ring_points(0, 0, 20, 400)
+    table.add(p, c, np.full(len(p), 7))
+    near = np.array([[20.3, 0.0]])
+    far = np.array([[23.5, 0.0]])  # inside the 3x3 block of a cell, but many sigmas off its points
+    s = AssociationSettings()
+    _, gated = associate(table, near, EYE[None], s)
+    assert gated == [{7}]
+    _, gated = associate(table, far, EYE[None] * 0.01, s)
+    assert gated == [set()]
+    _, gated = associate(table, far, EYE[None] * 100.0, s)  # a vague return may belong
+    assert gated == [{7}]
+
+
+def test_two_obstacles_that_grow_together_merge() -> None:
+    lm = LocalMap(1)
+    a = ring_points(0, 0, 10, 300, 0.3, np.pi)  # two arcs of one circle, seen apart
+    b = ring_points(0, 0, 10, 300, np.pi + 0.6, 2 * np.pi - 0.3, seed=1)
+    lm.add(*a, t=1.0)
+    lm.add(*b, t=2.0)
+    assert len(lm.tracks) == 2
+    gap = ring_points(0, 0, 10, 200, np.pi - 0.05, np.pi + 0.65, seed=2)
+    lm.add(*gap, t=3.0)
+    assert len(lm.tracks) == 1 and lm.counters["merges"] == 1
+    lm.add(*ring_points(0, 0, 10, 100, -0.35, 0.35, seed=3), t=3.0)  # the other side's gap: no new merge
+    assert len(lm.tracks) == 1 and lm.counters["merges"] == 1
+    lm.update(3.0)
+    (ob,) = lm.obstacles()
+    assert abs(ob.shape.polygon.area - np.pi * 100) / (np.pi * 100) < 0.05
+
+
+def test_one_obstacle_that_turns_out_to_be_two_splits() -> None:
+    lm = LocalMap(1, MapSettings())
+    p1 = ring_points(0, 0, 10, 500, seed=3)
+    p2 = ring_points(34, 0, 10, 500, seed=4)  # 14 m apart, but a line of stray returns links them
+    bridge_pts = np.array([[10.5 + 1.0 * i, 0.0] for i in range(14)])
+    pts = np.vstack([p1[0], p2[0], bridge_pts])
+    cov = np.vstack([p1[1], p2[1], np.repeat(EYE[None] * 25, len(bridge_pts), axis=0)])
+    org = np.vstack([p1[2], p2[2], bridge_pts + [0.0, 40.0]])
+    lm.add(pts, cov, org, t=1.0)
+    assert len(lm.tracks) == 1  # one batch, linked through the strays
+    lm.update(1.0)
+    obs = lm.obstacles()
+    assert len(obs) == 2 and lm.counters["splits"] == 1
+    centres = sorted(round(o.shape.polygon.centroid.x) for o in obs)
+    assert abs(centres[0]) <= 1 and abs(centres[1] - 34) <= 1
+
+
+def test_bad_values_are_counted_and_lose_nothing_else() -> None:
+    lm = LocalMap(1)
+    p, c, o = ring_points(0, 0, 10, 200)
+    p[5] = [np.nan, 1.0]
+    c[6] = np.nan
+    o[7] = [np.inf, 0.0]
+    lm.add(p, c, o, t=1.0)
+    assert lm.counters["rejected"] == 3 and lm.counters["returns"] == 197
+
+
+def test_refits_wait_for_enough_new_returns_and_force_refits_the_rest() -> None:
+    lm = LocalMap(1, MapSettings(refit_growth=0.5, refit_min_new=10))
+    lm.add(*ring_points(0, 0, 10, 200), t=1.0)
+    assert lm.update(1.0) == [1]
+    lm.add(*ring_points(0, 0, 10, 20, seed=9), t=2.0)
+    assert lm.update(2.0) == []  # 10 % more returns: not worth a refit
+    assert lm.update(2.0, force=True) == [1]
+
+
+def test_global_fusion_joins_halves_seen_by_two_vehicles_and_is_incremental() -> None:
+    mb = MapBuilder()
+    from gcs.estimation.range_points import RangeReturns
+
+    def returns(sysid: int, a0: float, a1: float, seed: int) -> RangeReturns:
+        p, c, o = ring_points(100, 50, 25, 700, a0, a1, seed)
+        n = len(p)
+        return RangeReturns(np.full(n, 1.0), np.full(n, sysid), o, p, c, np.ones(n, bool),
+                            np.hypot(*(p - o).T), np.zeros(n))
+
+    mb.add(returns(1, -0.2, np.pi + 0.2, 1))
+    mb.add(returns(2, np.pi - 0.2, 2 * np.pi + 0.2, 2))
+    changed = mb.fuse(1.0, final=True)
+    assert len(changed) == 1
+    (g,) = mb.global_map.obstacles.values()
+    assert g.observed_by == {1, 2}
+    truth = shapely.Point(100, 50).buffer(25, quad_segs=128)
+    assert g.shape.polygon.intersection(truth).area / g.shape.polygon.union(truth).area > 0.97
+    refits = mb.global_map.counters["group_refits"]
+    assert mb.fuse(2.0) == [] and mb.global_map.counters["group_refits"] == refits  # nothing changed
+    mb.add(returns(2, 0.0, 2 * np.pi, 3))
+    changed = mb.fuse(3.0, final=True)
+    assert changed == [g.id]  # the same obstacle, refitted, keeps its id
+
+
+def test_the_map_file_is_what_the_scorer_reads_and_finds_every_obstacle() -> None:
+    w = load_world("convex")
+    s = scan_world(w, seed=7, bias_sigma=0.0)
+    maps = {}
+    for v in np.unique(s.vehicle):
+        lm = maps[int(v)] = LocalMap(int(v))
+        for tk in np.unique(s.t[s.vehicle == v])[::5]:
+            m = (s.vehicle == v) & (s.t >= tk) & (s.t < tk + 0.5)
+            lm.add(s.points[m], s.cov[m], s.origin[m], float(tk))
+        lm.update(0.0, force=True)
+    gm = GlobalMap()
+    gm.fuse(maps, 9.0)
+    fc = gm.to_geojson(w.frame.lonlat if hasattr(w.frame, "lonlat") else
+                       (lambda a: np.column_stack(w.frame.to_lonlat(a[:, 0], a[:, 1]))))
+    for f in fc["features"]:
+        p = f["properties"]
+        assert {"id", "vertices", "arcs", "area_m2", "observed_by", "updated"} <= set(p)
+        assert 16 <= p["vertices"] <= 20 and len(p["arcs"]) == 2 * p["vertices"]
+        assert shapely.geometry.shape(f["geometry"]).is_valid
+    rep = score_map(w, fc)
+    assert rep.found == rep.total and rep.false_positives == 0
+    assert rep.mean_iou > 0.97
