@@ -477,11 +477,14 @@ def _polish(cuts: I64, real_cost: object, proxy: object, delta: F64, budget: int
             right = px(k, cand, np.full_like(cand, hi))  # type: ignore[operator]
             star = int(cand[np.argmin(np.maximum(left, right))])
             cur = int(c[k])
-            # The cheaper side should grow: one circle towards it if the proxy stands still.
+            # The cheaper side should grow: one to three circles towards it if
+            # the proxy's choice fails (a cut at a column end can step the cost).
             step = -1 if cost[k - 1] > cost[k] else 1
             tries = [star] if star != cur else []
-            if cur + step != star and lo < cur + step < hi:
-                tries.append(cur + step)
+            for j in (1, 2, 3):
+                t = cur + j * step
+                if t not in tries and lo < t < hi:
+                    tries.append(t)
             for t in tries:
                 trial = c.copy()
                 trial[k] = t
@@ -737,6 +740,8 @@ class _Plan:
         self.npieces = len(vp)
         self.delta = np.zeros(self.npieces)
         self.cuts = _balance_cuts(_minmax_cuts(cuts, self.proxy), self.proxy)
+        self.alt: I64 | None = cuts.copy()  # the pairwise-only start, tried in the second round
+        self.rounds_done = 0
         self.cache: dict[tuple[int, int, int], tuple[I64, F64, float, float]] = {}
         self.best_ratio = math.inf
         self.best_max = math.inf
@@ -766,6 +771,14 @@ class _Plan:
         return r[2] + r[3]
 
     def round(self) -> None:
+        if self.rounds_done == 1 and self.alt is not None:
+            # The min-max start can leave a cheap piece behind on small problems
+            # (7 circles a vehicle: max/min 1.70 where pairwise balancing alone
+            # gave 1.16), so the second round starts from equal counts.
+            self.cuts, self.alt = self.alt, None
+        elif self.rounds_done >= 2:
+            self.cuts = self.best_cuts.copy()
+        self.rounds_done += 1
         cu = self.cuts = _balance_cuts(self.cuts, self.proxy)
         cost = np.array([self.real_cost(p, int(cu[p]), int(cu[p + 1])) for p in range(self.npieces)])
         ratio = float(cost.max() / cost.min()) if cost.min() > 0 else 1.0
