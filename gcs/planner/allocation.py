@@ -38,9 +38,10 @@ short tour, join with Dubins curves):
 6. **Iterate the cuts** with measured costs (`_Plan.round`): the proxy
    is corrected per piece by what it missed (2-opt finds entries in
    mid-column), the cuts rebalanced, the tours rebuilt -- a few rounds,
-   the best balance kept -- then a polish (`_polish`) moves single cuts
-   next to the dearest and cheapest piece, judged by measured costs,
-   within an evaluation budget.
+   the second from the pairwise-only cuts (on small problems the min-max
+   start can leave one cheap piece), the best balance kept -- then a
+   polish (`_polish`) moves single cuts next to the dearest and cheapest
+   piece, judged by measured costs, within an evaluation budget.
 
 Cost = flying length: transit from the start pose + the tour; the way
 home (RTL or loiter) is not counted.  Each vehicle may have its own turn
