@@ -128,3 +128,44 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
                     done[v.sysid] = True
             await asyncio.sleep(0.2)
         return done
+
+
+def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 20.0, seed: int = 1,
+              timeout_s: float = 240.0) -> tuple[Path, dict]:
+    """Start a stub on ``world_name`` with one plane per obstacle cluster, fly the orbits, stop it.
+
+    Returns the tlog the gcs side recorded and the stub's summary (crashes, messages...).
+    """
+    import json
+    import subprocess
+    import sys
+
+    from sitl_stub.world import load_world
+    from tests.conftest import free_udp_port
+
+    world = load_world(world_name)
+    n = len(clusters(world, 1.02 * TURN_RADIUS_M))
+    port = free_udp_port()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tlog = out_dir / f"{world_name}.tlog"
+    tlog.unlink(missing_ok=True)  # the tlog writer appends: a second run would replay both
+    summary = out_dir / f"{world_name}.summary.json"
+    cmd = [sys.executable, "-m", "sitl_stub", "--quiet", "--world", world_name, "--vehicles", str(n),
+           "--gcs", f"udp:127.0.0.1:{port}", "--speedup", str(speedup), "--seed", str(seed),
+           "--summary-json", str(summary), *stub_args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = proc.stdout.readline() if proc.stdout else ""
+        if "sitl-stub: world" not in line:
+            raise RuntimeError(f"stub did not start: {line}")
+        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s))
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    info = json.loads(summary.read_text()) if summary.exists() else {}
+    info["orbits_done"] = done
+    return tlog, info

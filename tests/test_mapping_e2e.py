@@ -1,0 +1,48 @@
+"""Real stub flights mapped by `gcs replay`, scored by `sitl-stub score` (e2e: live stub processes).
+
+One plane per obstacle cluster flies its stand-off orbit (the test reads
+the world to know where: tests/mapping_flight.py); `gcs` builds the map
+from nothing but the recorded MAVLink telemetry.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gcs.cli import main as gcs_main
+from gcs.cli_replay import replay_tlog
+from sitl_stub.score import score_map
+from sitl_stub.world import load_world
+from tests.mapping_flight import fly_world
+
+@pytest.mark.e2e
+def test_default_world_is_mapped_from_telemetry_and_replay_is_deterministic(tmp_path: Path) -> None:
+    tlog, info = fly_world("default", tmp_path, "--no-gps-bias")
+    assert all(info["orbits_done"].values()), info["orbits_done"]
+    w = load_world("default")
+    result = replay_tlog(tlog)
+    rep = score_map(w, result.map_geojson())
+    assert rep.found == rep.total == 6 and rep.false_positives == 0 and rep.merged == 0
+    # Regression floors; the figures themselves are in docs/mapping.md.
+    assert rep.mean_iou >= 0.95, rep.to_dict()
+    for ob in rep.obstacles:
+        assert ob.iou >= 0.9 and ob.hausdorff_rel is not None and ob.hausdorff_rel <= 0.12, ob
+    for f in result.map_geojson()["features"]:
+        assert 16 <= f["properties"]["vertices"] <= 20
+    # The CLI writes the same map: everything after the tlog is pure and runs on message time.
+    assert gcs_main(["replay", str(tlog), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    again = json.loads((tmp_path / "out" / "map.geojson").read_text())
+    assert again == json.loads(json.dumps(result.map_geojson()))
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    assert summary["obstacles_mapped"] == 6 and summary["hits"] > 5000
+
+
+def test_replay_refuses_a_missing_tlog_and_a_bad_home(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert gcs_main(["replay", str(tmp_path / "nope.tlog"), "--out", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        gcs_main(["replay", str(tmp_path / "x.tlog"), "--out", str(tmp_path), "--home", "north"])
+    assert "LON,LAT" in capsys.readouterr().err
