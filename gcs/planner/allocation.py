@@ -99,7 +99,10 @@ class AllocationSettings:
     circles; ``two_opt_passes`` caps the improvement passes per round.
     ``rounds``: cut-point iterations with measured costs (1 = proxy only);
     ``polish_evals``: tours measured at most by the final cut polish;
-    ``axes``: sweep orientations tried ("x": by lattice column, "y": by zigzag row).
+    ``axes``: sweep orientations tried ("x": by lattice column, "y": by zigzag row);
+    ``alt_start_circles``: with at most this many circles a vehicle on
+    average, the second round starts from pairwise-balanced equal counts
+    instead of the min-max partition.
     """
 
     headings: Literal["dp", "bisector"] = "dp"
@@ -110,11 +113,12 @@ class AllocationSettings:
     rounds: int = 3
     polish_evals: int = 60
     axes: tuple[str, ...] = ("x", "y")
+    alt_start_circles: int = 24
 
     def __post_init__(self) -> None:
         if self.headings not in ("dp", "bisector"):
             raise ValueError(f"headings must be 'dp' or 'bisector', got {self.headings!r}")
-        if min(self.dp_candidates, self.tour_dp_candidates, self.two_opt_neighbours, self.rounds) < 1 or min(self.two_opt_passes, self.polish_evals) < 0:
+        if min(self.dp_candidates, self.tour_dp_candidates, self.two_opt_neighbours, self.rounds) < 1 or min(self.two_opt_passes, self.polish_evals, self.alt_start_circles) < 0:
             raise ValueError("dp_candidates, two_opt_neighbours, rounds must be >= 1 and two_opt_passes >= 0")
         if not self.axes or any(a not in ("x", "y") for a in self.axes):
             raise ValueError(f"axes must be a non-empty tuple of 'x' and 'y', got {self.axes!r}")
@@ -741,7 +745,11 @@ class _Plan:
         self.npieces = len(vp)
         self.delta = np.zeros(self.npieces)
         self.cuts = _balance_cuts(_minmax_cuts(cuts, self.proxy), self.proxy)
-        self.alt: I64 | None = cuts.copy()  # the pairwise-only start, tried in the second round
+        # The pairwise-only start, tried in the second round where pieces are
+        # small (there the min-max start can leave one cheap piece; on large
+        # ones it only cost a round of tours).
+        small = len(c) <= settings.alt_start_circles * self.npieces
+        self.alt: I64 | None = cuts.copy() if small else None
         self.rounds_done = 0
         self.cache: dict[tuple[int, int, int], tuple[I64, F64, float, float]] = {}
         self.best_ratio = math.inf
@@ -773,9 +781,8 @@ class _Plan:
 
     def round(self) -> None:
         if self.rounds_done == 1 and self.alt is not None:
-            # The min-max start can leave a cheap piece behind on small problems
-            # (7 circles a vehicle: max/min 1.70 where pairwise balancing alone
-            # gave 1.16), so the second round starts from equal counts.
+            # 7 circles a vehicle: the min-max start gave max/min 1.70 where
+            # pairwise balancing from equal counts gave 1.16.
             self.cuts, self.alt = self.alt, None
         elif self.rounds_done >= 2:
             self.cuts = self.best_cuts.copy()
