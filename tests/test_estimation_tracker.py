@@ -401,3 +401,44 @@ def test_obstacle_distance_modes_and_frames(mode, expect):
     tr.feed(1, _od(1_000_000, {0: 3000}, frame=GM.MAV_FRAME_LOCAL_NED))
     out = tr.flush()
     assert np.allclose(out.points, [[0.0, 30.0]], atol=0.05)
+
+
+def fly_copter(seed: int, seconds: float) -> Flight:
+    """A copter on the same racetrack: it snaps its yaw at full rate (90 deg/s) at every corner."""
+    sim = Simulation(WORLD, SimConfig(autopilot="px4", frame="copter", noise=NoiseConfig(), seed=seed, streams=True))
+    gcs = Gcs(sim)
+    rows = [(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 20.0, {})]
+    rows += [(M.MAV_CMD_NAV_WAYPOINT, x, y, 20.0, {}) for x, y in RACETRACK]
+    gcs.upload(build_mission("px4", rows))
+    gcs.arm()
+    gcs.command(M.MAV_CMD_MISSION_START, 0, 0)
+    v = gcs.vehicle()
+    truth: dict[int, tuple[float, float, float]] = {}
+
+    def each() -> None:
+        s = v.state
+        truth[round(sim.t * RATE) * 1000 + 1] = (s.x, s.y, math.pi / 2 - s.yaw)
+
+    start = len(gcs.log)
+    gcs.run(seconds, each=each)
+    return Flight(gcs.log[start:], truth, sim.counters.crashes)
+
+
+def test_copter_yaw_snaps_keep_the_heading_consistent(capsys):
+    """A copter's yaw rate jumps from 0 to 90 deg/s within one 20 ms step: the rate-jump term keeps
+    the filter with the measurements (without it: heading NEES 22, 32 gated updates, 3 resets)."""
+    m = 4
+    vals, rms = [], []
+    for seed in range(m):
+        f = fly_copter(seed, 30.0)
+        assert f.crashes == 0
+        E, C, _, tr = errors(f)
+        n = nees(E, C, [2])
+        vals.append(n.mean())
+        rms.append(np.degrees(np.sqrt(np.mean(E[:, 2] ** 2))))
+        assert tr.vehicles[1].ekf.counters.gated == {} and tr.vehicles[1].ekf.counters.resets == 0
+        assert n.max() < 30.0
+    lo, hi = chi2.ppf([0.025, 0.975], m) / m  # one dof per run: the most conservative count
+    with capsys.disabled():
+        print(f"\n  copter heading NEES {np.mean(vals):.2f} (band [{lo:.2f}, {hi:.2f}]), rms {np.mean(rms):.2f} deg")
+    assert lo <= np.mean(vals) <= hi and max(rms) < 0.5

@@ -90,8 +90,10 @@ class EkfSettings:
     #: white acceleration spectral density sqrt(q), m/s^2/sqrt(Hz): a plane banking into a 40 m turn at
     #: 15 m/s pulls 5.6 m/s^2 within about a second; with velocity measured at 10 Hz this only bridges 0.1 s
     accel_sigma: float = 3.0
-    #: white yaw acceleration sqrt(q), rad/s^2/sqrt(Hz): roll-in to a full-rate turn (0.4 rad/s) in ~1 s
-    yaw_accel_sigma: float = 0.1
+    #: white yaw acceleration sqrt(q), rad/s^2/sqrt(Hz), on top of the rate-jump term of `_rate_step`
+    #: (which carries a copter's yaw snaps and a plane's roll-in): fitted on stub flights, 0.02-0.1 all
+    #: consistent, 0.05 best (heading NEES ~0.9)
+    yaw_accel_sigma: float = 0.05
     #: GPS bias (shared by every position message): stationary 1-sigma per axis, m ...
     bias_sigma_m: float = 2.5
     #: ... and its Gauss-Markov time constant, s (multipath/ionosphere wander over minutes)
@@ -261,6 +263,7 @@ class VehicleEkf:
         self.counters = EkfCounters()
         self._gate = {d: _chi2_quantile(s.gate_p, d) for d in (1, 2, 4)}
         self._gated_run = {"position": 0, "heading": 0}
+        self._t_rate: float | None = None  # time of the last yaw-rate measurement
         self._history: deque[tuple[float, F64, F64]] = deque()
         self._history_t: list[float] = []  # rebuilt lazily for bisect
         self._q_a = s.accel_sigma ** 2
@@ -280,6 +283,7 @@ class VehicleEkf:
         self.t = math.nan
         self.has_position = self.has_heading = False
         self._gated_run = {"position": 0, "heading": 0}
+        self._t_rate = None
         self._history.clear()
         self.counters.resets += 1
 
@@ -381,6 +385,8 @@ class VehicleEkf:
             self._init_heading(m, has_rate)
             return True
         self.predict_to(m.t)
+        if has_rate:
+            self._rate_step(m)
         # bring the measurement within pi of the prediction: the residual is then the short way round
         psi = float(self.kf.x[IPSI])
         z_psi = psi + wrap_pi(m.psi - psi)
@@ -389,6 +395,33 @@ class VehicleEkf:
             R = np.diag([m.sigma_psi ** 2, m.sigma_rate ** 2])
             return self._update("heading", m.source, z, _H_PSIR, R)
         return self._update("heading", m.source, np.array([z_psi]), _H_PSI, np.array([[m.sigma_psi ** 2]]))
+
+    def _rate_step(self, m: HeadingMeasurement) -> None:
+        """Account for a yaw-rate change since the last rate measurement before fusing this one.
+
+        White yaw acceleration fits a plane's smooth roll-in, but a copter
+        snaps to its full yaw rate within one 20 ms step: between two
+        ATTITUDE messages the rate went from r0 (the state) to r1 (measured
+        now) at an unknown instant.  Taking that instant as uniform over the
+        interval dt, the heading gained (r1 - r0) dt / 2 on average beyond
+        the prediction, with spread |r1 - r0| dt / sqrt(12), and the rate's
+        own prior must cover the jump.  Both are added to the prior here
+        (innovation-driven process noise); for a smooth turn the jump is a
+        few hundredths of a rad/s and the correction is the trapezoid rule.
+        """
+        t0 = self._t_rate
+        self._t_rate = m.t
+        if t0 is None or m.t <= t0:
+            return
+        kf = self.kf
+        dt = m.t - t0
+        dr = m.rate - float(kf.x[IR])
+        x = kf.x.copy()
+        P = kf.P.copy()
+        x[IPSI] = wrap_pi(float(x[IPSI]) + 0.5 * dr * dt)
+        P[IPSI, IPSI] += (dr * dt) ** 2 / 12.0
+        P[IR, IR] += dr * dr
+        kf.x, kf.P = x, P
 
     # ------------------------------------------------------------------ initialisation
 
@@ -435,6 +468,7 @@ class VehicleEkf:
         x[IPSI] = wrap_pi(m.psi)
         P[IPSI, IPSI] = m.sigma_psi ** 2
         x[IR] = m.rate if has_rate else 0.0
+        self._t_rate = m.t if has_rate else None
         P[IR, IR] = m.sigma_rate ** 2 if has_rate else s.init_yaw_rate_sigma ** 2
         kf.x, kf.P = x, P
         self.has_heading = True
@@ -466,8 +500,9 @@ class VehicleEkf:
         """
         if not self.ready:
             raise ValueError("the filter has no position and heading yet")
-        if t >= self.t:
+        if t >= self.t - 1e-9:  # float noise of ms/us stamps is not "the past"
             t0, x0, P0 = self.t, self.kf.x, self.kf.P
+            t = max(t, t0)
         else:
             h = self._history
             if not self._history_t:

@@ -402,7 +402,7 @@ class MessageIngest:
         return t
 
     def _usec_time(self, kind: str, key: int, us: int) -> float | None:
-        t = us * 1e-6
+        t = us / 1e6  # division, correctly rounded: 7600000 us and 7600 ms give the same double
         if t < self.settings.boot_time_max_s:
             return self._boot_time(kind, key, t)
         # UNIX epoch: ordered by its own stamp, timed by the vehicle clock
@@ -444,7 +444,7 @@ class MessageIngest:
             return None
         else:
             psi = HALF_PI - math.radians(hdg * 0.01)
-        t = self._boot_time("GLOBAL_POSITION_INT", 0, m.time_boot_ms * 1e-3)
+        t = self._boot_time("GLOBAL_POSITION_INT", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
         return GlobalFix(t, ll[0], ll[1], m.alt * 1e-3, ve, vn, "global", psi=psi)
@@ -492,7 +492,7 @@ class MessageIngest:
         if abs(yaw) > TWO_PI + 1e-3 or abs(rate) > 50.0:
             self.reject(Reason.OUT_OF_RANGE)
             return None
-        t = self._boot_time("ATTITUDE", 0, m.time_boot_ms * 1e-3)
+        t = self._boot_time("ATTITUDE", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
         # NED yaw (clockwise from north) -> math heading; the rate about "down" is clockwise too
@@ -507,7 +507,7 @@ class MessageIngest:
         if max(abs(m.x), abs(m.y)) > s.max_local_m or math.hypot(m.vx, m.vy) > s.max_speed_mps:
             self.reject(Reason.OUT_OF_RANGE)
             return None
-        t = self._boot_time("LOCAL_POSITION_NED", 0, m.time_boot_ms * 1e-3)
+        t = self._boot_time("LOCAL_POSITION_NED", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
         return LocalFix(t, m.y, m.x, -m.z, m.vy, m.vx)
@@ -550,7 +550,7 @@ class MessageIngest:
         # covariance: cm^2; 0 and UINT8_MAX both mean unknown (common.xml, older and newer wording)
         sigma = math.sqrt(cov) * 0.01 if 0 < cov < 255 else math.nan
         fov = m.horizontal_fov if math.isfinite(m.horizontal_fov) and m.horizontal_fov > 0 else 0.0
-        t = self._boot_time("DISTANCE_SENSOR", m.id, m.time_boot_ms * 1e-3)
+        t = self._boot_time("DISTANCE_SENSOR", m.id, m.time_boot_ms / 1000)
         if t is None:
             return None
         # at or beyond max_distance: nothing within range (common.xml), a free-space ray, not a hit

@@ -342,8 +342,11 @@ class FleetTracker:
         if not ekf.ready:
             v.ingest.reject(Reason.NO_POSE)
             return
+        # a group stamped within the late tolerance of the filter saw its measurements fused at the
+        # filter's time (see _when): take the pose there too, not the posterior before them
+        tp = ekf.t if 0.0 < ekf.t - tg <= self.settings.late_tolerance_s else tg
         try:
-            x, P = ekf.state_at(tg)
+            x, P = ekf.state_at(tp)
         except ValueError:  # older than the pose history
             v.ingest.reject(Reason.STALE)
             return
