@@ -274,3 +274,30 @@ def test_unused_types_are_ignored_not_rejected():
     ing = MessageIngest()
     assert ing.observe(M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3)) is None
     assert ing.rejects.total == 0 and ing.counters.ignored == 1
+
+
+def _euler_from_name(name: str) -> tuple[float, float, float]:
+    import re
+
+    ang = {"ROLL": 0.0, "PITCH": 0.0, "YAW": 0.0}
+    for axis, deg in re.findall(r"(ROLL|PITCH|YAW)_(\d+)", name):
+        ang[axis] = float(deg)
+    return ang["ROLL"], ang["PITCH"], ang["YAW"]
+
+
+@pytest.mark.parametrize("value", [v for v in M.enums["MAV_SENSOR_ORIENTATION"] if v < M.MAV_SENSOR_ROTATION_CUSTOM])
+def test_every_orientation_enum_against_scipy_rotations(value):
+    """Each enum value: horizontal beams get the bearing of the rotated x axis (scipy's intrinsic
+    yaw-pitch-roll, i.e. R = Rz Ry Rx as ArduPilot's rotate()), tilted ones are refused."""
+    from scipy.spatial.transform import Rotation
+
+    roll, pitch, yaw = _euler_from_name(M.enums["MAV_SENSOR_ORIENTATION"][value].name)
+    fx, fy, fz = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).apply([1.0, 0.0, 0.0])
+    ing = MessageIngest()
+    o = ing.observe(ds(orient=value))
+    if abs(fz) > math.sin(math.radians(10.0)):
+        assert o is None and ing.rejects[Reason.NOT_HORIZONTAL] == 1
+    else:
+        assert isinstance(o, DistanceReading)
+        cw = math.atan2(fy, fx)  # FRD: y to the right, so this angle is clockwise
+        assert math.cos(o.bearing + cw) == pytest.approx(1.0)
