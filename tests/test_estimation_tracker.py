@@ -325,11 +325,21 @@ def test_stale_late_and_reboot():
     assert p is not None and p.t == pytest.approx(0.6) and p.x == pytest.approx(200.0, abs=0.5)
 
 
-def test_replay_of_a_recorded_two_vehicle_flight_is_deterministic():
+def test_replay_of_a_recorded_two_vehicle_flight_is_deterministic(tmp_path):
+    from gcs.link.tlog import TlogWriter, decode_tlog
+
     f = fly(11, 15.0, vehicles=2)
     assert f.crashes == 0
+    # through a real tlog: packed per vehicle, written by gcs.link.tlog, decoded by gcs's FrameDecoder
+    path = tmp_path / "flight.tlog"
+    encs: dict[int, object] = {}
+    with TlogWriter(path) as w:
+        for t, sid, m in f.log:
+            enc = encs.setdefault(sid, GM.MAVLink(None, sid, GM.MAV_COMP_ID_AUTOPILOT1))
+            w.write(m.pack(enc), 1.7e9 + t)
+            enc.seq = (enc.seq + 1) % 256
     a_tr, a = replay(m for _, _, m in f.log)
-    b_tr, b = replay(((t, m) for t, _, m in f.log), frame=HOME)
+    b_tr, b = replay(decode_tlog(path), frame=HOME)
     assert a_tr.sysids() == [1, 2] and len(a) == len(b) > 0
     # origin from the first fix vs the mission home: the same returns, shifted by the origin's offset
     off = np.array(HOME.to_enu(a_tr.frame.lon, a_tr.frame.lat))
