@@ -27,6 +27,7 @@ from sitl_stub.world import World
 
 ALT_M = 30.0
 TURN_RADIUS_M = 40.0  # the stub plane's minimum turn radius
+COPTER_TURN_M = 5.0  # a copter turns on the spot; the orbit is smoothed to this
 
 
 def clusters(world: World, standoff: float) -> list[shapely.Polygon]:
@@ -43,8 +44,11 @@ def clusters(world: World, standoff: float) -> list[shapely.Polygon]:
 
 def transit(start: np.ndarray, goal: np.ndarray, blocked: shapely.Geometry, clearance: float) -> list[np.ndarray]:
     """Shortest path start -> goal round ``blocked`` on a visibility graph of its grown outline."""
-    grown = shapely.simplify(blocked.buffer(clearance * 1.6, quad_segs=4), 5.0)
-    check = blocked.buffer(clearance)
+    grown = shapely.simplify(blocked.buffer(clearance * 1.4, quad_segs=4), 5.0)
+    # The ends themselves may sit inside the clearance (a stand-off orbit is 1 clearance out): only the
+    # legs' middles must stay clear.
+    check = blocked.buffer(clearance).difference(shapely.Point(*start).buffer(clearance * 0.5)) \
+        .difference(shapely.Point(*goal).buffer(clearance * 0.5))
     nodes = [start, goal]
     for g in getattr(grown, "geoms", [grown]):
         nodes.extend(np.asarray(g.exterior.coords)[:-1])
@@ -70,21 +74,33 @@ def transit(start: np.ndarray, goal: np.ndarray, blocked: shapely.Geometry, clea
 
 
 def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, offset: float = 30.0,
-                laps: float = 1.1, spacing: float = 12.0) -> tuple[list[MissionItemInt], int]:
+                laps: float = 1.1, spacing: float = 12.0, frame: str = "plane") -> tuple[list[MissionItemInt], int]:
     """Takeoff, a transit clear of every obstacle, the stand-off orbit of ``region``, back, loiter.
 
     Also returns the seq of the first item after the orbit: the mapping is done when it is current.
     """
-    ring, standoff = standoff_orbit(region, offset, TURN_RADIUS_M, spacing)
+    rho = TURN_RADIUS_M if frame == "plane" else COPTER_TURN_M
+    ring, standoff = standoff_orbit(region, offset, rho, spacing)
     others = shapely.union_all([o.polygon for o in world.obstacles])
     # The stub's planes climb out along a clear run from home (test code may ask the stub where).
     _, _, yaw = start_poses(world, 1, RayCaster([o.polygon for o in world.obstacles]))[0]
-    takeoff_end = 0.8 * TAKEOFF_RUN_M * np.array([math.sin(yaw), math.cos(yaw)])
+    # The first waypoint: as far out along that run as keeps a stand-off from every obstacle (a
+    # copter climbs on the spot and goes from there).
+    heading = np.array([math.sin(yaw), math.cos(yaw)])
+    runs = np.arange(0.8 * TAKEOFF_RUN_M, 100.0, -20.0)
+    clear = [d for d in runs if shapely.Point(*(d * heading)).distance(others) > 1.5 * standoff]
+    takeoff_end = (clear[0] if clear else 100.0) * heading if frame == "plane" else np.zeros(2)
     near = int(np.argmin(np.hypot(ring[:, 0] - takeoff_end[0], ring[:, 1] - takeoff_end[1])))
-    legs = transit(takeoff_end, ring[near], others, 0.75 * standoff)
+    legs = transit(takeoff_end, ring[near], others, standoff)
+    # Join the orbit turning less than a right angle: arriving against its direction, a plane's U-turn
+    # (40 m radius) swings inside a 41 m stand-off and into the obstacle.
+    arrive = legs[-1] - (legs[-2] if len(legs) > 1 else takeoff_end)
+    if float(np.dot(arrive, ring[(near + 1) % len(ring)] - ring[near - 1])) < 0:
+        ring = ring[::-1].copy()
+        near = len(ring) - 1 - near
     n = int(math.ceil(len(ring) * laps))
     orbit = [ring[(near + j) % len(ring)] for j in range(1, n)]
-    home_again = transit(orbit[-1], takeoff_end, others, 0.75 * standoff)  # loiter where nothing is near
+    home_again = transit(orbit[-1], takeoff_end, others, standoff)  # loiter where nothing is near
     path = np.array([*legs, *orbit, *home_again])
     after_orbit = 1 + len(legs) + len(orbit)
     lon, lat = world.frame.to_lonlat(path[:, 0], path[:, 1])
@@ -101,9 +117,10 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
     return items, after_orbit
 
 
-async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0) -> dict[int, bool]:
+async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0,
+                     frame: str = "plane") -> dict[int, bool]:
     """One vehicle per obstacle cluster (sysid k+1 orbits cluster k) until every mission is done or the vehicle is down."""
-    regions = clusters(world, 1.02 * TURN_RADIUS_M)
+    regions = clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else 30.0)
     n = len(regions)
     async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog))) as fleet:
         vs = await fleet.wait_for_vehicles(n, timeout=20)
@@ -112,7 +129,7 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
         finish: dict[int, int] = {}
 
         async def one(v, k: int) -> None:  # type: ignore[no-untyped-def]
-            items, finish[v.sysid] = orbit_items(world, regions[k], alt=ALT_M + 8.0 * k)
+            items, finish[v.sysid] = orbit_items(world, regions[k], alt=ALT_M + 8.0 * k, frame=frame)
             await v.upload_mission(items)
             await v.arm()
             await v.set_mode("AUTO")
@@ -131,8 +148,8 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
 
 
 def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 20.0, seed: int = 1,
-              timeout_s: float = 240.0) -> tuple[Path, dict]:
-    """Start a stub on ``world_name`` with one plane per obstacle cluster, fly the orbits, stop it.
+              timeout_s: float = 240.0, frame: str = "plane") -> tuple[Path, dict]:
+    """Start a stub on ``world_name`` with one vehicle per obstacle cluster, fly the orbits, stop it.
 
     Returns the tlog the gcs side recorded and the stub's summary (crashes, messages...).
     """
@@ -144,7 +161,7 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
     from tests.conftest import free_udp_port
 
     world = load_world(world_name)
-    n = len(clusters(world, 1.02 * TURN_RADIUS_M))
+    n = len(clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else 30.0))
     port = free_udp_port()
     out_dir.mkdir(parents=True, exist_ok=True)
     tlog = out_dir / f"{world_name}.tlog"
@@ -152,13 +169,13 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
     summary = out_dir / f"{world_name}.summary.json"
     cmd = [sys.executable, "-m", "sitl_stub", "--quiet", "--world", world_name, "--vehicles", str(n),
            "--gcs", f"udp:127.0.0.1:{port}", "--speedup", str(speedup), "--seed", str(seed),
-           "--summary-json", str(summary), *stub_args]
+           "--frame", frame, "--summary-json", str(summary), *stub_args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""
         if "sitl-stub: world" not in line:
             raise RuntimeError(f"stub did not start: {line}")
-        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s))
+        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s, frame=frame))
     finally:
         proc.terminate()
         try:

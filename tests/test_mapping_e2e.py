@@ -1,6 +1,6 @@
 """Real stub flights mapped by `gcs replay`, scored by `sitl-stub score` (e2e: live stub processes).
 
-One plane per obstacle cluster flies its stand-off orbit (the test reads
+One copter per obstacle cluster flies its stand-off orbit (the test reads
 the world to know where: tests/mapping_flight.py); `gcs` builds the map
 from nothing but the recorded MAVLink telemetry.
 """
@@ -20,16 +20,16 @@ from tests.mapping_flight import fly_world
 
 @pytest.mark.e2e
 def test_default_world_is_mapped_from_telemetry_and_replay_is_deterministic(tmp_path: Path) -> None:
-    tlog, info = fly_world("default", tmp_path, "--no-gps-bias")
+    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter")
     assert all(info["orbits_done"].values()), info["orbits_done"]
     w = load_world("default")
     result = replay_tlog(tlog)
     rep = score_map(w, result.map_geojson())
     assert rep.found == rep.total == 6 and rep.false_positives == 0 and rep.merged == 0
     # Regression floors; the figures themselves are in docs/mapping.md.
-    assert rep.mean_iou >= 0.95, rep.to_dict()
+    assert rep.mean_iou >= 0.97, rep.to_dict()
     for ob in rep.obstacles:
-        assert ob.iou >= 0.9 and ob.hausdorff_rel is not None and ob.hausdorff_rel <= 0.12, ob
+        assert ob.iou >= 0.95 and ob.hausdorff_rel is not None and ob.hausdorff_rel <= 0.03, ob
     for f in result.map_geojson()["features"]:
         assert 16 <= f["properties"]["vertices"] <= 20
     # The CLI writes the same map: everything after the tlog is pure and runs on message time.
