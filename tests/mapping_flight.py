@@ -28,6 +28,7 @@ from sitl_stub.world import World
 ALT_M = 30.0
 TURN_RADIUS_M = 40.0  # the stub plane's minimum turn radius
 COPTER_TURN_M = 5.0  # a copter turns on the spot; the orbit is smoothed to this
+COPTER_OFFSET_M = 15.0
 
 
 def clusters(world: World, standoff: float) -> list[shapely.Polygon]:
@@ -80,6 +81,10 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
     Also returns the seq of the first item after the orbit: the mapping is done when it is current.
     """
     rho = TURN_RADIUS_M if frame == "plane" else COPTER_TURN_M
+    if frame != "plane":
+        # A copter can fly into a bay a plane cannot turn in: a closer orbit follows the horseshoe's
+        # mouth instead of sealing it (the stand-off orbit is a closing by the stand-off).
+        offset = min(offset, COPTER_OFFSET_M)
     ring, standoff = standoff_orbit(region, offset, rho, spacing)
     others = shapely.union_all([o.polygon for o in world.obstacles])
     # The stub's planes climb out along a clear run from home (test code may ask the stub where).
@@ -120,7 +125,7 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
 async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0,
                      frame: str = "plane") -> dict[int, bool]:
     """One vehicle per obstacle cluster (sysid k+1 orbits cluster k) until every mission is done or the vehicle is down."""
-    regions = clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else 30.0)
+    regions = clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M)
     n = len(regions)
     async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog))) as fleet:
         vs = await fleet.wait_for_vehicles(n, timeout=20)
@@ -161,7 +166,7 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
     from tests.conftest import free_udp_port
 
     world = load_world(world_name)
-    n = len(clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else 30.0))
+    n = len(clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M))
     port = free_udp_port()
     out_dir.mkdir(parents=True, exist_ok=True)
     tlog = out_dir / f"{world_name}.tlog"

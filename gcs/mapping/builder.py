@@ -62,13 +62,14 @@ class MapBuilder:
         """Fuse the local maps into the global map; the global ids new or changed.
 
         ``final`` first refits every obstacle that got returns since its last
-        fit (the end of a mission or of a replay); otherwise the local maps
-        are taken as their waypoint updates left them.
+        fit and then polishes every global obstacle by least squares (the end
+        of a mission or of a replay: seconds, not milliseconds); otherwise the
+        local maps are taken as their waypoint updates left them.
         """
         if final:
             for lm in self.local.values():
                 lm.update(t, force=True)
-        return self.global_map.fuse(self.local, t)
+        return self.global_map.fuse(self.local, t, polish=final)
 
     def to_geojson(self, to_lonlat: Callable[[NDArray[np.float64]], NDArray[np.float64]]) -> dict[str, Any]:
         return self.global_map.to_geojson(to_lonlat)

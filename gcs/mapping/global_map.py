@@ -44,12 +44,18 @@ class GlobalMap:
     def __init__(self, settings: MapSettings = MapSettings()) -> None:
         self.settings = settings
         self.obstacles: dict[int, GlobalObstacle] = {}
-        self._groups: dict[tuple[Member, ...], list[GlobalObstacle]] = {}
+        # cache: (members with versions, polished) -> what that group fitted to
+        self._groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
         self._next_id = 1
         self.counters = {"fusions": 0, "group_refits": 0}
 
-    def fuse(self, local_maps: Mapping[int, LocalMap], t: float) -> list[int]:
-        """Fuse the local maps; returns the ids of global obstacles that are new or changed."""
+    def fuse(self, local_maps: Mapping[int, LocalMap], t: float, *, polish: bool = False) -> list[int]:
+        """Fuse the local maps; returns the ids of global obstacles that are new or changed.
+
+        ``polish``: every group not polished yet is refitted from its returns
+        with the least-squares refinement (`gcs.mapping.fit.polish_splinegon`),
+        single-vehicle groups too; the result is cached like any other.
+        """
         self.counters["fusions"] += 1
         entries = [(sysid, ob) for sysid, lm in sorted(local_maps.items()) for ob in lm.obstacles()]
         if not entries:
@@ -68,34 +74,39 @@ class GlobalMap:
             idx = np.flatnonzero(comp == k).tolist()
             key = tuple(sorted((entries[i][0], entries[i][1].id, entries[i][1].version) for i in idx))
             groups[key] = idx
-        new_groups: dict[tuple[Member, ...], list[GlobalObstacle]] = {}
+        new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
         results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]] = []
         for key, idx in groups.items():
-            if key in self._groups:
-                new_groups[key] = self._groups[key]
-                results.extend((g.shape, g.observed_by, g.updated, key, False) for g in self._groups[key])
+            # A polished fit also serves later unpolished fusions of the same returns.
+            cached = self._groups.get((key, True)) or (None if polish else self._groups.get((key, False)))
+            if cached is not None:
+                ck = (key, True) if (key, True) in self._groups else (key, False)
+                new_groups[ck] = cached
+                results.extend((g.shape, g.observed_by, g.updated, key, False) for g in cached)
                 continue
             members = [entries[i][1] for i in idx]
             updated = max(m.updated for m in members)
             observed = frozenset().union(*(m.observed_by for m in members))
-            if len(idx) == 1:
+            if len(idx) == 1 and not polish:
                 shapes = [members[0].shape]
             else:
-                shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps)
+                shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps, polish)
                 self.counters["group_refits"] += 1
             results.extend((s, observed, updated, key, True) for s in shapes)
-            new_groups[key] = []
-        return self._assign_ids(results, new_groups)
+            new_groups[(key, polish)] = []
+        return self._assign_ids(results, new_groups, polish)
 
-    def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap]) -> list[FittedShape]:
+    def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
+               polish: bool = False) -> list[FittedShape]:
         arrays = [local_maps[sysid].tracks[oid].arrays() for sysid, oid in members]
         p = np.concatenate([a[0] for a in arrays])
         o = np.concatenate([a[2] for a in arrays])
-        pieces = fit_pieces(p, o, self.settings.fit)
+        pieces = fit_pieces(p, o, self.settings.fit, polish=polish)
         return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]
 
     def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]],
-                    new_groups: dict[tuple[Member, ...], list[GlobalObstacle]]) -> list[int]:
+                    new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]],
+                    polish: bool) -> list[int]:
         old = dict(self.obstacles)
         taken: set[int] = set()
         out: dict[int, GlobalObstacle] = {}
@@ -118,7 +129,8 @@ class GlobalMap:
             taken.add(gid)
             g = GlobalObstacle(gid, shape, observed, updated, key)
             out[gid] = g
-            new_groups[key].append(g)
+            if fresh:
+                new_groups[(key, polish)].append(g)
         changed.extend(gid for gid in old if gid not in out)
         self.obstacles = out
         self._groups = new_groups
