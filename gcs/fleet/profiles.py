@@ -22,6 +22,13 @@ ARDUPLANE_MODES = {"MANUAL": 0, "CIRCLE": 1, "STABILIZE": 2, "FBWA": 5, "FBWB": 
                    "RTL": 11, "LOITER": 12, "TAKEOFF": 13, "GUIDED": 15}
 ARDUCOPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
                     "CIRCLE": 7, "LAND": 9, "POSHOLD": 16, "BRAKE": 17}
+# ArduPilot Rover (boats too) ``Mode::Number``; 5 is LOITER (holds position; a boat
+# circles it), DOCK 8 and CIRCLE 9 exist since Rover 4.5.
+ARDUROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
+                   "DOCK": 8, "CIRCLE": 9, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15, "INITIALISING": 16}
+# ArduSub ``Mode::Number`` (SURFTRAK since Sub 4.5).
+ARDUSUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9,
+                 "POSHOLD": 16, "MANUAL": 19, "MOTOR_DETECT": 20, "SURFTRAK": 21}
 # PX4: name -> (main, sub). GUIDED and LOITER both map to Hold (AUTO.LOITER),
 # where PX4 flies DO_REPOSITION.
 PX4_MODES = {"MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "AUTO.TAKEOFF": (4, 2),
@@ -70,14 +77,22 @@ UNKNOWN = AutopilotProfile("unknown", GENERIC_PROFILE, streams_by_default=True, 
 PX4 = AutopilotProfile("px4", PX4_PROFILE, True, 0.0, PX4_MODES, PX4_ALIASES)
 ARDUPLANE = AutopilotProfile("arduplane", ARDUPILOT_PROFILE, False, 60.0, ARDUPLANE_MODES)
 ARDUCOPTER = AutopilotProfile("arducopter", ARDUPILOT_PROFILE, False, 60.0, ARDUCOPTER_MODES)
+# Rover and Sub share ArduPilot's mission protocol (home in item 0) and its habits:
+# nothing streamed until asked, arming refused until the EKF is ready.
+ARDUROVER = AutopilotProfile("ardurover", ARDUPILOT_PROFILE, False, 60.0, ARDUROVER_MODES)
+ARDUSUB = AutopilotProfile("ardusub", ARDUPILOT_PROFILE, False, 60.0, ARDUSUB_MODES)
 
-# ArduPlane flies these (QuadPlanes report a VTOL type); everything else ArduPilot is a copter-like frame.
+# ArduPlane flies these (QuadPlanes report a VTOL type); Rover reports a ground rover or a
+# boat, Sub a submarine; everything else ArduPilot is a copter-like frame.
 _FIXED_WING = {M.MAV_TYPE_FIXED_WING, M.MAV_TYPE_VTOL_DUOROTOR, M.MAV_TYPE_VTOL_QUADROTOR, M.MAV_TYPE_VTOL_TILTROTOR}
+_ARDUPILOT_BY_TYPE = {**{t: ARDUPLANE for t in _FIXED_WING},
+                      M.MAV_TYPE_GROUND_ROVER: ARDUROVER, M.MAV_TYPE_SURFACE_BOAT: ARDUROVER,
+                      M.MAV_TYPE_SUBMARINE: ARDUSUB}
 
 
 def profile_for(autopilot: int, mav_type: int) -> AutopilotProfile:
     if autopilot == M.MAV_AUTOPILOT_PX4:
         return PX4
     if autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ARDUPLANE if mav_type in _FIXED_WING else ARDUCOPTER
+        return _ARDUPILOT_BY_TYPE.get(mav_type, ARDUCOPTER)
     return UNKNOWN
