@@ -142,6 +142,17 @@ class Vehicle:
             for q in self._telemetry_waiters:
                 _put_latest(q, snap)
 
+    def count_frame(self, compid: int, seq: int) -> None:
+        """What `ingest` books for any message, for one the fleet took on the link's
+        express lane (a mission item request) without a message object."""
+        self.messages_seen += 1
+        last = self._last_seq.get(compid)
+        self._last_seq[compid] = seq
+        if last is not None:
+            gap = (seq - last - 1) & 0xFF
+            if 0 < gap < 128:
+                self._seq_gaps += gap
+
     def telemetry(self) -> Telemetry:
         return Telemetry(**self._v, link_received=self.messages_seen, link_seq_gaps=self._seq_gaps)  # type: ignore[arg-type]
 
