@@ -49,6 +49,8 @@ SEED = 7
 # UPLOAD_SIZES=100,500 UPLOAD_LOSSES=0 to run a part (e.g. while tuning the 0 % case).
 SIZES = tuple(int(x) for x in os.environ.get("UPLOAD_SIZES", "100,500").split(","))
 LOSSES = tuple(float(x) for x in os.environ.get("UPLOAD_LOSSES", "0,0.2").split(","))
+# UPLOAD_LOOP=uvloop runs the gcs side on uvloop (if installed) instead of asyncio's own loop.
+LOOP = os.environ.get("UPLOAD_LOOP", "asyncio")
 LOSS_RETRY_MS = int(os.environ.get("UPLOAD_LOSS_RETRY_MS", "40"))  # 250: the dev guide's (slow: minutes)
 HOME_LAT, HOME_LON = 47.397742, 8.545594
 
@@ -173,7 +175,12 @@ def case(gcs_port: int, mavsdk_port: int, n: int) -> dict[str, dict]:
             res["gcs"]["duplicates"] = sum(m.duplicates for m in machines)
 
     try:
-        asyncio.run(main())
+        if LOOP == "uvloop":
+            import uvloop
+
+            uvloop.run(main())
+        else:
+            asyncio.run(main())
     finally:
         sdk.destroy()
     return res
@@ -210,7 +217,7 @@ def run() -> Iterator[dict]:
                 med = lambda r: round(statistics.median(r["times"]) * 1e3, 1) if r["times"] else None  # noqa: E731
                 fig = {"name": f"upload_{n}_items_loss_{int(loss * 100)}pct_median", "value": med(ours),
                        "unit": "ms", "peer": "MAVSDK MissionRaw.upload_mission", "peer_value": med(peer),
-                       "repeat": REPEAT, "stub_mission_retry_ms": retry_ms or 250,
+                       "repeat": REPEAT, "gcs_loop": LOOP, "stub_mission_retry_ms": retry_ms or 250,
                        "gcs_failures": ours["failures"], "mavsdk_failures": peer["failures"],
                        "gcs_retries": ours.get("retries"), "gcs_rerequests_answered": ours.get("duplicates"),
                        "gcs_times_ms": _ms(ours["times"]), "mavsdk_times_ms": _ms(peer["times"]),

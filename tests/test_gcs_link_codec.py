@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
-from gcs.link.codec import FrameDecoder, LinkCounters, SigningPolicy  # noqa: E402
+from gcs.link.codec import NEW_STREAM_WINDOW, FrameDecoder, LinkCounters, SigningPolicy, signing_timestamp_now  # noqa: E402
 from gcs.protocol.dialect import mavlink as M  # noqa: E402
 
 
@@ -135,11 +135,11 @@ def test_signing_required_refuses_unsigned_and_wrong_keys() -> None:
     signed = M.MAVLink(None, 1, 1)
     signed.signing.secret_key = key
     signed.signing.sign_outgoing = True
-    signed.signing.timestamp = 1000
+    signed.signing.timestamp = signing_timestamp_now()
     wrong = M.MAVLink(None, 1, 1)
     wrong.signing.secret_key = bytes(32 * [7])
     wrong.signing.sign_outgoing = True
-    wrong.signing.timestamp = 5000
+    wrong.signing.timestamp = signing_timestamp_now() + 500
     plain = M.MAVLink(None, 1, 1)
     hb = M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3)
     dec = FrameDecoder(datagram=True, signing=pol)
@@ -229,3 +229,35 @@ def test_prepacked_frames_match_pymavlink_signed_and_unsigned() -> None:
     # all-zero payload: MAVLink 2 keeps one byte
     zero = PrepackedMissionItemInt.of(*([0] * 15))
     assert frame_v2(zero._wire, 0, 1, 1) == PrepackedMissionItemInt(*([0] * 15)).pack(M.MAVLink(None, 1, 1))
+
+
+def test_signed_frames_old_for_a_new_stream_or_replayed_are_refused() -> None:
+    # Message Signing, "Timestamp Handling": a new (sysid, compid, link) stream is
+    # accepted only within a minute of our current timestamp; a known stream only forward.
+    key = bytes(range(32))
+    now = [10**12]
+    pol = SigningPolicy(keys={1: key}, required={1})
+
+    def signer(ts: int, link_id: int = 0) -> M.MAVLink:
+        mav = M.MAVLink(None, 1, 1)
+        mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+        mav.signing.timestamp, mav.signing.link_id = ts, link_id
+        return mav
+
+    hb = M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3)
+    dec = FrameDecoder(datagram=True, signing=pol, clock=lambda: now[0])
+    recorded = hb.pack(signer(now[0] - NEW_STREAM_WINDOW - 1))  # captured more than a minute ago
+    assert dec.feed(recorded) == [] and dec.counters.old_timestamp == 1
+    fresh = hb.pack(signer(now[0] - NEW_STREAM_WINDOW // 2))  # 30 s behind: a new stream may start there
+    assert len(dec.feed(fresh)) == 1
+    assert dec.feed(fresh) == [] and dec.counters.old_timestamp == 2  # the same frame again: a replay
+    # The same old frames on another link id are a new stream, and still too old.
+    assert dec.feed(hb.pack(signer(now[0] - NEW_STREAM_WINDOW - 1, link_id=3))) == []
+    # A restarted decoder (a new FrameDecoder, e.g. the TCP link reconnected) keeps the rule:
+    # frames recorded before are not accepted because the stream is "new" again.
+    now[0] += 10 * NEW_STREAM_WINDOW
+    again = FrameDecoder(datagram=True, signing=pol, clock=lambda: now[0])
+    assert again.feed(fresh) == [] and again.counters.old_timestamp == 1
+    assert len(again.feed(hb.pack(signer(now[0])))) == 1
+    c = again.counters
+    assert c.bad_signature == 0 and c.unaccounted == 0

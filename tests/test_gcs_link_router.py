@@ -102,3 +102,139 @@ def test_serial_link_over_a_pty() -> None:
     asyncio.run(main())
     os.close(master)
     os.close(slave)
+
+
+def test_express_lane_takes_sound_frames_and_books_them() -> None:
+    async def main() -> None:
+        router = Router()
+        link = await router.open("udpin:127.0.0.1:0")
+        got: list = []
+        taken: list = []
+        router.subscribe(lambda m, link: got.append(m.get_type()))
+        router.express[(1, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)] = lambda f, frame: taken.append(f) or True
+        enc = M.MAVLink(None, 1, 1)
+        req = M.MAVLink_mission_request_int_message(255, 190, 7, 0).pack(enc)
+        enc.seq += 2  # one frame lost on the way: a sequence gap
+        req2 = M.MAVLink_mission_request_int_message(255, 190, 8, 0).pack(enc)
+        bad = bytearray(req2)
+        bad[-1] ^= 1
+        hb = M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3).pack(enc)
+        peer = ("127.0.0.1", 9)
+        for frame in (req, req2, bytes(bad), hb):
+            link._on_data(bytes(frame), peer)
+        names = M.mavlink_map[M.MAVLINK_MSG_ID_MISSION_REQUEST_INT].ordered_fieldnames
+        assert [dict(zip(names, f))["seq"] for f in taken] == [7, 8]
+        assert got == ["HEARTBEAT"]  # the bad frame went to the decoder, which refused it
+        c = link.counters
+        assert c.received == 3 and c.bad_crc == 1 and c.seq_gaps == 1 and c.unaccounted == 0
+        assert router.routes[1] == (link, peer)
+        # A handler that declines leaves the frame to the decoder and the subscribers.
+        router.express[(1, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)] = lambda f, frame: False
+        link._on_data(bytes(req), peer)
+        assert got[-1] == "MISSION_REQUEST_INT" and c.received == 4 and c.unaccounted == 0
+        await router.close()
+
+    asyncio.run(main())
+
+
+def test_serial_link_comes_back_after_the_radio_is_unplugged(tmp_path) -> None:
+    # A USB radio unplugged and plugged in again, played by a pty behind a stable
+    # path (as /dev/serial/by-id/... is): the first pty is closed and the path
+    # removed, then a new pty appears under the same path.
+    path = tmp_path / "ttyRADIO"
+    master, slave = pty.openpty()
+    os.symlink(os.ttyname(slave), path)
+
+    async def main() -> None:
+        nonlocal master, slave
+        router = Router()
+        link = await router.open(f"serial:{path}:57600")
+        tr = link.transport
+        tr._retry_s, tr._max_retry_s = 0.05, 0.2
+        heard: list = []
+        router.subscribe(lambda m, link: heard.append(m))
+        enc = M.MAVLink(None, 4, 1)
+        hb = M.MAVLink_heartbeat_message(1, 3, 0, 0, 3, 3)
+        os.write(master, hb.pack(enc))
+        await _until(lambda: len(heard) == 1, 3, "a heartbeat before the unplug")
+        os.close(master)  # unplugged: the port's reads fail
+        os.close(slave)
+        os.remove(path)
+        await _until(lambda: not tr.connected.is_set(), 3, "the loss noticed")
+        assert not router.send(hb, 4)  # nothing to send on while it is gone
+        await asyncio.sleep(0.3)  # a few failed reopen attempts, with the pause growing
+        assert tr.reconnects == 0
+        master, slave = pty.openpty()  # plugged in again
+        os.symlink(os.ttyname(slave), path)
+        await _until(lambda: tr.connected.is_set(), 3, "reconnected")
+        assert tr.reconnects == 1
+        os.write(master, hb.pack(enc))
+        await _until(lambda: len(heard) == 2, 3, "a heartbeat after the replug")
+        assert router.send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), 4)
+        await asyncio.sleep(0.05)
+        assert os.read(master, 1024)[0] == 0xFD
+        await router.close()
+        assert tr._reconnect is None
+
+    asyncio.run(main())
+    os.close(master)
+    os.close(slave)
+
+
+def test_serial_reopen_pauses_grow_to_the_cap() -> None:
+    from gcs.link.address import parse_address
+    from gcs.link.transport import SerialTransport
+
+    async def main() -> None:
+        tr = SerialTransport(parse_address("serial:/nonexistent/ttyX:57600"), lambda d, p: None,
+                             retry_s=0.01, max_retry_s=0.04)
+        pauses: list[float] = []
+        real_sleep = asyncio.sleep
+
+        async def sleep(d: float) -> None:
+            pauses.append(d)
+            if len(pauses) >= 6:
+                tr._closing = True
+            await real_sleep(0)
+
+        asyncio.sleep = sleep  # type: ignore[assignment]
+        try:
+            await tr._reopen()
+        finally:
+            asyncio.sleep = real_sleep  # type: ignore[assignment]
+        assert pauses == [0.01, 0.02, 0.04, 0.04, 0.04, 0.04] and tr.reconnects == 0
+
+    asyncio.run(main())
+
+
+def test_tcp_sends_past_the_high_water_mark_are_dropped_and_counted() -> None:
+    from gcs.link.address import parse_address
+    from gcs.link.transport import HIGH_WATER, TcpClientTransport, TcpServerTransport
+
+    class StalledWriter:  # a peer that stopped reading: the buffer only grows
+        def __init__(self) -> None:
+            self.buffered = 0
+            self.transport = self
+
+        def get_write_buffer_size(self) -> int:
+            return self.buffered
+
+        def write(self, data: bytes) -> None:
+            self.buffered += len(data)
+
+        def is_closing(self) -> bool:
+            return False
+
+    frame = bytes(280)
+    cli = TcpClientTransport(parse_address("tcp:127.0.0.1:1"), lambda d, p: None)
+    cli._writer = StalledWriter()  # type: ignore[assignment]
+    sent = sum(cli.send(frame) for _ in range(2000))
+    assert sent == HIGH_WATER // len(frame) and cli.send_dropped == 2000 - sent
+    assert cli._writer.buffered <= HIGH_WATER
+    srv = TcpServerTransport(parse_address("tcpin:127.0.0.1:0"), lambda d, p: None)
+    stalled, fine = StalledWriter(), StalledWriter()
+    srv._writers = {1: stalled, 2: fine}  # type: ignore[assignment]
+    stalled.buffered = HIGH_WATER
+    assert srv.send(frame, None)  # broadcast: the stalled client is skipped, the other served
+    assert fine.buffered == len(frame) and srv.send_dropped == 1
+    assert not srv.send(frame, 1) and srv.send_dropped == 2

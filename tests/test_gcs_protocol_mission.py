@@ -454,6 +454,27 @@ def test_upload_scripted_happy_path_answers_legacy_and_int_requests() -> None:
     assert up.progress == (3, 3) and up.next_deadline() is None and up.error is None
 
 
+def test_receive_request_from_fields_follows_the_same_rules_as_receive() -> None:
+    # The fleet's express lane feeds requests as frame fields; every answer, counter
+    # and state must be what the message path gives.
+    script = [(0, VEHICLE, GCS, MISSION), (1, VEHICLE, GCS, MISSION), (0, VEHICLE, GCS, MISSION),  # a repeat
+              (1, (2, 1), GCS, MISSION), (1, VEHICLE, GCS, FENCE), (1, VEHICLE, (254, 190), MISSION),  # not ours
+              (2, VEHICLE, (0, 0), MISSION), (9, VEHICLE, GCS, MISSION)]  # broadcast target; beyond the count
+    a = upload(plan(3), gcs_system=255, gcs_component=190)
+    b = upload(plan(3), gcs_system=255, gcs_component=190)
+    a.start(0.0)
+    b.start(0.0)
+    for k, (seq, src, dst, mt) in enumerate(script):
+        msg = Endpoint(GCS).parse(Endpoint(src).pack(mavlink.MAVLink_mission_request_int_message(*dst, seq, mt)))[0]
+        got_a = a.receive(msg, 0.1 * k)
+        got_b = b.receive_request(seq, *src, *dst, mt, 0.1 * k)
+        assert [(m.get_type(), getattr(m, "seq", None), getattr(m, "type", None)) for m in got_a] == \
+            [(m.get_type(), getattr(m, "seq", None), getattr(m, "type", None)) for m in got_b]
+        assert (a.state, a.duplicates, a.ignored, a.progress, a.next_deadline()) == \
+            (b.state, b.duplicates, b.ignored, b.progress, b.next_deadline())
+    assert isinstance(b.error, MissionProtocolError)
+
+
 def test_upload_without_final_ack_fails_never_done() -> None:
     up = upload(plan(2))
     up.start(0.0)

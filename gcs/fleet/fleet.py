@@ -33,6 +33,9 @@ from .vehicle import EVENT_QUEUE, Vehicle, VehicleEvent, _put_latest, subscripti
 
 log = logging.getLogger(__name__)
 _HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
+# Wire order of the request fields (the express lane hands them over unpacked).
+_REQUEST_FIELDS = {i: list(M.mavlink_map[i].ordered_fieldnames)
+                   for i in (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)}
 
 
 class Machine(Protocol):
@@ -114,7 +117,9 @@ class Fleet:
                 await self._task
             except asyncio.CancelledError:
                 pass
-        for r in self._running:
+        for r in list(self._running):
+            if not r.machine.finished:
+                self._abandon(r)  # while the links are still open
             if not r.future.done():
                 r.future.cancel()
         for task in list(self._tasks):
@@ -159,12 +164,14 @@ class Fleet:
         v = self.vehicles.get(sysid)
         if v is None:
             return
-        v.ingest(msg, now)
         running = self._by_vehicle.get(sysid)
         if running:
+            # Machines before the telemetry: an answer (the next mission item) goes out
+            # first, and the bookkeeping after it overlaps the vehicle's own turnaround.
             for r in list(running):
                 if not r.machine.finished and not r.future.done():
                     self._step(r, r.machine.receive, msg, now)
+        v.ingest(msg, now)
 
     def _discovered(self, sysid: int, hb: M.MAVLink_message, now: float) -> None:
         profile = profile_for(hb.autopilot, hb.type)
@@ -208,12 +215,18 @@ class Fleet:
         r = _Running(v, machine, fut, progress)
         self._running.append(r)
         self._by_vehicle.setdefault(v.sysid, []).append(r)
+        express = self._express_keys(r)
         try:
             self._send(v, machine.start(time.monotonic()))
             self._after_step(r)
             self._wake.set()
             return await fut
         finally:  # also when the caller is cancelled, or start() raised
+            if not machine.finished:
+                self._abandon(r)
+            for key, handler in express:
+                if self.router.express.get(key) is handler:
+                    del self.router.express[key]
             if r in self._running:
                 self._running.remove(r)
             mine = self._by_vehicle.get(v.sysid)
@@ -221,6 +234,61 @@ class Fleet:
                 mine.remove(r)
                 if not mine:
                     del self._by_vehicle[v.sysid]
+
+    def _express_keys(self, r: _Running) -> list[tuple[tuple[int, int], Callable[[tuple, bytes], bool]]]:
+        """Register a mission upload's item requests on the router's express lane.
+
+        An upload is a round trip per item, and at 0 % loss the round trip is
+        all it costs: the vehicle's MISSION_REQUEST(_INT) goes from the datagram
+        to ``receive_request`` (the machine's own rules, fed the frame's
+        fields) and the item goes out, without building a message or passing
+        it through the subscribers. Other machines of the vehicle do not see
+        these requests; none of them reads a mission request.
+        """
+        m = r.machine
+        if not hasattr(m, "receive_request"):
+            return []
+        v = r.vehicle
+        send = self.router.send
+        out = []
+        for msg_id in (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT):
+            i_seq, i_ts, i_tc, i_mt = (_REQUEST_FIELDS[msg_id].index(name) for name in
+                                       ("seq", "target_system", "target_component", "mission_type"))
+
+            def handler(f: tuple, frame: bytes, i_seq: int = i_seq, i_ts: int = i_ts, i_tc: int = i_tc,
+                        i_mt: int = i_mt) -> bool:
+                if r.future.done() or m.finished:
+                    return False
+                try:  # `_step`, inlined: this runs once per item
+                    for msg in m.receive_request(f[i_seq], frame[5], frame[6], f[i_ts], f[i_tc], f[i_mt],
+                                                 time.monotonic()):
+                        send(msg, v.sysid)
+                    if r.progress is not None or m.finished:
+                        self._after_step(r)
+                except Exception as exc:
+                    log.exception("machine %r for sysid %d failed", m, v.sysid)
+                    if not r.future.done():
+                        r.future.set_exception(exc)
+                v.count_frame(frame[6], frame[4])
+                return True
+
+            key = (v.sysid, msg_id)
+            self.router.express[key] = handler
+            out.append((key, handler))
+        return out
+
+    def _abandon(self, r: _Running) -> None:
+        """The caller gave up (its task was cancelled, or the fleet closes): end the
+        machine the protocol's way, so the vehicle is not left mid-transfer. A mission
+        upload or download sends MISSION_ACK(OPERATION_CANCELLED) (dev guide,
+        "Canceling Operations"); a command has nothing to send."""
+        cancel = getattr(r.machine, "cancel", None)
+        if cancel is None:
+            return
+        try:
+            self._send(r.vehicle, cancel(time.monotonic()))
+        except Exception:
+            log.exception("cancelling %r for sysid %d failed", r.machine, r.vehicle.sysid)
 
     def _step(self, r: _Running, step: Callable, *args: object) -> None:
         """One receive/poll of a machine; a machine (or progress callback) that raises fails its

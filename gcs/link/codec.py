@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import hashlib
 import struct
+import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 from gcs.protocol.dialect import mavlink
 
@@ -27,6 +29,16 @@ MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
 SIGNED = 0x01
 MAX_FRAME = 10 + 255 + 2 + 13
+SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z; MAVLink 2 signing timestamps count 10 us from here
+# Message Signing, "Timestamp Handling": a stream (sysid, compid, link id) not seen
+# before is accepted only with a timestamp at most one minute (6e6 x 10 us) behind
+# our current timestamp, so that frames recorded earlier cannot be replayed as a
+# "new" stream (after a reboot of either side, or under another link id).
+NEW_STREAM_WINDOW = 6_000_000
+
+
+def signing_timestamp_now() -> int:
+    return int((time.time() - SIGNING_EPOCH) * 1e5)
 
 _MAP = mavlink.mavlink_map
 _ZEROS = [bytes(k) for k in range(256)]
@@ -134,6 +146,29 @@ def _layout(cls: type) -> _Layout:
     return lay
 
 
+def single_frame_fields(data: bytes) -> tuple | None:
+    """The payload fields (in wire order) of a datagram that is exactly one sound,
+    unsigned MAVLink 2 frame of a known message, else None. For the express lane:
+    the CRC is checked with the dialect's CRC_EXTRA, nothing else is built."""
+    n = len(data)
+    if n < 12 or data[0] != MAGIC_V2 or data[2] != 0 or data[1] + 12 != n or _mcrf4xx is None:
+        return None
+    cls = _MAP.get(data[7] | (data[8] << 8) | (data[9] << 16))
+    if cls is None:
+        return None
+    lay = _LAYOUTS.get(cls) or _layout(cls)
+    pend = n - 2
+    if _mcrf4xx(lay.crc_extra, _mcrf4xx(data[1:pend], 0xFFFF)) != data[pend] | (data[n - 1] << 8):
+        return None
+    size = lay.size
+    payload = data[10:pend]
+    if n - 12 < size:
+        payload += _ZEROS[size - n + 12]
+    elif n - 12 > size:
+        payload = payload[:size]
+    return lay.unpack(payload)
+
+
 def frame_v2(wire: tuple[int, bytes, bytes], seq: int, sysid: int, compid: int,
              key: bytes | None = None, link_id: int = 0, timestamp: int = 0) -> bytes:
     """A MAVLink 2 frame around a payload packed ahead (`gcs.protocol.dialect.wire_form`).
@@ -171,6 +206,7 @@ class LinkCounters:
     bad_crc: int = 0
     bad_signature: int = 0
     unsigned_rejected: int = 0
+    old_timestamp: int = 0  # signed frames refused for their timestamp (replayed, or too old for a new stream)
     unknown_id: int = 0
     dropped: int = 0  # frames cut short (end of a datagram) or refused after decoding
     seq_gaps: int = 0  # missing sequence numbers, summed over senders
@@ -202,11 +238,15 @@ class FrameDecoder:
     """Feed byte chunks; get decoded pymavlink messages (each with its raw frame in ``_msgbuf``)."""
 
     def __init__(self, *, datagram: bool, counters: LinkCounters | None = None,
-                 signing: SigningPolicy | None = None) -> None:
+                 signing: SigningPolicy | None = None, clock: Callable[[], int] = signing_timestamp_now) -> None:
         self.datagram = datagram
         self.counters = counters or LinkCounters()
         self.signing = signing
+        self._clock = clock  # signing time (10 us since 2015), for the new-stream window
         self._mav = mavlink.MAVLink(None, 0, 0)
+        # Our current timestamp: the clock, or the newest accepted frame if that is later
+        # (pymavlink's starts at 0, which lets any old frame open a new stream).
+        self._mav.signing.timestamp = clock()
         self._buf = b""
         self._last_seq: dict[tuple[int, int], int] = {}
 
@@ -219,25 +259,10 @@ class FrameDecoder:
             # every request of a mission upload): decoded without the scan below. Any
             # doubt (bad CRC, signing required, unknown id) takes the scan, which counts it.
             pol = self.signing
-            sysid = data[5]
-            if pol is None or sysid not in pol.required:
+            if pol is None or data[5] not in pol.required:
                 msg = self._single(data if type(data) is bytes else bytes(data), n)
                 if msg is not None:
-                    c.bytes_in += n
-                    c.bytes_good += n
-                    c.received += 1
-                    key = (sysid, data[6])
-                    last_seq = self._last_seq
-                    last = last_seq.get(key)
-                    seq = last_seq[key] = data[4]
-                    if last is not None:
-                        gap = (seq - last - 1) & 0xFF
-                        if gap:
-                            if gap < 128:
-                                c.seq_gaps += gap
-                            else:
-                                c.seq_repeats += 1
-                    c.pending = 0
+                    self.count_single(data, n)
                     return [msg]
         c.bytes_in += n
         if self.datagram:
@@ -377,6 +402,25 @@ class FrameDecoder:
         c.pending = len(self._buf)
         return out
 
+    def count_single(self, data: bytes, n: int) -> None:
+        """Book a sound one-frame datagram (unsigned MAVLink 2) taken by the caller."""
+        c = self.counters
+        c.bytes_in += n
+        c.bytes_good += n
+        c.received += 1
+        key = (data[5], data[6])
+        last_seq = self._last_seq
+        last = last_seq.get(key)
+        seq = last_seq[key] = data[4]
+        if last is not None:
+            gap = (seq - last - 1) & 0xFF
+            if gap:
+                if gap < 128:
+                    c.seq_gaps += gap
+                else:
+                    c.seq_repeats += 1
+        c.pending = 0
+
     @staticmethod
     def _single(data: bytes, n: int) -> mavlink.MAVLink_message | None:
         """The message of a datagram that is exactly one unsigned MAVLink 2 frame, or None."""
@@ -425,6 +469,13 @@ class FrameDecoder:
                 # forged frame with a huge timestamp would lock out the real stream.
                 stream = (frame[-13], sysid, frame[6])
                 prev_ts = mav.signing.stream_timestamps.get(stream)
+                ts = int.from_bytes(frame[-12:-6], "little")
+                now_ts = self._clock()
+                if now_ts > mav.signing.timestamp:
+                    mav.signing.timestamp = now_ts
+                if (ts <= prev_ts) if prev_ts is not None else (ts + NEW_STREAM_WINDOW < mav.signing.timestamp):
+                    self.counters.old_timestamp += 1  # a replay, or a stream that starts too far back
+                    return False
         try:
             return mav.decode(frame)
         except mavlink.MAVError as exc:

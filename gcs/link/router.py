@@ -16,18 +16,14 @@ from typing import Callable
 from gcs.protocol.dialect import mavlink
 
 from .address import LinkAddress, parse_address
-from .codec import FAST_FRAMING, FrameDecoder, LinkCounters, SigningPolicy, frame_v2
+from .codec import (FAST_FRAMING, SIGNING_EPOCH, FrameDecoder, LinkCounters, SigningPolicy, frame_v2,  # noqa: F401
+                    signing_timestamp_now, single_frame_fields)
 from .tlog import TlogWriter
 from .transport import Peer, Transport, make_transport
 
 log = logging.getLogger(__name__)
 
-SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z; MAVLink 2 signing timestamps count 10 us from here
 PEER_TIMEOUT_S = 30.0  # a udpin peer not heard this long gets no more broadcasts (it went away)
-
-
-def signing_timestamp_now() -> int:
-    return int((time.time() - SIGNING_EPOCH) * 1e5)
 
 
 @dataclass(frozen=True)
@@ -37,6 +33,8 @@ class RouterSettings:
 
 
 Subscriber = Callable[[mavlink.MAVLink_message, "Link"], None]
+# (payload fields in wire order, the raw frame) -> taken? See `Router.express`.
+ExpressHandler = Callable[[tuple, bytes], bool]
 
 
 class Link:
@@ -71,6 +69,8 @@ class Link:
         # Runs inside transport callbacks (datagram_received, the TCP pump): an
         # exception escaping here would kill a TCP link's reader task silently.
         try:
+            if self.router.express and self.transport.datagram and self._express(data, peer):
+                return
             msgs = self._decoder(peer).feed(data)
         except Exception:
             log.exception("%s: decoder failed on %d bytes", self, len(data))
@@ -89,6 +89,37 @@ class Link:
             if tlog is not None:
                 tlog.write(bytes(msg.get_msgbuf()), now)
             deliver(msg, self, peer)
+
+    def _express(self, data: bytes, peer: Peer) -> bool:
+        """Hand a one-frame datagram to its express handler, if it has one and takes it.
+
+        The frame is checked as the decoder would (CRC, signing policy, not our
+        own echo) and booked as it would (counters, sequence, peer, route), but
+        no message object is built and the subscribers do not see it: that is
+        the point (`Router.express`). Anything else falls back to the decoder.
+        """
+        if len(data) < 12 or type(data) is not bytes:
+            return False
+        router = self.router
+        src = data[5]
+        handler = router.express.get((src, data[7] | (data[8] << 8) | (data[9] << 16)))
+        if handler is None or router.tlog is not None or src in router.signing.required:
+            return False  # (with a tlog every frame takes the ordinary path: in, then out, in order)
+        if src == router.settings.sysid and data[6] == router.settings.compid:
+            return False
+        fields = single_frame_fields(data)
+        if fields is None:
+            return False
+        if peer not in self.peers:
+            self.peers.add(peer)
+        self._peer_heard[peer] = time.time()
+        route = router.routes.get(src)
+        if route is None or route[0] is not self or route[1] != peer:
+            router.routes[src] = (self, peer)
+        if not handler(fields, data):
+            return False
+        self._decoder(peer).count_single(data, len(data))
+        return True
 
     def _on_peer_gone(self, peer: Peer) -> None:
         self.peers.discard(peer)
@@ -155,6 +186,13 @@ class Router:
         self.links: list[Link] = []
         self.routes: dict[int, tuple[Link, Peer]] = {}
         self._subscribers: list[Subscriber] = []
+        #: (sysid, message id) -> handler. A datagram that is one sound unsigned frame
+        #: of that kind goes to the handler as its payload fields, before (and, if the
+        #: handler returns True, instead of) decoding and delivery to the subscribers.
+        #: For the request/answer loops whose round trip is the whole cost: the
+        #: fleet answers MISSION_REQUEST(_INT) of a running upload this way. Not
+        #: used on stream links, for signed frames, or while a tlog is written.
+        self.express: dict[tuple[int, int], ExpressHandler] = {}
 
     async def open(self, address: str | LinkAddress) -> Link:
         """Open a link (raises AddressError for a bad string, TransportError if it cannot open)."""
@@ -188,7 +226,7 @@ class Router:
         if route is None:
             return False
         link, peer = route
-        return link.send_frame(link.encode(msg, self.signing.key_for(sysid)), peer)
+        return link.send_frame(link.encode(msg, self.signing.keys.get(sysid)), peer)
 
     def broadcast(self, msg: mavlink.MAVLink_message) -> int:
         """To everyone on every link: each udpin peer heard so far, the remote of the others."""

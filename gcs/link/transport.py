@@ -27,6 +27,22 @@ class TransportError(OSError):
     pass
 
 
+# Bytes a stream transport may hold for a peer that does not read (a stalled TCP
+# client, a radio bridge that stopped draining): past it, frames are dropped and
+# counted instead of piling up in memory. 256 KiB is over a second of a 100-vehicle
+# fleet's own traffic; every protocol that needs its frames through retries them
+# (missions, commands), and telemetry requests and heartbeats are superseded anyway.
+HIGH_WATER = 256 * 1024
+
+
+def _write_bounded(owner: "Transport", writer: asyncio.StreamWriter, data: bytes) -> bool:
+    if writer.transport.get_write_buffer_size() + len(data) > owner.high_water:
+        owner.send_dropped += 1
+        return False
+    writer.write(data)
+    return True
+
+
 class Transport:
     """Base: subclasses implement open/send/close."""
 
@@ -36,7 +52,9 @@ class Transport:
         self.address = address
         self.on_data = on_data
         self.on_peer_gone = on_peer_gone or (lambda peer: None)
+        self.high_water = HIGH_WATER
         self.send_errors = 0
+        self.send_dropped = 0  # refused because the peer does not keep up (see HIGH_WATER)
         self.reconnects = 0
 
     async def open(self) -> None:
@@ -172,8 +190,7 @@ class TcpClientTransport(Transport):
     def send(self, data: bytes, peer: Peer = None) -> bool:
         if self._writer is None or self._writer.is_closing():
             return False
-        self._writer.write(data)
-        return True
+        return _write_bounded(self, self._writer, data)
 
     async def close(self) -> None:
         self._closing = True
@@ -222,9 +239,10 @@ class TcpServerTransport(Transport):
     def send(self, data: bytes, peer: Peer = None) -> bool:
         targets = [self._writers[peer]] if peer in self._writers else \
             (list(self._writers.values()) if peer is None else [])
+        ok = False
         for w in targets:
-            w.write(data)
-        return bool(targets)
+            ok = _write_bounded(self, w, data) or ok  # a stalled client does not hold up the others
+        return ok
 
     async def close(self) -> None:
         for w in list(self._writers.values()):
@@ -241,13 +259,31 @@ class TcpServerTransport(Transport):
 
 
 class SerialTransport(Transport):
-    """``serial``: pyserial, non-blocking, read when the event loop says the fd is readable."""
+    """``serial``: pyserial, non-blocking, read when the event loop says the fd is readable.
 
-    def __init__(self, address: LinkAddress, on_data: OnData, on_peer_gone: OnPeerGone | None = None) -> None:
+    A USB radio that is unplugged makes reads fail (EIO) or return nothing:
+    the port is closed, the link's peer is gone, and the device path is
+    reopened with a growing pause (``retry_s`` doubling up to ``max_retry_s``,
+    as the TCP client) until it is back -- plugged in again, the same path
+    (``/dev/serial/by-id/...`` is the stable name to give). Only the first
+    open must work: a wrong device is an error at once.
+    """
+
+    def __init__(self, address: LinkAddress, on_data: OnData, on_peer_gone: OnPeerGone | None = None,
+                 retry_s: float = 1.0, max_retry_s: float = 10.0) -> None:
         super().__init__(address, on_data, on_peer_gone)
         self._port = None
+        self._fd: int | None = None
+        self._retry_s = retry_s
+        self._max_retry_s = max_retry_s
+        self._reconnect: asyncio.Task | None = None
+        self._closing = False
+        self.connected = asyncio.Event()
 
     async def open(self) -> None:
+        self._open_port()
+
+    def _open_port(self) -> None:
         import serial  # pyserial
 
         a = self.address
@@ -255,11 +291,13 @@ class SerialTransport(Transport):
             self._port = serial.Serial(a.device, a.baud, timeout=0, write_timeout=0, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f"{a}: {exc}") from exc
-        asyncio.get_running_loop().add_reader(self._port.fileno(), self._readable)
+        self._fd = self._port.fileno()
+        asyncio.get_running_loop().add_reader(self._fd, self._readable)
+        self.connected.set()
 
     def _readable(self) -> None:
         try:
-            data = os.read(self._port.fileno(), 65536)
+            data = os.read(self._fd, 65536)  # type: ignore[arg-type]
         except BlockingIOError:
             return
         except OSError:
@@ -267,27 +305,68 @@ class SerialTransport(Transport):
         if data:
             self.on_data(data, None)
         else:  # the device went away (USB unplugged)
-            asyncio.get_running_loop().remove_reader(self._port.fileno())
-            self.on_peer_gone(None)
+            self._lost()
+
+    def _lost(self) -> None:
+        self._drop_port()
+        self.on_peer_gone(None)
+        if not self._closing and self._reconnect is None:
+            self._reconnect = asyncio.get_running_loop().create_task(self._reopen())
+
+    def _drop_port(self) -> None:
+        self.connected.clear()
+        if self._fd is not None:
+            try:
+                asyncio.get_running_loop().remove_reader(self._fd)
+            except (ValueError, OSError, RuntimeError):
+                pass
+            self._fd = None
+        if self._port is not None:
+            try:
+                self._port.close()
+            except Exception:
+                pass
+            self._port = None
+
+    async def _reopen(self) -> None:
+        delay = self._retry_s
+        try:
+            while not self._closing:
+                await asyncio.sleep(delay)
+                try:
+                    self._open_port()
+                except TransportError:
+                    delay = min(delay * 2, self._max_retry_s)
+                    continue
+                self.reconnects += 1
+                return
+        finally:
+            self._reconnect = None
 
     def send(self, data: bytes, peer: Peer = None) -> bool:
         if self._port is None:
             return False
+        import serial  # pyserial
+
         try:
             self._port.write(data)
+        except serial.SerialTimeoutException:
+            self.send_dropped += 1  # the UART's buffer is full (write_timeout=0: never block)
+            return False
         except Exception:
-            self.send_errors += 1
+            self.send_errors += 1  # an unplugged device: the read side notices and reconnects
             return False
         return True
 
     async def close(self) -> None:
-        if self._port is not None:
+        self._closing = True
+        if self._reconnect is not None:
+            self._reconnect.cancel()
             try:
-                asyncio.get_running_loop().remove_reader(self._port.fileno())
-            except (ValueError, OSError):
+                await self._reconnect
+            except (asyncio.CancelledError, Exception):
                 pass
-            self._port.close()
-            self._port = None
+        self._drop_port()
 
 
 def make_transport(address: LinkAddress, on_data: OnData, on_peer_gone: OnPeerGone | None = None) -> Transport:

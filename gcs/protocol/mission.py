@@ -491,15 +491,23 @@ class _Transfer:
         mission, fence and rally are separate plans ("Mission Types": "must
         be stored and handled separately"), so everything else is ignored.
         """
-        if msg.get_srcSystem() != self.target_system:
+        hdr = msg._header
+        return self._accepts_fields(hdr.srcSystem, hdr.srcComponent, msg.mission_type, msg.target_system,
+                                    msg.target_component)
+
+    def _accepts_fields(self, src_system: int, src_component: int, mission_type: int, target_system: int,
+                        target_component: int) -> bool:
+        if src_system != self.target_system:
             return False
-        if self.target_component and msg.get_srcComponent() != self.target_component:
+        if self.target_component and src_component != self.target_component:
             return False
-        if msg.mission_type != self.mission_type:
+        if mission_type != self.mission_type:
             return False
-        if self._gcs_system is not None and msg.target_system not in (0, self._gcs_system):
+        gcs = self._gcs_system
+        if gcs is not None and target_system != gcs and target_system != 0:
             return False
-        if self._gcs_component is not None and msg.target_component not in (0, self._gcs_component):
+        gcs = self._gcs_component
+        if gcs is not None and target_component != gcs and target_component != 0:
             return False
         return True
 
@@ -613,6 +621,23 @@ class MissionUpload(_Transfer):
         if msg_id == _ID_ACK:
             return self._on_ack(msg)
         return self._on_request(msg.seq, now)
+
+    def receive_request(self, seq: int, src_system: int, src_component: int, target_system: int,
+                        target_component: int, mission_type: int, now: float) -> list[Msg]:
+        """`receive` of a MISSION_REQUEST or MISSION_REQUEST_INT given as its fields.
+
+        The same rules, without a message object: the link's express lane
+        (`gcs.link.router.Router.express`) hands over the fields of a
+        request it has checked (CRC, source) straight from the frame, so
+        that answering an item costs as little as the framing. Both message
+        ids mean the same here ("Deprecated Types").
+        """
+        if self.state is not UploadState.SENDING and self.state is not UploadState.WAIT_REQUEST:
+            return []
+        if not self._accepts_fields(src_system, src_component, mission_type, target_system, target_component):
+            self.ignored += 1
+            return []
+        return self._on_request(seq, now)
 
     def _on_request(self, seq: int, now: float) -> list[Msg]:
         if seq >= self.count:
