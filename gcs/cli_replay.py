@@ -24,13 +24,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-
 from gcs.estimation.frames import LocalFrame
-from gcs.estimation.tracker import FleetTracker, TrackerSettings
 from gcs.link.tlog import decode_tlog
-from gcs.mapping.builder import MapBuilder
 from gcs.mapping.fit import FitSettings
 from gcs.mapping.local_map import MapSettings
+from gcs.mapping.session import MappingSession, SessionSettings
 
 __all__ = ["add_parser", "run", "replay_tlog", "ReplayResult"]
 
@@ -58,69 +56,43 @@ def add_parser(sub: Any) -> None:
 
 
 class ReplayResult:
-    """What a replay produced: the tracker, the map builder and a summary dict."""
+    """What a replay produced: the session (tracker, map builder) and a summary dict."""
 
-    def __init__(self, tracker: FleetTracker, builder: MapBuilder, summary: dict[str, Any]) -> None:
-        self.tracker = tracker
-        self.builder = builder
+    def __init__(self, session: MappingSession, summary: dict[str, Any]) -> None:
+        self.session = session
+        self.tracker = session.tracker
+        self.builder = session.builder
         self.summary = summary
 
     def map_geojson(self) -> dict[str, Any]:
-        frame = self.tracker.frame
-        if frame is None:
-            return {"type": "FeatureCollection", "features": []}
-        return self.builder.to_geojson(frame.lonlat)
+        return self.session.map_geojson()
 
 
 def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                 settings: MapSettings = MapSettings(), update_every_s: float = 10.0,
                 progress: bool = False) -> ReplayResult:
-    """Stream a tlog through a `FleetTracker` and a `MapBuilder` (the I/O shell round the pure layers)."""
-    frame = LocalFrame(*home) if home is not None else None
-    tracker = FleetTracker(frame, TrackerSettings(min_batch=512))
-    builder = MapBuilder(settings)
-    last_update: dict[int, float] = {}
+    """Stream a tlog through a `MappingSession` (the I/O shell round the pure layers)."""
+    session = MappingSession(LocalFrame(*home) if home is not None else None,
+                             SessionSettings(map=settings, update_every_s=update_every_s))
     t0 = time.perf_counter()
     last_report = t0
     size = path.stat().st_size
-    messages = skipped = 0
-    t_end = 0.0
     for _, msg in decode_tlog(path):
-        messages += 1
-        if msg.get_srcComponent() != 1:  # a component has its own boot clock; the autopilot's is the one
-            skipped += 1
-            continue
-        sysid = msg.get_srcSystem()
-        got = tracker.feed(sysid, msg)
-        if got is not None and len(got):
-            builder.add(got)
-        if msg.get_type() == "MISSION_ITEM_REACHED" or msg.get_type() == "GLOBAL_POSITION_INT":
-            pose = tracker.pose(sysid)
-            if pose is None:
-                continue
-            t = pose.t
-            t_end = max(t_end, t)
-            reached = msg.get_type() == "MISSION_ITEM_REACHED"
-            if reached or t - last_update.get(sysid, t) >= update_every_s:
-                builder.waypoint(sysid, t)
-                last_update[sysid] = t
-            last_update.setdefault(sysid, t)
+        session.feed(msg.get_srcSystem(), msg)
         if progress and time.perf_counter() - last_report > 2.0:
             last_report = time.perf_counter()
-            print(f"replay: {messages} messages, {len(tracker.sysids())} vehicles, "
-                  f"{builder.counters['hits']} hits", file=sys.stderr)
-    got = tracker.flush()
-    if len(got):
-        builder.add(got)
-    builder.fuse(t_end, final=True)
+            print(f"replay: {session.counters['messages']} messages, {len(session.tracker.sysids())} vehicles, "
+                  f"{session.builder.counters['hits']} hits", file=sys.stderr)
+    session.fuse(final=True)
     wall = time.perf_counter() - t0
-    rejects = {str(s): {str(k): v for k, v in tracker.rejects(s).items()} for s in tracker.sysids()}
+    tracker, builder = session.tracker, session.builder
+    rejects = {str(s): dict(tracker.rejects(s).items()) for s in tracker.sysids()}
     obstacles = builder.global_map.obstacles
     summary: dict[str, Any] = {
         "tlog": str(path),
         "bytes": size,
-        "messages": messages,
-        "skipped_other_components": skipped,
+        "messages": session.counters["messages"],
+        "skipped_other_components": session.counters["other_components"],
         "vehicles": tracker.sysids(),
         "frame": None if tracker.frame is None else
         {"lon": tracker.frame.lon, "lat": tracker.frame.lat, "alt": tracker.frame.alt},
@@ -132,10 +104,10 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "obstacles": [{"id": g.id, "kind": g.shape.kind, "vertices": len(g.shape.vertices),
                        "area_m2": round(g.shape.polygon.area, 1), "observed_by": sorted(g.observed_by)}
                       for g in obstacles.values()],
-        "sim_time_s": round(t_end, 3),
+        "sim_time_s": round(session.t_end, 3),
         "wall_time_s": round(wall, 3),
     }
-    return ReplayResult(tracker, builder, summary)
+    return ReplayResult(session, summary)
 
 
 def run(args: argparse.Namespace) -> int:

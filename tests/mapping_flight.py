@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import shapely
@@ -123,11 +125,13 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
 
 
 async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0,
-                     frame: str = "plane") -> dict[int, bool]:
+                     frame: str = "plane", on_fleet: Callable[[Fleet], Any] | None = None) -> dict[int, bool]:
     """One vehicle per obstacle cluster (sysid k+1 orbits cluster k) until every mission is done or the vehicle is down."""
     regions = clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M)
     n = len(regions)
     async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog))) as fleet:
+        if on_fleet is not None:
+            on_fleet(fleet)
         vs = await fleet.wait_for_vehicles(n, timeout=20)
         vs = sorted(vs, key=lambda v: v.sysid)
 
@@ -153,7 +157,8 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
 
 
 def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 20.0, seed: int = 1,
-              timeout_s: float = 240.0, frame: str = "plane") -> tuple[Path, dict]:
+              timeout_s: float = 240.0, frame: str = "plane",
+              on_fleet: Callable[[Fleet], Any] | None = None) -> tuple[Path, dict]:
     """Start a stub on ``world_name`` with one vehicle per obstacle cluster, fly the orbits, stop it.
 
     Returns the tlog the gcs side recorded and the stub's summary (crashes, messages...).
@@ -180,7 +185,7 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
         line = proc.stdout.readline() if proc.stdout else ""
         if "sitl-stub: world" not in line:
             raise RuntimeError(f"stub did not start: {line}")
-        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s, frame=frame))
+        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s, frame=frame, on_fleet=on_fleet))
     finally:
         proc.terminate()
         try:

@@ -14,16 +14,27 @@ import pytest
 
 from gcs.cli import main as gcs_main
 from gcs.cli_replay import replay_tlog
+from gcs.fleet.mapping import LiveMapper
 from sitl_stub.score import score_map
 from sitl_stub.world import load_world
 from tests.mapping_flight import fly_world
 
 @pytest.mark.e2e
-def test_default_world_is_mapped_from_telemetry_and_replay_is_deterministic(tmp_path: Path) -> None:
-    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter")
+def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path: Path) -> None:
+    live: list[LiveMapper] = []
+    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter",
+                           on_fleet=lambda fleet: live.append(LiveMapper.attach(fleet)))
     assert all(info["orbits_done"].values()), info["orbits_done"]
     w = load_world("default")
+    (mapper,) = live
+    assert mapper.errors == 0
+    mapper.fuse(final=True)
+    for sysid in range(1, 6):
+        pose = mapper.pose(sysid)
+        assert pose is not None and pose.cov.shape == (3, 3)
     result = replay_tlog(tlog)
+    # The live run and the replay saw the same messages in the same order.
+    assert json.dumps(mapper.map_geojson()) == json.dumps(result.map_geojson())
     rep = score_map(w, result.map_geojson())
     assert rep.found == rep.total == 6 and rep.false_positives == 0 and rep.merged == 0
     # Regression floors; the figures themselves are in docs/mapping.md.

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.mapping.association import AssociationSettings, CellTable, associate
 from gcs.mapping.builder import MapBuilder
@@ -140,3 +142,20 @@ def test_the_map_file_is_what_the_scorer_reads_and_finds_every_obstacle() -> Non
     rep = score_map(w, fc)
     assert rep.found == rep.total and rep.false_positives == 0
     assert rep.mean_iou > 0.97
+
+
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(1, 80), data=st.data())
+def test_batch_components_match_scipy(n: int, data: st.DataObject) -> None:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from gcs.mapping.association import components
+
+    m = data.draw(st.integers(0, 120))
+    pairs = np.array(data.draw(st.lists(st.tuples(st.integers(0, n - 1), st.integers(0, n - 1)),
+                                        min_size=m, max_size=m)), dtype=np.int64).reshape(-1, 2)
+    k, comp = components(n, pairs)
+    k2, comp2 = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                                     directed=False)
+    assert k == k2 and len(set(zip(comp.tolist(), comp2.tolist()))) == k

@@ -24,8 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 __all__ = ["AssociationSettings", "CellTable", "associate"]
@@ -119,6 +117,29 @@ class CellTable:
         self.sum, self.cov_sum = self.sum[keep], self.cov_sum[keep]
 
 
+def components(n: int, pairs: I64) -> tuple[int, I64]:
+    """Connected components of n nodes joined by ``pairs`` (m, 2): (count, label per node, 0..count-1).
+
+    Min-label propagation with pointer jumping, in numpy: a scan's batch is
+    tens of returns, where building a scipy sparse graph cost more than the
+    whole rest of the association.
+    """
+    label = np.arange(n, dtype=np.int64)
+    if len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        while True:
+            low = np.minimum(label[a], label[b])
+            new = label.copy()
+            np.minimum.at(new, a, low)
+            np.minimum.at(new, b, low)
+            new = new[new]  # jump to the representative's representative
+            if np.array_equal(new, label):
+                break
+            label = new
+    uniq, comp = np.unique(label, return_inverse=True)
+    return len(uniq), comp.astype(np.int64)
+
+
 def associate(table: CellTable, points: F64, cov: F64, settings: AssociationSettings) -> tuple[I64, list[set[int]]]:
     """Gate a batch of returns against ``table``.
 
@@ -131,8 +152,7 @@ def associate(table: CellTable, points: F64, cov: F64, settings: AssociationSett
     if n == 0:
         return np.zeros(0, dtype=np.int64), []
     pairs = cKDTree(points).query_pairs(settings.link_m, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    ncomp, comp = connected_components(graph, directed=False)
+    ncomp, comp = components(n, pairs)
     gated: list[set[int]] = [set() for _ in range(ncomp)]
     if len(table) == 0:
         return comp.astype(np.int64), gated

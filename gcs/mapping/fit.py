@@ -240,6 +240,8 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     from scipy.optimize import least_squares
     from scipy.sparse import coo_matrix
 
+    if len(pts) < 3 * len(sg.vertices):  # fewer returns than parameters: nothing to fit to
+        return None
     if len(pts) > s.polish_points:  # an even thinning keeps the spread along the boundary
         pts = pts[np.linspace(0, len(pts) - 1, s.polish_points).astype(np.int64)]
     v0 = np.asarray(sg.vertices, dtype=np.float64)

@@ -64,8 +64,10 @@ class GlobalMap:
             self._groups.clear()
             return changed
         polys = np.array([ob.shape.polygon for _, ob in entries], dtype=object)
-        grown = shapely.buffer(polys, self.settings.association.link_m, quad_segs=2)
-        left, right = shapely.STRtree(grown).query(grown, predicate="intersects")
+        # Shapes closer than the link distance are one group: the tree query does it exactly
+        # (buffering every polygon first cost more than the rest of an unchanged fusion).
+        left, right = shapely.STRtree(polys).query(polys, predicate="dwithin",
+                                                   distance=self.settings.association.link_m)
         n = len(entries)
         ncomp, comp = connected_components(coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n)),
                                            directed=False)

@@ -77,7 +77,7 @@ def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
     blocked: list[int] = []
     count = m
     while count > keep and heap:
-        k, i, s = heapq.heappop(heap)
+        _, i, s = heapq.heappop(heap)
         if not alive[i] or s != stamp[i]:
             continue
         p, n = prev[i], nxt[i]

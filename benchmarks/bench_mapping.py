@@ -1,0 +1,117 @@
+"""Mapping speed: a local-map update at a waypoint, one obstacle's refit, global fusion of 50 obstacles.
+
+Data: synthetic stub scans (tests/scenes.py: the stub's own ray caster on
+the bundled `default` world, 16 beams at 10 Hz, heading noise 1 degree,
+range noise 0.05 m, no GPS bias) so that the figures do not depend on a
+flight's timing.
+
+* ``mapping_add_ms``: associating one scan's returns (median per scan).
+* ``mapping_local_update_ms``: what a vehicle's waypoint costs, as the
+  live system runs it: the returns since the last waypoint associated in
+  one batch (the tracker hands them over in batches), then
+  `LocalMap.update` (which refits an obstacle only once it has 15 % more
+  returns than at its last fit).  Waypoints every 1 s of flight.  Median
+  and p90 over every waypoint of six orbits.
+* ``mapping_refit_ms``: one obstacle refitted from all its returns
+  (outline, DCE, local fits, splinegon), median over the six obstacles,
+  and ``mapping_polish_ms``, the least-squares polish on top.
+* ``mapping_fusion_50_*``: 50 obstacles (the six scanned ones, copied on a
+  grid), each seen by two vehicles (its returns split between them):
+  the first fusion (every group refitted from both vehicles' returns),
+  an incremental one after one vehicle's update of one obstacle, and one
+  with nothing changed.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from gcs.mapping.fit import fit_pieces, polish_splinegon
+from gcs.mapping.global_map import GlobalMap
+from gcs.mapping.local_map import LocalMap
+from tests.scenes import scan_world
+
+
+def _ms(t: float) -> float:
+    return round(t * 1e3, 3)
+
+
+def run() -> Iterator[dict[str, Any]]:
+    s = scan_world("default", seed=3, bias_sigma=0.0)
+    add_t: list[float] = []
+    upd_t: list[float] = []
+    for v in np.unique(s.vehicle):
+        lm = LocalMap(int(v))
+        idx = np.flatnonzero(s.vehicle == v)
+        times = np.unique(s.t[idx])
+        probe = LocalMap(int(v))
+        for tk in times:  # per-scan association cost, on a map of its own
+            b = idx[s.t[idx] == tk]
+            t0 = time.perf_counter()
+            probe.add(s.points[b], s.cov[b], s.origin[b], float(tk))
+            add_t.append(time.perf_counter() - t0)
+        for j in range(0, len(times), 10):  # a waypoint every second of flight (10 scans)
+            b = idx[(s.t[idx] >= times[j]) & (s.t[idx] <= times[min(j + 9, len(times) - 1)])]
+            t0 = time.perf_counter()
+            lm.add(s.points[b], s.cov[b], s.origin[b], float(times[j]))
+            lm.update(float(times[j]))
+            upd_t.append(time.perf_counter() - t0)
+    yield {"name": "mapping_add_ms", "value": _ms(statistics.median(add_t)), "unit": "ms per scan (median)"}
+    yield {"name": "mapping_local_update_ms", "value": _ms(statistics.median(upd_t)),
+           "unit": "ms per waypoint (median)", "p90_ms": _ms(float(np.percentile(upd_t, 90))),
+           "max_ms": _ms(max(upd_t)), "waypoints": len(upd_t), "goal_ms": 1.0}
+
+    refit, pol = [], []
+    for k in np.unique(s.obstacle):
+        m = s.obstacle == k
+        t0 = time.perf_counter()
+        shapes = fit_pieces(s.points[m], s.origin[m])
+        refit.append(time.perf_counter() - t0)
+        if shapes and shapes[0].splinegon is not None:
+            t0 = time.perf_counter()
+            polish_splinegon(shapes[0].splinegon, s.points[m][shapes[0].points])
+            pol.append(time.perf_counter() - t0)
+    yield {"name": "mapping_refit_ms", "value": _ms(statistics.median(refit)),
+           "unit": "ms per obstacle (median of 6, ~700-1200 returns)"}
+    yield {"name": "mapping_polish_ms", "value": _ms(statistics.median(pol)), "unit": "ms per obstacle (median)"}
+
+    # 50 obstacles on a grid, each seen by two vehicles.
+    maps = {1: LocalMap(1), 2: LocalMap(2)}
+    base = [(s.points[s.obstacle == k], s.cov[s.obstacle == k], s.origin[s.obstacle == k])
+            for k in np.unique(s.obstacle)]
+    centre = [p.mean(axis=0) for p, _, _ in base]
+    for i in range(50):
+        p, c, o = base[i % len(base)]
+        shift = np.array([(i % 10) * 400.0, (i // 10) * 400.0]) - centre[i % len(base)]
+        half = np.arange(len(p)) % 2
+        for sysid in (1, 2):
+            m = half == sysid - 1
+            maps[sysid].add(p[m] + shift, c[m], o[m] + shift, 1.0)
+    for lm in maps.values():
+        lm.update(1.0, force=True)
+    gm = GlobalMap()
+    t0 = time.perf_counter()
+    gm.fuse(maps, 1.0)
+    first = time.perf_counter() - t0
+    n_obs = len(gm.obstacles)
+    p, c, o = base[0]
+    shift = -centre[0]
+    maps[1].add(p[::2] + shift + 0.01, c[::2], o[::2] + shift, 2.0)
+    maps[1].update(2.0, force=True)
+    t0 = time.perf_counter()
+    changed = gm.fuse(maps, 2.0)
+    incremental = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    gm.fuse(maps, 3.0)
+    nothing = time.perf_counter() - t0
+    yield {"name": "mapping_fusion_50_first_ms", "value": _ms(first), "unit": "ms", "obstacles": n_obs,
+           "goal_ms": 50.0}
+    yield {"name": "mapping_fusion_50_incremental_ms", "value": _ms(incremental), "unit": "ms (one obstacle changed)",
+           "changed": len(changed), "goal_ms": 50.0}
+    yield {"name": "mapping_fusion_50_unchanged_ms", "value": _ms(nothing), "unit": "ms (nothing changed)",
+           "goal_ms": 50.0}

@@ -1,0 +1,86 @@
+"""Telemetry in, map out: the tracker, the map builder and the waypoint rule in one pure object.
+
+The live fleet (`gcs.fleet.mapping.LiveMapper`) and `gcs replay` both feed
+a `MappingSession` the autopilots' messages in arrival order, so a tlog
+replayed gives the map the live run built: same messages, same order,
+same rule for when a local map is refitted, and no clock but the
+vehicles' own message time.
+
+The rule: a vehicle's local map is refitted when it reports a reached
+waypoint (MISSION_ITEM_REACHED), or after ``update_every_s`` of its own
+time without one (a loitering or hand-flown vehicle still gets a map).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from gcs.estimation.frames import LocalFrame
+from gcs.estimation.tracker import FleetTracker, TrackerSettings
+from gcs.mapping.builder import MapBuilder
+from gcs.mapping.local_map import MapSettings
+
+__all__ = ["SessionSettings", "MappingSession"]
+
+_AUTOPILOT = 1  # MAV_COMP_ID_AUTOPILOT1: a component has its own boot clock; the autopilot's is the one
+
+
+@dataclass(frozen=True, slots=True)
+class SessionSettings:
+    map: MapSettings = field(default_factory=MapSettings)
+    tracker: TrackerSettings = field(default_factory=lambda: TrackerSettings(min_batch=512))
+    update_every_s: float = 10.0
+
+
+class MappingSession:
+    def __init__(self, frame: LocalFrame | None = None, settings: SessionSettings = SessionSettings()) -> None:
+        self.settings = settings
+        self.tracker = FleetTracker(frame, settings.tracker)
+        self.builder = MapBuilder(settings.map)
+        self._last_update: dict[int, float] = {}
+        self.t_end = 0.0
+        self.counters = {"messages": 0, "other_components": 0}
+
+    @property
+    def frame(self) -> LocalFrame | None:
+        return self.tracker.frame
+
+    def feed(self, sysid: int, msg: Any) -> None:
+        """One received message, in arrival order."""
+        self.counters["messages"] += 1
+        if msg.get_srcComponent() != _AUTOPILOT:
+            self.counters["other_components"] += 1
+            return
+        got = self.tracker.feed(sysid, msg)
+        if got is not None and len(got):
+            self.builder.add(got)
+        kind = msg.get_type()
+        if kind != "MISSION_ITEM_REACHED" and kind != "GLOBAL_POSITION_INT":
+            return
+        pose = self.tracker.pose(sysid)
+        if pose is None:
+            return
+        t = pose.t
+        self.t_end = max(self.t_end, t)
+        last = self._last_update.setdefault(sysid, t)
+        if kind == "MISSION_ITEM_REACHED" or t - last >= self.settings.update_every_s:
+            # No tracker flush here: it would close other vehicles' half-received scans early.
+            self.builder.waypoint(sysid, t)
+            self._last_update[sysid] = t
+
+    def _flush(self) -> None:
+        got = self.tracker.flush()
+        if len(got):
+            self.builder.add(got)
+
+    def fuse(self, *, final: bool = False) -> list[int]:
+        """Everything pending into the local maps, then the global map; the global ids new or changed."""
+        self._flush()
+        return self.builder.fuse(self.t_end, final=final)
+
+    def map_geojson(self) -> dict[str, Any]:
+        """The global map file (DESIGN.md map format) as of the last `fuse`."""
+        if self.frame is None:
+            return {"type": "FeatureCollection", "features": []}
+        return self.builder.to_geojson(self.frame.lonlat)
