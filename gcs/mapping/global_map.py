@@ -89,14 +89,41 @@ class GlobalMap:
             members = [entries[i][1] for i in idx]
             updated = max(m.updated for m in members)
             observed = frozenset().union(*(m.observed_by for m in members))
-            if len(idx) == 1 and not polish:
-                shapes = [members[0].shape]
+            explained = None if polish else self._explained([(entries[i][0], entries[i][1]) for i in idx],
+                                                             local_maps)
+            if explained is not None:
+                shapes = [explained]
             else:
                 shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps, polish)
                 self.counters["group_refits"] += 1
             results.extend((s, observed, updated, key, True) for s in shapes)
             new_groups[(key, polish)] = []
         return self._assign_ids(results, new_groups, polish)
+
+    def _explained(self, members: list[tuple[int, Any]], local_maps: Mapping[int, LocalMap]) -> FittedShape | None:
+        """The shape of the best-observed member when it explains every other member's returns, else None.
+
+        Deciding "one obstacle" this way costs a distance query instead of a
+        refit: two vehicles that saw the same obstacle whole agree, and the
+        one with more returns is kept.  Where they saw different parts (or
+        disagree by more than ``explain_m``) the group is refitted.
+        """
+        best_sysid, best = max(members, key=lambda m: m[1].points)
+        if len(members) == 1:
+            return best.shape
+        sg = best.shape.splinegon
+        if sg is None:
+            return None
+        s = self.settings
+        for sysid, ob in members:
+            if ob is best:
+                continue
+            pts = local_maps[sysid].tracks[ob.id].arrays()[0]
+            if len(pts) > s.explain_sample:
+                pts = pts[np.linspace(0, len(pts) - 1, s.explain_sample).astype(np.int64)]
+            if np.mean(sg.distance(pts) <= s.explain_m) < s.explain_fraction:
+                return None
+        return best.shape
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
                polish: bool = False) -> list[FittedShape]:

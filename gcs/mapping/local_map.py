@@ -27,7 +27,10 @@ class MapSettings:
     obstacles); ``max_points`` per obstacle, oldest dropped first beyond it (bounded memory);
     an obstacle is refitted at a waypoint once it has ``refit_growth`` (fraction) more returns than
     at its last fit, and at least ``refit_min_new``: a refit over a handful of new returns moves
-    nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms)."""
+    nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms).
+    In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
+    no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
+    it (``explain_sample`` returns checked per member)."""
 
     association: AssociationSettings = field(default_factory=AssociationSettings)
     fit: FitSettings = field(default_factory=FitSettings)
@@ -35,6 +38,9 @@ class MapSettings:
     max_points: int = 20_000
     refit_growth: float = 0.15
     refit_min_new: int = 40
+    explain_m: float = 1.5
+    explain_fraction: float = 0.9
+    explain_sample: int = 400
 
 
 @dataclass(frozen=True, eq=False)
