@@ -14,11 +14,13 @@ import argparse
 import json
 import math
 import os
+import struct
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import BinaryIO
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -154,6 +156,7 @@ class Client:
         self.texts: list[tuple[int, str]] = []
         self.beams: dict[int, dict[float, float]] = {}  # sysid -> beam angle (deg, from the nose) -> metres
         self.heading: dict[int, float] = {}
+        self.tlog: BinaryIO | None = None  # mavutil's UDP link does not write its logfile: we do
 
     def pump(self, timeout: float = 0.05, want: list[str] | None = None, cond=None):
         end = time.monotonic() + timeout
@@ -168,6 +171,8 @@ class Client:
                 return None
 
     def _track(self, msg) -> None:
+        if self.tlog is not None:  # the standard tlog record: big-endian microseconds, then the frame
+            self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
         kind, src = msg.get_type(), msg.get_srcSystem()
         if kind == "GLOBAL_POSITION_INT":
             self.pos[src] = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt / 1000.0)
@@ -224,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=20.0)
     ap.add_argument("--max-sim-time", type=float, default=900.0, help="stop after this many simulated seconds")
     ap.add_argument("--port", type=int, default=14550)
+    ap.add_argument("--tlog", type=Path, default=None,
+                    help="record every message received to this .tlog (what `gcs replay` maps from)")
     args = ap.parse_args(argv)
 
     world = load_world(args.world)
@@ -235,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"demo: {args.vehicles} {args.autopilot} {args.frame}s over world '{world.name}' "
           f"({world.area.area / 1e6:.2f} km^2), x{args.speedup:g} real time", flush=True)
     client = Client(f"udpin:127.0.0.1:{args.port}")
+    if args.tlog is not None:
+        args.tlog.parent.mkdir(parents=True, exist_ok=True)
+        client.tlog = args.tlog.open("wb")
     stub = subprocess.Popen(cmd)
     t_start = time.monotonic()
     try:
@@ -286,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         s = json.loads(summary_path.read_text())
         print(f"demo: stub ran {s['sim_time_s']:.0f} s simulated in {s['wall_time_s']:.1f} s wall "
               f"(x{s['speedup']:.1f}), {s['messages']} messages sent")
+    if client.tlog is not None:
+        client.tlog.close()
+        print(f"demo: telemetry recorded in {args.tlog}")
     return 0
 
 

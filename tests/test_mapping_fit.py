@@ -90,3 +90,11 @@ def test_refined_vertices_move_onto_the_middle_of_the_noise() -> None:
 
 def test_fewer_than_three_returns_give_nothing() -> None:
     assert fit_pieces(np.zeros((2, 2)), np.ones((2, 2))) == []
+
+
+def test_a_ring_that_touches_itself_at_a_corner_is_made_simple() -> None:
+    from gcs.mapping.outline import _simple
+
+    bowtie_ish = np.array([[0, 0], [2, 0], [2, 2], [4, 2], [4, 4], [2, 4], [2, 2], [0, 2]], dtype=float)
+    fixed = _simple(bowtie_ish)
+    assert fixed is not None and shapely.Polygon(fixed).is_valid and abs(shapely.Polygon(fixed).area - 4) < 1e-9

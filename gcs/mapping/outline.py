@@ -141,12 +141,33 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
             ring = ring[:-1]
         if len(ring) < 3:
             continue
+        ring = _simple(ring)
+        if ring is None:
+            continue
         if shapely.LinearRing(ring).is_ccw is False:
             ring = ring[::-1].copy()
         piece_of_label[k] = len(rings)
         rings.append(ring)
     labels = piece_of_label[lab[ij[:, 1], ij[:, 0]]]
     return Outline(tuple(rings), labels)
+
+
+def _simple(ring: F64) -> F64 | None:
+    """The ring itself when simple; else the outer ring of its largest valid part.
+
+    Marching squares traces two cells that touch only at a corner as one
+    contour through the shared corner, a self-touching ring that every
+    later step (DCE's triangle rule, shapely) would reject.
+    """
+    poly = shapely.Polygon(ring)
+    if poly.is_valid:
+        return ring
+    fixed = shapely.make_valid(poly)
+    parts = [g for g in getattr(fixed, "geoms", [fixed]) if isinstance(g, shapely.Polygon) and not g.is_empty]
+    if not parts:
+        return None
+    out = np.asarray(max(parts, key=lambda g: g.area).exterior.coords, dtype=np.float64)[:-1]
+    return out if len(out) >= 3 else None
 
 
 def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int64]:
