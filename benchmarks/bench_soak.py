@@ -123,13 +123,18 @@ async def soak(ports: tuple[int, int], seconds: float) -> dict:
         measuring = [False]
 
         for link in fleet.router.links:
-            inner = link.transport.on_data
+            # UDP: the datagram protocol calls the link's handler directly (bound when the
+            # link opened), so the stamp goes on the protocol; other transports call on_data.
+            dgram = getattr(link.transport, "_t", None)
+            host = dgram.get_protocol() if dgram is not None else link.transport
+            attr = "datagram_received" if dgram is not None else "on_data"
+            inner = getattr(host, attr)
 
             def stamped(data: bytes, peer: object, inner=inner) -> None:
                 arrival[0] = clock()
                 inner(data, peer)
 
-            link.transport.on_data = stamped
+            setattr(host, attr, stamped)
 
         def after_ingest(msg: object, link: object) -> None:  # runs after Fleet._on_message
             if measuring[0]:
