@@ -50,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_link_args(w, sysid=False)
     w.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     w.add_argument("--interval", type=float, default=1.0, help="seconds between tables (default 1)")
+    w.add_argument("--map", type=Path, default=None,
+                   help="map the obstacles live (EKF per vehicle, range returns -> splinegons) and keep this "
+                        "GeoJSON map file up to date; the final map is written on exit")
+    w.add_argument("--map-every", type=float, default=10.0,
+                   help="seconds between rewrites of the map file (default 10)")
 
     m = sub.add_parser("mission", help="upload, download, clear or show a mission")
     msub = m.add_subparsers(dest="action", metavar="ACTION")
@@ -193,11 +198,40 @@ async def _watch(args: argparse.Namespace) -> int:
     if not args.connect:
         args.connect = ["udpin:0.0.0.0:14550"]
     async with Fleet(FleetSettings(connect=tuple(args.connect), tlog=args.tlog)) as fleet:
-        t0 = time.monotonic()
-        while args.duration is None or time.monotonic() - t0 < args.duration:
-            await asyncio.sleep(args.interval)
-            print(watch_table(fleet), flush=True)
+        mapper = None
+        if args.map is not None:
+            from .fleet.mapping import LiveMapper
+
+            mapper = LiveMapper.attach(fleet)
+        t0 = last_map = time.monotonic()
+        try:
+            while args.duration is None or time.monotonic() - t0 < args.duration:
+                await asyncio.sleep(args.interval)
+                print(watch_table(fleet), flush=True)
+                if mapper is not None and time.monotonic() - last_map >= args.map_every:
+                    last_map = time.monotonic()
+                    _write_map(mapper, args.map, final=False)  # the session's latest fusion
+        finally:
+            if mapper is not None:
+                _write_map(mapper, args.map, final=True)
     return 0
+
+
+def _write_map(mapper: object, path: Path, *, final: bool) -> None:
+    """Write the map file atomically (a reader never sees half a file); ``final`` fuses first.
+
+    Mid-run, the map is the session's own latest fusion (it fuses every 10 s
+    of message time), so `gcs replay` of the tlog rebuilds the same maps.
+    """
+    import json
+
+    if final:
+        mapper.fuse(final=True)  # type: ignore[attr-defined]
+    fc = mapper.map_geojson()  # type: ignore[attr-defined]
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(fc))
+    tmp.replace(path)
+    print(f"map: {len(fc['features'])} obstacle(s) -> {path}", file=sys.stderr, flush=True)
 
 
 def watch_table(fleet: object) -> str:

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as M
 from gcs.estimation.frames import LocalFrame
 from gcs.fleet.fleet import Fleet, FleetSettings
 from gcs.planner.mapping_plan import standoff_orbit
-from gcs.protocol.mission import MissionItemInt
+from gcs.protocol.mission import MissionError, MissionItemInt
 from sitl_stub.sensors import RayCaster
 from sitl_stub.sim import TAKEOFF_RUN_M, start_poses
 from sitl_stub.world import World
@@ -139,7 +139,13 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
 
         async def one(v, k: int) -> None:  # type: ignore[no-untyped-def]
             items, finish[v.sysid] = orbit_items(world, regions[k], alt=ALT_M + 8.0 * k, frame=frame)
-            await v.upload_mission(items)
+            for attempt in range(3):  # as an operator would: a stub vehicle cancels after 5 s without an answer
+                try:
+                    await v.upload_mission(items)
+                    break
+                except MissionError:
+                    if attempt == 2:
+                        raise
             await v.arm()
             await v.set_mode("AUTO")
 

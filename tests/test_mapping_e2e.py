@@ -22,7 +22,9 @@ from tests.mapping_flight import fly_world
 @pytest.mark.e2e
 def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path: Path) -> None:
     live: list[LiveMapper] = []
-    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter",
+    # x10: at x20 the five vehicles' telemetry (16k messages/s of wall time) plus the live mapper
+    # nearly fill a core, and on a loaded machine the stub then cancels uploads it got no answer for.
+    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter", speedup=10.0,
                            on_fleet=lambda fleet: live.append(LiveMapper.attach(fleet)))
     assert all(info["orbits_done"].values()), info["orbits_done"]
     w = load_world("default")
@@ -35,6 +37,8 @@ def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path
     result = replay_tlog(tlog)
     # The live run and the replay saw the same messages in the same order.
     assert json.dumps(mapper.map_geojson()) == json.dumps(result.map_geojson())
+    # The global map was fused along the way (every 10 s of message time), live and in the replay alike.
+    assert result.builder.global_map.counters["fusions"] > 3
     rep = score_map(w, result.map_geojson())
     assert rep.found == rep.total == 6 and rep.false_positives == 0 and rep.merged == 0
     # Regression floors; the figures themselves are in docs/mapping.md.
@@ -57,3 +61,14 @@ def test_replay_refuses_a_missing_tlog_and_a_bad_home(tmp_path: Path, capsys: py
     with pytest.raises(SystemExit):
         gcs_main(["replay", str(tmp_path / "x.tlog"), "--out", str(tmp_path), "--home", "north"])
     assert "LON,LAT" in capsys.readouterr().err
+
+
+@pytest.mark.e2e
+def test_watch_keeps_a_live_map_file(stub, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    s = stub("--world", "convex", "--speedup", "5", vehicles=2)
+    out = tmp_path / "live.geojson"
+    assert gcs_main(["watch", "--connect", f"udpin:127.0.0.1:{s.port}", "--duration", "3", "--interval", "1",
+                     "--map", str(out), "--map-every", "1"]) == 0
+    fc = json.loads(out.read_text())
+    assert fc["type"] == "FeatureCollection" and isinstance(fc["features"], list)
+    assert "map: " in capsys.readouterr().err

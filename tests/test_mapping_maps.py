@@ -159,3 +159,73 @@ def test_batch_components_match_scipy(n: int, data: st.DataObject) -> None:
     k2, comp2 = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
                                      directed=False)
     assert k == k2 and len(set(zip(comp.tolist(), comp2.tolist()))) == k
+
+
+def test_a_wall_seen_from_one_side_is_outlined_behind_its_returns_not_in_the_free_space() -> None:
+    from gcs.mapping.outline import outline
+
+    x = np.linspace(0, 60, 400)
+    pts = np.column_stack([x, np.zeros_like(x)])
+    origins = np.column_stack([x * 0.5 + 15, np.full_like(x, 40.0)])  # seen from y = +40
+    (ring,) = outline(pts, origins).rings
+    poly = shapely.Polygon(ring)
+    # Nothing in the free space the rays crossed (beyond the wall's ends, unseen space may be filled)...
+    assert poly.intersection(shapely.box(10, 1, 50, 40)).area < 1.0
+    # ...and the unseen fill lies behind the wall.
+    assert poly.intersection(shapely.box(10, -20, 50, 0)).area > 40 * 5
+
+
+def test_an_obstacle_at_max_points_is_still_refitted() -> None:
+    lm = LocalMap(1, MapSettings(max_points=500))
+    lm.add(*ring_points(0, 0, 10, 600), t=1.0)
+    assert lm.update(1.0) == [1]
+    for k in range(3):
+        lm.add(*ring_points(0, 0, 10, 400, seed=10 + k), t=2.0 + k)
+        assert lm.update(2.0 + k) == [1]
+
+
+def test_a_merge_of_two_fitted_obstacles_is_refitted_at_the_next_update() -> None:
+    lm = LocalMap(1)
+    lm.add(*ring_points(0, 0, 10, 2000, 0.3, np.pi), t=1.0)
+    lm.add(*ring_points(0, 0, 10, 200, np.pi + 0.6, 2 * np.pi - 0.3, seed=1), t=1.0)
+    assert sorted(lm.update(1.0)) == [1, 2]
+    lm.add(*ring_points(0, 0, 10, 60, np.pi - 0.05, np.pi + 0.65, seed=2), t=2.0)
+    assert lm.update(2.0) == [1]
+    (ob,) = lm.obstacles()
+    assert ob.points == 2260
+
+
+def test_strays_that_never_become_an_obstacle_are_forgotten() -> None:
+    lm = LocalMap(1, MapSettings(stray_after_s=10.0))
+    rng = np.random.default_rng(0)
+    strays = rng.uniform(-1000, 1000, (300, 2))
+    lm.add(strays, np.repeat(EYE[None], 300, axis=0), strays + [0.0, 50.0], t=0.0)
+    assert len(lm.tracks) == 300
+    lm.update(5.0)
+    assert len(lm.tracks) == 300
+    lm.update(11.0)
+    assert len(lm.tracks) == 0 and len(lm.cells) == 0 and lm.counters["strays_dropped"] == 300
+
+
+def test_an_indefinite_covariance_is_refused() -> None:
+    lm = LocalMap(1)
+    p, c, o = ring_points(0, 0, 10, 50)
+    c[0] = [[1.0, 50.0], [50.0, 1.0]]
+    c[1] = [[1.0, 0.2], [0.0, 1.0]]  # not symmetric
+    lm.add(p, c, o, t=0.0)
+    assert lm.counters["rejected"] == 2
+
+
+def test_a_split_keeps_the_id_on_the_bigger_piece() -> None:
+    from gcs.mapping.fit import FittedShape
+
+    gm = GlobalMap()
+    wall = shapely.box(0, 0, 100, 20)
+    gm.obstacles = {1: type("G", (), {"id": 1, "shape": FittedShape(None, np.zeros((4, 2)), wall, "polygon",
+                                                                    np.zeros(0, np.int64))})()}
+    stub = FittedShape(None, np.zeros((4, 2)), shapely.box(95, 0, 100, 20), "polygon", np.zeros(0, np.int64))
+    main = FittedShape(None, np.zeros((4, 2)), shapely.box(0, 0, 94, 20), "polygon", np.zeros(0, np.int64))
+    groups: dict = {(((1, 1, 1),), False): [], (((1, 2, 1),), False): []}
+    gm._assign_ids([(stub, frozenset({1}), 1.0, ((1, 1, 1),), True), (main, frozenset({1}), 1.0, ((1, 2, 1),), True)],
+                   groups, False)
+    assert gm.obstacles[1].shape is main

@@ -3,15 +3,16 @@
     async with Fleet(settings) as fleet:
         mapper = LiveMapper.attach(fleet, home=(lon, lat, alt))
         ...
-        mapper.fuse()                 # the global map as of now
-        fc = mapper.map_geojson()     # DESIGN.md map file
+        fc = mapper.map_geojson()     # DESIGN.md map file, as of the latest fusion (every 10 s)
         pose = mapper.pose(3)         # vehicle 3's EKF pose and covariance
+        mapper.fuse(final=True)       # at the end: refit what changed and polish
 
 It subscribes to the fleet's router, so it sees what the tlog records, in
-the same order: `gcs replay` of that tlog rebuilds the same map.  The
+the same order: `gcs replay` of that tlog rebuilds the same map, and the
+same intermediate maps (the session refits at the vehicles' waypoints and
+fuses every 10 s of *message* time, never on the wall clock).  The
 session is pure and cheap per message (about 12 us: the EKF step or a
-range reading queued); refits happen at the vehicles' waypoints, and the
-global fusion only when `fuse` is called.
+range reading queued); a refit is 10-30 ms, at waypoints.
 """
 
 from __future__ import annotations

@@ -170,7 +170,7 @@ def associate(table: CellTable, points: F64, cov: F64, settings: AssociationSett
     d = points[pi] - mean
     det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
     m2 = (s[:, 1, 1] * d[:, 0] ** 2 - 2 * s[:, 0, 1] * d[:, 0] * d[:, 1] + s[:, 0, 0] * d[:, 1] ** 2) / det
-    ok = m2 <= settings.gate
+    ok = (det > 0) & (m2 >= 0) & (m2 <= settings.gate)
     for component, owner in set(zip(comp[pi[ok]].tolist(), table.owner[r[ok]].tolist())):
         gated[component].add(owner)
     return comp.astype(np.int64), gated

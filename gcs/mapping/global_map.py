@@ -1,10 +1,11 @@
 """The global map: local maps of all vehicles fused where they meet (a pure module).
 
-Local obstacles whose shapes (grown by the association link distance)
-intersect are one *group*, across vehicles.  A group of one is taken as it
-is; a group of several is refitted from the union of its members' returns,
-and the outline of that union decides whether it is one obstacle or
-several (its pieces).  A group whose members and their versions are the
+Local obstacles whose shapes come within the association link distance
+are one *group*, across vehicles.  A group of one is taken as it is; a
+group of several whose members agree (the best-observed member's curve
+explains the others' returns) is that member's shape; otherwise it is
+refitted from the union of its members' returns, and the outline of that
+union decides whether it is one obstacle or several (its pieces).  A group whose members and their versions are the
 same as at the last fusion keeps its result, so only what changed is
 refitted.  Global ids stay with the obstacle they named: a new result
 takes the id of the previous obstacle it overlaps most.
@@ -80,7 +81,9 @@ class GlobalMap:
         results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]] = []
         for key, idx in groups.items():
             # A polished fit also serves later unpolished fusions of the same returns.
-            cached = self._groups.get((key, True)) or (None if polish else self._groups.get((key, False)))
+            cached = self._groups.get((key, True))
+            if cached is None and not polish:
+                cached = self._groups.get((key, False))
             if cached is not None:
                 ck = (key, True) if (key, True) in self._groups else (key, False)
                 new_groups[ck] = cached
@@ -140,22 +143,33 @@ class GlobalMap:
         taken: set[int] = set()
         out: dict[int, GlobalObstacle] = {}
         changed: list[int] = []
-        # Unchanged results keep their ids outright; changed ones inherit the id they overlap most.
-        for shape, observed, updated, key, fresh in sorted(results, key=lambda r: r[4]):
-            gid = None
+        ids: list[int | None] = [None] * len(results)
+        # Unchanged results keep their ids outright.
+        for i, (shape, _, _, _, fresh) in enumerate(results):
             if not fresh:
-                gid = next((g.id for g in old.values() if g.shape is shape and g.id not in taken), None)
+                ids[i] = next((g.id for g in old.values() if g.shape is shape and g.id not in taken), None)
+                if ids[i] is not None:
+                    taken.add(ids[i])
+        # Changed ones inherit old ids by overlap, largest overlaps first (a wall that split into the
+        # wall and a stub keeps its id on the wall, whichever piece is listed first).
+        pairs = []
+        free_old = [g for g in old.values() if g.id not in taken]
+        for i, (shape, *_rest) in enumerate(results):
+            if ids[i] is not None:
+                continue
+            for g in free_old:
+                if g.shape.polygon.intersects(shape.polygon):
+                    pairs.append((g.shape.polygon.intersection(shape.polygon).area, i, g.id))
+        for area, i, gid in sorted(pairs, key=lambda p: (-p[0], p[1], p[2])):
+            if ids[i] is None and gid not in taken and area > 0:
+                ids[i] = gid
+                taken.add(gid)
+        for i, (shape, observed, updated, key, fresh) in enumerate(results):
+            gid = ids[i]
             if gid is None:
-                best, best_area = None, 0.0
-                for g in old.values():
-                    if g.id in taken or not g.shape.polygon.intersects(shape.polygon):
-                        continue
-                    a = g.shape.polygon.intersection(shape.polygon).area
-                    if a > best_area:
-                        best, best_area = g.id, a
-                gid = best if best is not None else self._take_id()
+                gid = self._take_id()
+            if fresh:
                 changed.append(gid)
-            taken.add(gid)
             g = GlobalObstacle(gid, shape, observed, updated, key)
             out[gid] = g
             if fresh:
@@ -180,7 +194,8 @@ class GlobalMap:
             if g.shape.splinegon is not None:
                 features.append(g.shape.splinegon.to_feature(to_lonlat, **props))
             else:
-                ring = to_lonlat(np.asarray(g.shape.polygon.exterior.coords))
+                poly = shapely.geometry.polygon.orient(g.shape.polygon, 1.0)  # RFC 7946: exterior CCW
+                ring = to_lonlat(np.asarray(poly.exterior.coords))
                 features.append({"type": "Feature",
                                  "geometry": {"type": "Polygon", "coordinates": [ring.tolist()]},
                                  "properties": {**props, "vertices": len(g.shape.vertices), "arcs": [],

@@ -8,6 +8,7 @@ refit of what changed and nothing else.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,8 @@ class MapSettings:
     nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms).
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
     no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
-    it (``explain_sample`` returns checked per member)."""
+    it (``explain_sample`` returns checked per member).  Tracks that stay under ``min_points`` for
+    ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run)."""
 
     association: AssociationSettings = field(default_factory=AssociationSettings)
     fit: FitSettings = field(default_factory=FitSettings)
@@ -38,6 +40,7 @@ class MapSettings:
     max_points: int = 20_000
     refit_growth: float = 0.15
     refit_min_new: int = 40
+    stray_after_s: float = 60.0
     explain_m: float = 1.5
     explain_fraction: float = 0.9
     explain_sample: int = 400
@@ -64,6 +67,8 @@ class ObstacleTrack:
         self._chunks: list[tuple[F64, F64, F64, NDArray[np.int64]]] = []
         self._cache: tuple[F64, F64, F64, NDArray[np.int64]] | None = None
         self.version = 0  # bumps when returns are added
+        self.total = 0  # returns ever added (trimming drops old ones, this keeps counting)
+        self.first_seen = math.inf
         self.fitted_version = -1
         self.fit: list[FittedShape] = []
         self.updated = 0.0
@@ -73,7 +78,9 @@ class ObstacleTrack:
             self._chunks.append((points, cov, origins, sysid))
             self._cache = None
             self.version += 1
+            self.total += len(points)
             self.updated = max(self.updated, t)
+            self.first_seen = min(self.first_seen, t)
 
     def arrays(self) -> tuple[F64, F64, F64, NDArray[np.int64]]:
         if self._cache is None:
@@ -109,7 +116,8 @@ class LocalMap:
         self._next_id = 1
         self.dirty: set[int] = set()
         self._fitted_size: dict[int, int] = {}
-        self.counters = {"returns": 0, "rejected": 0, "merges": 0, "splits": 0, "refits": 0}
+        self.counters = {"returns": 0, "rejected": 0, "merges": 0, "splits": 0, "refits": 0, "fit_errors": 0,
+                         "strays_dropped": 0}
 
     # -- returns --------------------------------------------------------------
 
@@ -122,8 +130,10 @@ class LocalMap:
             raise ValueError(f"LocalMap.add: {len(pts)} points, {len(cov)} covariances, {len(org)} origins")
         # The estimation layer rejects bad values before they become points; this is the last line:
         # a NaN in the cell table would poison every later gate test.
+        det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
         good = (np.isfinite(pts).all(axis=1) & np.isfinite(org).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
-                & (cov[:, 0, 0] >= 0) & (cov[:, 1, 1] >= 0))
+                & (cov[:, 0, 0] > 0) & (cov[:, 1, 1] > 0) & (det > 0)
+                & np.isclose(cov[:, 0, 1], cov[:, 1, 0], rtol=1e-6, atol=1e-12))
         if not good.all():
             self.counters["rejected"] += int((~good).sum())
             pts, cov, org = pts[good], cov[good], org[good]
@@ -177,6 +187,7 @@ class LocalMap:
             self.counters["merges"] += 1
         self.cells.relabel({oid: into for oid in others})
         self.dirty.add(into)
+        self._fitted_size.pop(into, None)  # a merged obstacle is refitted at the next update
 
     # -- fitting --------------------------------------------------------------
 
@@ -191,19 +202,34 @@ class LocalMap:
             if track is None:
                 continue
             track.trim(s.max_points)
-            n = len(track)
-            if n < s.min_points:
-                keep.add(oid)
+            if len(track) < s.min_points:
+                if not track.fit and t - track.first_seen > s.stray_after_s:
+                    self._drop(oid)  # a few strays that never became an obstacle: forget them
+                else:
+                    keep.add(oid)
                 continue
             before = self._fitted_size.get(oid, 0)
-            if not force and before and n - before < max(s.refit_min_new, s.refit_growth * before):
+            if not force and before and track.total - before < max(s.refit_min_new, s.refit_growth * before):
                 keep.add(oid)
                 continue
-            done.extend(self._refit(track, t))
+            try:
+                ids = self._refit(track, t)
+            except (ValueError, FloatingPointError, np.linalg.LinAlgError):
+                # A degenerate cloud must not stop the other obstacles' refits; it is counted and
+                # its old fit kept.
+                self.counters["fit_errors"] += 1
+                continue
+            done.extend(ids)
         self.dirty = keep
         for oid in done:
-            self._fitted_size[oid] = len(self.tracks[oid])
+            self._fitted_size[oid] = self.tracks[oid].total
         return done
+
+    def _drop(self, oid: int) -> None:
+        self.tracks.pop(oid, None)
+        self._fitted_size.pop(oid, None)
+        self.cells.drop(oid)
+        self.counters["strays_dropped"] += 1
 
     def _refit(self, track: ObstacleTrack, t: float) -> list[int]:
         p, c, o, s = track.arrays()
@@ -212,7 +238,7 @@ class LocalMap:
         pieces = [f for f in pieces if len(f.points) >= self.settings.min_points]
         track.fit = pieces[:1]
         track.fitted_version = track.version
-        track.updated = t
+        track.updated = max(track.updated, t)
         if len(pieces) <= 1:
             return [track.id]
         # The returns fell apart into pieces: each further piece becomes an obstacle of its own.

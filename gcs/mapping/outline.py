@@ -95,7 +95,9 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         return Outline((), np.full(len(pts), -1, dtype=np.int64))
     c = s.cell_m
     k_close = max(1, int(round(s.close_m / c)))
-    pad = (2 * k_close + 2) * c
+    # The unseen fill reaches reach_m from the returns: the raster must hold all of it, or a one-sided
+    # view's fill runs into the edge and its contour comes back open (it then traced the free side).
+    pad = max((2 * k_close + 2) * c, s.reach_m + 3 * c)
     lo = pts.min(axis=0) - pad
     hi = pts.max(axis=0) + pad
     nx, ny = (np.ceil((hi - lo) / c).astype(np.int64) + 1).tolist()
@@ -132,7 +134,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     piece_of_label = np.full(n + 1, -1, dtype=np.int64)
     areas = ndimage.sum_labels(mask, lab, np.arange(1, n + 1)) * c * c
     for k in np.flatnonzero(areas >= s.min_area_m2) + 1:
-        gen = contourpy.contour_generator(x=xs, y=ys, z=(lab == k).astype(np.float64))
+        # A ring of zeros round the field: every contour of the piece is closed.
+        z = np.pad((lab == k).astype(np.float64), 1)
+        gen = contourpy.contour_generator(x=np.concatenate([[xs[0] - c], xs, [xs[-1] + c]]),
+                                          y=np.concatenate([[ys[0] - c], ys, [ys[-1] + c]]), z=z)
         lines = gen.lines(0.5)
         if not lines:
             continue

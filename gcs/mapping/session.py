@@ -6,9 +6,13 @@ replayed gives the map the live run built: same messages, same order,
 same rule for when a local map is refitted, and no clock but the
 vehicles' own message time.
 
-The rule: a vehicle's local map is refitted when it reports a reached
+The rules: a vehicle's local map is refitted when it reports a reached
 waypoint (MISSION_ITEM_REACHED), or after ``update_every_s`` of its own
-time without one (a loitering or hand-flown vehicle still gets a map).
+time without one (a loitering or hand-flown vehicle still gets a map);
+the global map is fused every ``fuse_every_s`` of message time (the
+latest vehicle time heard).  Both run on message time, so the schedule,
+and with it every intermediate map and every global id, is the same live
+and in a replay.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ class SessionSettings:
     map: MapSettings = field(default_factory=MapSettings)
     tracker: TrackerSettings = field(default_factory=lambda: TrackerSettings(min_batch=512))
     update_every_s: float = 10.0
+    fuse_every_s: float = 10.0
 
 
 class MappingSession:
@@ -39,6 +44,7 @@ class MappingSession:
         self.tracker = FleetTracker(frame, settings.tracker)
         self.builder = MapBuilder(settings.map)
         self._last_update: dict[int, float] = {}
+        self._last_fuse: float | None = None
         self.t_end = 0.0
         self.counters = {"messages": 0, "other_components": 0}
 
@@ -63,11 +69,19 @@ class MappingSession:
             return
         t = pose.t
         self.t_end = max(self.t_end, t)
+        if self._last_fuse is None:
+            self._last_fuse = self.t_end
+        elif self.t_end - self._last_fuse >= self.settings.fuse_every_s:
+            self._last_fuse = self.t_end
+            self.builder.fuse(self.t_end)  # no flush: see `fuse`
         last = self._last_update.setdefault(sysid, t)
+        if t < last:  # the vehicle rebooted (its clock restarted): start its period again
+            self._last_update[sysid] = last = t
         if kind == "MISSION_ITEM_REACHED" or t - last >= self.settings.update_every_s:
+            # Marked first: a refit that raises is not retried on every position message.
+            self._last_update[sysid] = t
             # No tracker flush here: it would close other vehicles' half-received scans early.
             self.builder.waypoint(sysid, t)
-            self._last_update[sysid] = t
 
     def _flush(self) -> None:
         got = self.tracker.flush()
@@ -75,8 +89,20 @@ class MappingSession:
             self.builder.add(got)
 
     def fuse(self, *, final: bool = False) -> list[int]:
-        """Everything pending into the local maps, then the global map; the global ids new or changed."""
-        self._flush()
+        """The global map from the local maps now; the global ids new or changed.
+
+        The session fuses by itself every ``fuse_every_s`` of message time;
+        call this for the final map (``final``), or for an extra fusion (which
+        a replay will not repeat: its global ids may then differ).
+
+        Only ``final`` flushes the tracker's half-filled batch: a flush closes
+        every vehicle's open scan early and moves all later batch boundaries,
+        and association depends on them, so a mid-flight flush would make the
+        live map differ from the replay of its tlog.  Before the final fuse
+        the map lags by at most one batch (``tracker.min_batch`` returns).
+        """
+        if final:
+            self._flush()
         return self.builder.fuse(self.t_end, final=final)
 
     def map_geojson(self) -> dict[str, Any]:
