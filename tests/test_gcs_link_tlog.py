@@ -64,3 +64,33 @@ def test_a_cut_off_tail_is_ignored(tmp_path: Path) -> None:
     data = path.read_bytes()
     path.write_bytes(data[:-7])
     assert len(list(read_records(path))) == 9
+
+
+def test_a_damaged_record_in_the_middle_loses_only_itself(tmp_path: Path) -> None:
+    path = tmp_path / "hurt.tlog"
+    _write(path, 20)
+    good = list(read_records(path))
+    data = bytearray(path.read_bytes())
+    off = sum(8 + len(r.frame) for r in good[:7])
+    data[off + 8] = 0x00  # record 8's frame magic: the old reader stopped here and lost 13 records
+    path.write_bytes(bytes(data))
+    skipped = [0]
+    got = list(read_records(path, skipped))
+    assert [r.frame for r in got] == [r.frame for r in good[:7] + good[8:]]
+    assert skipped[0] == 8 + len(good[7].frame)
+
+
+def test_a_tlog_with_random_damage_replays_what_is_left(tmp_path: Path) -> None:
+    import random
+
+    path = tmp_path / "fuzz.tlog"
+    frames = _write(path, 2000)
+    data = bytearray(path.read_bytes())
+    rng = random.Random(7)
+    for _ in range(60):  # 60 flipped bytes anywhere: headers, payloads, timestamps
+        data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+    path.write_bytes(bytes(data))
+    decoded = [m for _, m in decode_tlog(path)]
+    # Each flip costs at most a record or two (CRC or framing); everything else still decodes.
+    assert len(decoded) >= len(frames) - 2 * 60
+    assert all(m.get_type() == "GLOBAL_POSITION_INT" for m in decoded)

@@ -72,18 +72,64 @@ def _frame_length(data: bytes, i: int) -> int | None:
     return None
 
 
-def read_records(path: str | Path) -> Iterator[TlogRecord]:
-    """Records in file order. A damaged tail (a cut-off last record) ends the iteration quietly."""
+#: A record whose timestamp is this far from the previous good one is not taken as a resync point.
+_RESYNC_WINDOW_US = 86_400 * 10**6
+
+
+def read_records(path: str | Path, skipped: list[int] | None = None) -> Iterator[TlogRecord]:
+    """Records in file order.
+
+    A damaged record (a byte flipped in a header, a torn write) does not end
+    the file: the reader scans forward for the next place where a record
+    plausibly starts (a frame magic after 8 bytes whose timestamp is within a
+    day of the last good record), so the good records after the damage still
+    come through; a frame that passes this test but is not one is caught by
+    its CRC in the decoder.  The bytes passed over are added to
+    ``skipped[0]`` when a list is given.  A cut-off last record ends the
+    iteration quietly.
+    """
     data = Path(path).read_bytes()
     i = 0
     n = len(data)
+    last_us: int | None = None
     while i + 8 < n:
         (us,) = _STAMP.unpack_from(data, i)
         length = _frame_length(data, i + 8)
-        if length is None or i + 8 + length > n:
+        plausible = last_us is None or abs(us - last_us) <= _RESYNC_WINDOW_US
+        if length is not None and plausible and i + 8 + length <= n:
+            yield TlogRecord(us * 1e-6, data[i + 8:i + 8 + length])
+            last_us = us
+            i += 8 + length
+            continue
+        if length is not None and plausible and i + 8 + length > n and _tail_only(data, i, last_us):
+            return  # a cut-off last record
+        j = _resync(data, i + 1, last_us)
+        if skipped is not None and skipped:
+            skipped[0] += (j if j is not None else n) - i
+        if j is None:
             return
-        yield TlogRecord(us * 1e-6, data[i + 8:i + 8 + length])
-        i += 8 + length
+        i = j
+
+
+def _tail_only(data: bytes, i: int, last_us: int | None) -> bool:
+    """Whether no plausible record starts after ``i`` (so the record at ``i`` is just cut off)."""
+    return _resync(data, i + 1, last_us) is None
+
+
+def _resync(data: bytes, start: int, last_us: int | None) -> int | None:
+    """The first offset >= start where a plausible record begins, else None."""
+    n = len(data)
+    j = start
+    while True:
+        cands = [k for k in (data.find(b"\xfd", j + 8), data.find(b"\xfe", j + 8)) if k >= 0]
+        if not cands:
+            return None
+        k = min(cands) - 8
+        (us,) = _STAMP.unpack_from(data, k)
+        length = _frame_length(data, k + 8)
+        if length is not None and k + 8 + length <= n and (last_us is None or abs(us - last_us) <= _RESYNC_WINDOW_US):
+            return k
+        j = k + 1
 
 
 def decode_tlog(path: str | Path) -> Iterator[tuple[float, object]]:
