@@ -229,3 +229,24 @@ def test_a_split_keeps_the_id_on_the_bigger_piece() -> None:
     gm._assign_ids([(stub, frozenset({1}), 1.0, ((1, 1, 1),), True), (main, frozenset({1}), 1.0, ((1, 2, 1),), True)],
                    groups, False)
     assert gm.obstacles[1].shape is main
+
+
+def test_a_failing_message_is_counted_by_the_live_mapper_and_said_once(caplog) -> None:
+    from gcs.fleet.mapping import LiveMapper
+    from gcs.mapping.session import MappingSession
+
+    class Broken:
+        def get_srcSystem(self) -> int:
+            return 1
+
+        def get_srcComponent(self) -> int:
+            return 1
+
+        def get_type(self) -> str:
+            raise RuntimeError("hostile message object")
+
+    m = LiveMapper(MappingSession())
+    for _ in range(3):
+        m._on_message(Broken(), None)
+    assert m.errors == 3
+    assert sum("live mapping failed" in r.message for r in caplog.records) == 1

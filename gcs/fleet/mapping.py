@@ -17,6 +17,7 @@ range reading queued); a refit is 10-30 ms, at waypoints.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from gcs.estimation.ekf import Pose
@@ -24,6 +25,8 @@ from gcs.estimation.frames import LocalFrame
 from gcs.mapping.session import MappingSession, SessionSettings
 
 __all__ = ["LiveMapper"]
+
+_log = logging.getLogger(__name__)
 
 
 class LiveMapper:
@@ -44,6 +47,9 @@ class LiveMapper:
             self.session.feed(msg.get_srcSystem(), msg)
         except Exception:  # noqa: BLE001 - a mapping bug must not take the link down; it is counted
             self.errors += 1
+            if self.errors == 1:  # said once, with the traceback; the count shows the rest
+                _log.warning("live mapping failed on a %s (counted, link unaffected)", type(msg).__name__,
+                             exc_info=True)
 
     def pose(self, sysid: int, t: float | None = None) -> Pose | None:
         return self.session.tracker.pose(sysid, t)
