@@ -111,7 +111,7 @@ def test_express_lane_takes_sound_frames_and_books_them() -> None:
         got: list = []
         taken: list = []
         router.subscribe(lambda m, link: got.append(m.get_type()))
-        router.express[(1, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)] = lambda f, frame: taken.append(f) or True
+        router.express[(1, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)] = lambda f, frame: taken.append(f) or []
         enc = M.MAVLink(None, 1, 1)
         req = M.MAVLink_mission_request_int_message(255, 190, 7, 0).pack(enc)
         enc.seq += 2  # one frame lost on the way: a sequence gap
@@ -129,7 +129,7 @@ def test_express_lane_takes_sound_frames_and_books_them() -> None:
         assert c.received == 3 and c.bad_crc == 1 and c.seq_gaps == 1 and c.unaccounted == 0
         assert router.routes[1] == (link, peer)
         # A handler that declines leaves the frame to the decoder and the subscribers.
-        router.express[(1, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)] = lambda f, frame: False
+        router.express[(1, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)] = lambda f, frame: None
         link._on_data(bytes(req), peer)
         assert got[-1] == "MISSION_REQUEST_INT" and c.received == 4 and c.unaccounted == 0
         await router.close()

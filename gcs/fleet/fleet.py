@@ -235,7 +235,7 @@ class Fleet:
                 if not mine:
                     del self._by_vehicle[v.sysid]
 
-    def _express_keys(self, r: _Running) -> list[tuple[tuple[int, int], Callable[[tuple, bytes], bool]]]:
+    def _express_keys(self, r: _Running) -> list[tuple[tuple[int, int], Callable[[tuple, bytes], list | None]]]:
         """Register a mission upload's item requests on the router's express lane.
 
         An upload is a round trip per item, and at 0 % loss the round trip is
@@ -249,28 +249,27 @@ class Fleet:
         if not hasattr(m, "receive_request"):
             return []
         v = r.vehicle
-        send = self.router.send
         out = []
         for msg_id in (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT):
             i_seq, i_ts, i_tc, i_mt = (_REQUEST_FIELDS[msg_id].index(name) for name in
                                        ("seq", "target_system", "target_component", "mission_type"))
 
             def handler(f: tuple, frame: bytes, i_seq: int = i_seq, i_ts: int = i_ts, i_tc: int = i_tc,
-                        i_mt: int = i_mt) -> bool:
+                        i_mt: int = i_mt) -> list | None:
                 if r.future.done() or m.finished:
-                    return False
-                try:  # `_step`, inlined: this runs once per item
-                    for msg in m.receive_request(f[i_seq], frame[5], frame[6], f[i_ts], f[i_tc], f[i_mt],
-                                                 time.monotonic()):
-                        send(msg, v.sysid)
+                    return None
+                try:  # `_step`, inlined (this runs once per item); the link sends the answers
+                    answers = m.receive_request(f[i_seq], frame[5], frame[6], f[i_ts], f[i_tc], f[i_mt],
+                                                time.monotonic())
                     if r.progress is not None or m.finished:
                         self._after_step(r)
                 except Exception as exc:
                     log.exception("machine %r for sysid %d failed", m, v.sysid)
                     if not r.future.done():
                         r.future.set_exception(exc)
+                    answers = []
                 v.count_frame(frame[6], frame[4])
-                return True
+                return answers
 
             key = (v.sysid, msg_id)
             self.router.express[key] = handler

@@ -137,6 +137,7 @@ MESSAGE_BASE_ATTRS = tuple(mavlink.MAVLink_message(0, "x").__dict__)
 
 
 _LAYOUTS: dict[type, _Layout] = {}
+_BY_ID: dict[int, _Layout] = {}  # the express lane's lookup: message id -> layout
 
 
 def _layout(cls: type) -> _Layout:
@@ -153,10 +154,15 @@ def single_frame_fields(data: bytes) -> tuple | None:
     n = len(data)
     if n < 12 or data[0] != MAGIC_V2 or data[2] != 0 or data[1] + 12 != n or _mcrf4xx is None:
         return None
-    cls = _MAP.get(data[7] | (data[8] << 8) | (data[9] << 16))
-    if cls is None:
-        return None
-    lay = _LAYOUTS.get(cls) or _layout(cls)
+    msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+    lay = _BY_ID.get(msg_id)
+    if lay is None:
+        # Cached by id: only the wire layout is used here, and a class registered
+        # later for the same id (dialect.py's extensions, the stub's) has the same one.
+        cls = _MAP.get(msg_id)
+        if cls is None:
+            return None
+        lay = _BY_ID[msg_id] = _LAYOUTS.get(cls) or _layout(cls)
     pend = n - 2
     if _mcrf4xx(lay.crc_extra, _mcrf4xx(data[1:pend], 0xFFFF)) != data[pend] | (data[n - 1] << 8):
         return None

@@ -33,8 +33,9 @@ class RouterSettings:
 
 
 Subscriber = Callable[[mavlink.MAVLink_message, "Link"], None]
-# (payload fields in wire order, the raw frame) -> taken? See `Router.express`.
-ExpressHandler = Callable[[tuple, bytes], bool]
+# (payload fields in wire order, the raw frame) -> the answers to send back to the
+# sender, or None to leave the frame to the decoder. See `Router.express`.
+ExpressHandler = Callable[[tuple, bytes], "list[mavlink.MAVLink_message] | None"]
 
 
 class Link:
@@ -116,9 +117,14 @@ class Link:
         route = router.routes.get(src)
         if route is None or route[0] is not self or route[1] != peer:
             router.routes[src] = (self, peer)
-        if not handler(fields, data):
+        out = handler(fields, data)
+        if out is None:
             return False
         self._decoder(peer).count_single(data, len(data))
+        if out:  # the answers go back the way the frame came (the route just booked)
+            key = router.signing.keys.get(src)
+            for msg in out:
+                self.send_frame(self.encode(msg, key), peer)
         return True
 
     def _on_peer_gone(self, peer: Peer) -> None:
@@ -187,8 +193,9 @@ class Router:
         self.routes: dict[int, tuple[Link, Peer]] = {}
         self._subscribers: list[Subscriber] = []
         #: (sysid, message id) -> handler. A datagram that is one sound unsigned frame
-        #: of that kind goes to the handler as its payload fields, before (and, if the
-        #: handler returns True, instead of) decoding and delivery to the subscribers.
+        #: of that kind goes to the handler as its payload fields, before (and unless the
+        #: handler returns None, instead of) decoding and delivery to the subscribers;
+        #: the messages it returns are sent back to the sender on the same link.
         #: For the request/answer loops whose round trip is the whole cost: the
         #: fleet answers MISSION_REQUEST(_INT) of a running upload this way. Not
         #: used on stream links, for signed frames, or while a tlog is written.
