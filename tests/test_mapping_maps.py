@@ -250,3 +250,25 @@ def test_a_failing_message_is_counted_by_the_live_mapper_and_said_once(caplog) -
         m._on_message(Broken(), None)
     assert m.errors == 3
     assert sum("live mapping failed" in r.message for r in caplog.records) == 1
+
+
+def test_two_vehicles_displaced_by_their_gps_bias_are_aligned_before_fusion() -> None:
+    from gcs.estimation.range_points import RangeReturns
+
+    def returns(sysid: int, offset: float, a0: float, a1: float, seed: int) -> RangeReturns:
+        p, c, o = ring_points(100, 50, 25, 900, a0, a1, seed)
+        p, o = p + [offset, 0.0], o + [offset, 0.0]  # every return of this vehicle shifted alike
+        n = len(p)
+        return RangeReturns(np.full(n, 1.0), np.full(n, sysid), o, p, c, np.ones(n, bool),
+                            np.hypot(*(p - o).T), np.zeros(n))
+
+    truth = shapely.Point(100, 50).buffer(25, quad_segs=128)
+    ious = {}
+    for align in (0, 3):
+        mb = MapBuilder(MapSettings(align_iterations=align))
+        mb.add(returns(1, +2.0, -0.5, np.pi + 0.5, 1))  # the two views overlap on both sides
+        mb.add(returns(2, -2.0, np.pi - 0.5, 2 * np.pi + 0.5, 2))
+        mb.fuse(1.0, final=True)
+        (g,) = mb.global_map.obstacles.values()
+        ious[align] = g.shape.polygon.intersection(truth).area / g.shape.polygon.union(truth).area
+    assert ious[3] > 0.985 and ious[3] > ious[0] + 0.01, ious

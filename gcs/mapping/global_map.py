@@ -133,8 +133,64 @@ class GlobalMap:
         arrays = [local_maps[sysid].tracks[oid].arrays() for sysid, oid in members]
         p = np.concatenate([a[0] for a in arrays])
         o = np.concatenate([a[2] for a in arrays])
+        who = np.concatenate([np.full(len(a[0]), sysid) for (sysid, _), a in zip(members, arrays)])
+        if len(np.unique(who)) > 1 and self.settings.align_iterations > 0:
+            p, o = self._align(p, o, who)
         pieces = fit_pieces(p, o, self.settings.fit, polish=polish)
         return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]
+
+    def _align(self, p: F64, o: F64, who: NDArray[np.int64]) -> tuple[F64, F64]:
+        """Shift each vehicle's returns onto the others' (one translation per vehicle).
+
+        Every position message of a vehicle carries the same slowly wandering
+        GPS bias, so each vehicle's returns are displaced as a whole, and the
+        union of two vehicles' views of one obstacle is a blurred double
+        outline.  The relative displacement *is* observable where the views
+        overlap: fit the union, move each vehicle's returns by the least-
+        squares translation that puts them on the curve (signed distance,
+        its gradient by finite differences), refit, repeat.  The mean of the
+        translations is removed: the common part of the biases stays
+        unobservable, so the fused shape sits at the average of the vehicles'
+        biases (sigma / sqrt(k) off for k vehicles) rather than at any one's.
+        """
+        s = self.settings
+        ids = np.unique(who)
+        shift = {int(v): np.zeros(2) for v in ids}
+        for _ in range(s.align_iterations):
+            q = p + np.array([shift[int(v)] for v in who]) if len(p) else p
+            pieces = fit_pieces(q, o, s.fit)
+            if not pieces or pieces[0].splinegon is None:
+                break
+            sg = pieces[0].splinegon
+            step = {}
+            for v in ids:
+                m = who == v
+                pts = q[m]
+                if len(pts) > s.explain_sample:
+                    pts = pts[np.linspace(0, len(pts) - 1, s.explain_sample).astype(np.int64)]
+                d = sg.signed_distance(pts)
+                near = np.abs(d) < s.align_gate_m  # returns of other obstacles or strays do not pull
+                if near.sum() < 20:
+                    step[int(v)] = np.zeros(2)
+                    continue
+                e = 0.05
+                gx = (sg.signed_distance(pts[near] + [e, 0.0]) - d[near]) / e
+                gy = (sg.signed_distance(pts[near] + [0.0, e]) - d[near]) / e
+                g = np.column_stack([gx, gy])
+                a = g.T @ g
+                if np.linalg.cond(a) > 1e6:  # a straight wall seen along one side: only its normal is known
+                    a = a + np.eye(2) * 1e-3 * np.trace(a)
+                step[int(v)] = -np.linalg.solve(a, g.T @ d[near])
+            mean = np.mean([step[int(v)] for v in ids], axis=0)
+            moved = 0.0
+            for v in ids:
+                delta = step[int(v)] - mean
+                shift[int(v)] = shift[int(v)] + delta
+                moved = max(moved, float(np.hypot(*delta)))
+            if moved < 0.05:
+                break
+        off = np.array([shift[int(v)] for v in who])
+        return p + off, o + off
 
     def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]],
                     new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]],

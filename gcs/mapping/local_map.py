@@ -32,7 +32,9 @@ class MapSettings:
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
     no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
     it (``explain_sample`` returns checked per member).  Tracks that stay under ``min_points`` for
-    ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run)."""
+    ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run).
+    A group refitted from several vehicles' returns is first aligned (``align_iterations`` rounds of
+    one translation per vehicle, from the returns within ``align_gate_m`` of the fitted curve)."""
 
     association: AssociationSettings = field(default_factory=AssociationSettings)
     fit: FitSettings = field(default_factory=FitSettings)
@@ -41,6 +43,8 @@ class MapSettings:
     refit_growth: float = 0.15
     refit_min_new: int = 40
     stray_after_s: float = 60.0
+    align_iterations: int = 3
+    align_gate_m: float = 8.0
     explain_m: float = 1.5
     explain_fraction: float = 0.9
     explain_sample: int = 400
