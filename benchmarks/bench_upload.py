@@ -19,6 +19,10 @@ fault stats (frames lost each way). At 20 % loss the stubs re-request an
 item after UPLOAD_LOSS_RETRY_MS (default 40 ms, not the dev guide's 250 ms,
 which makes a 500-item upload take over a minute). Goal: gcs no slower
 than MAVSDK at 0 % loss.
+
+Parts of it: ``UPLOAD_SIZES=100,500``, ``UPLOAD_LOSSES=0,0.2``,
+``UPLOAD_REPEAT=5``; ``UPLOAD_LOOP=uvloop`` runs the gcs side on uvloop (if
+installed; reported as ``gcs_loop``).
 """
 
 from __future__ import annotations
