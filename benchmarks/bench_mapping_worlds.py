@@ -8,9 +8,12 @@ alone, and three maps are scored against the world's truth:
 * ``polygon``: the plain polygon through the same vertices;
 * ``hull``: the convex hull of each obstacle's returns.
 
-Twice: with the stub's default noise (GPS bias ~2.5 m per axis, which no
-filter can see from GPS alone) and with ``--no-gps-bias`` (white GPS,
-heading and range noise kept).  Figures: mean IoU, worst relative
+Three times: with ``--no-gps-bias`` (white GPS, heading and range noise
+kept), with the stub's default noise (GPS bias ~2.5 m per axis, which no
+filter can see from GPS alone), and with the default noise and three
+vehicles per obstacle spread round its orbit (``default_x3``: the global
+fusion aligns their views, and the map sits at the mean of their biases;
+``MAPPING_PER_CLUSTER_MULTI=1`` skips it).  Figures: mean IoU, worst relative
 Hausdorff distance, obstacles found, per world and variant.  Set
 ``MAPPING_WORLDS=default,convex`` to run fewer worlds.
 """
@@ -69,9 +72,12 @@ def _points_of(result: Any, g: Any) -> np.ndarray:
     return pts
 
 
-def score_world(world_name: str, workdir: Path, *stub_args: str,
-                frame: str = "copter") -> tuple[dict[str, Any], dict[str, Any]]:
-    tlog, info = fly_world(world_name, workdir, *stub_args, frame=frame)
+def score_world(world_name: str, workdir: Path, *stub_args: str, frame: str = "copter",
+                per_cluster: int = 1) -> tuple[dict[str, Any], dict[str, Any]]:
+    # Three vehicles per obstacle are 15 for the default world: x8 keeps their telemetry within what one
+    # gcs process ingests and maps live without falling behind (x20 for one per obstacle).
+    tlog, info = fly_world(world_name, workdir, *stub_args, frame=frame, per_cluster=per_cluster,
+                           speedup=20.0 if per_cluster == 1 else 8.0)
     result = replay_tlog(tlog)
     w = load_world(world_name)
     scores = {name: score_map(w, fc) for name, fc in variants(result).items()}
@@ -83,9 +89,12 @@ def run() -> Iterator[dict[str, Any]]:
     worlds = [w for w in os.environ.get("MAPPING_WORLDS", ",".join(WORLDS)).split(",") if w]
     frame = os.environ.get("MAPPING_FRAME", "copter")
     with tempfile.TemporaryDirectory() as tmp:
-        for noise, args in (("nobias", ("--no-gps-bias",)), ("default", ())):
+        per = int(os.environ.get("MAPPING_PER_CLUSTER_MULTI", "3"))
+        for noise, args, k in (("nobias", ("--no-gps-bias",), 1), ("default", (), 1), (f"default_x{per}", (), per)):
+            if k > 1 and per <= 1:
+                continue
             for world in worlds:
-                scores, info = score_world(world, Path(tmp) / noise, *args, frame=frame)
+                scores, info = score_world(world, Path(tmp) / noise, *args, frame=frame, per_cluster=k)
                 for variant, rep in scores.items():
                     rel = [o.hausdorff_rel for o in rep.obstacles if o.hausdorff_rel is not None]
                     base = f"map_{world}_{noise}_{variant}" + ("" if frame == "copter" else f"_{frame}")

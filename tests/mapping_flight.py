@@ -77,7 +77,8 @@ def transit(start: np.ndarray, goal: np.ndarray, blocked: shapely.Geometry, clea
 
 
 def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, offset: float = 30.0,
-                laps: float = 1.1, spacing: float = 12.0, frame: str = "plane") -> tuple[list[MissionItemInt], int]:
+                laps: float = 1.1, spacing: float = 12.0, frame: str = "plane",
+                phase: float = 0.0) -> tuple[list[MissionItemInt], int]:
     """Takeoff, a transit clear of every obstacle, the stand-off orbit of ``region``, back, loiter.
 
     Also returns the seq of the first item after the orbit: the mapping is done when it is current.
@@ -98,6 +99,7 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
     clear = [d for d in runs if shapely.Point(*(d * heading)).distance(others) > 1.5 * standoff]
     takeoff_end = (clear[0] if clear else 100.0) * heading if frame == "plane" else np.zeros(2)
     near = int(np.argmin(np.hypot(ring[:, 0] - takeoff_end[0], ring[:, 1] - takeoff_end[1])))
+    near = (near + int(round(phase * len(ring)))) % len(ring)  # several vehicles: spread round the orbit
     legs = transit(takeoff_end, ring[near], others, standoff)
     # Join the orbit turning less than a right angle: arriving against its direction, a plane's U-turn
     # (40 m radius) swings inside a 41 m stand-off and into the obstacle.
@@ -125,10 +127,11 @@ def orbit_items(world: World, region: shapely.Geometry, *, alt: float = ALT_M, o
 
 
 async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 240.0,
-                     frame: str = "plane", on_fleet: Callable[[Fleet], Any] | None = None) -> dict[int, bool]:
+                     frame: str = "plane", on_fleet: Callable[[Fleet], Any] | None = None,
+                     per_cluster: int = 1) -> dict[int, bool]:
     """One vehicle per obstacle cluster (sysid k+1 orbits cluster k) until every mission is done or the vehicle is down."""
     regions = clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M)
-    n = len(regions)
+    n = len(regions) * per_cluster
     async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog))) as fleet:
         if on_fleet is not None:
             on_fleet(fleet)
@@ -138,7 +141,8 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
         finish: dict[int, int] = {}
 
         async def one(v, k: int) -> None:  # type: ignore[no-untyped-def]
-            items, finish[v.sysid] = orbit_items(world, regions[k], alt=ALT_M + 8.0 * k, frame=frame)
+            items, finish[v.sysid] = orbit_items(world, regions[k // per_cluster], alt=ALT_M + 6.0 * k,
+                                                 frame=frame, phase=(k % per_cluster) / per_cluster)
             for attempt in range(3):  # as an operator would: a stub vehicle cancels after 5 s without an answer
                 try:
                     await v.upload_mission(items)
@@ -164,7 +168,7 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
 
 def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 20.0, seed: int = 1,
               timeout_s: float = 240.0, frame: str = "plane",
-              on_fleet: Callable[[Fleet], Any] | None = None) -> tuple[Path, dict]:
+              on_fleet: Callable[[Fleet], Any] | None = None, per_cluster: int = 1) -> tuple[Path, dict]:
     """Start a stub on ``world_name`` with one vehicle per obstacle cluster, fly the orbits, stop it.
 
     Returns the tlog the gcs side recorded and the stub's summary (crashes, messages...).
@@ -177,7 +181,7 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
     from tests.conftest import free_udp_port
 
     world = load_world(world_name)
-    n = len(clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M))
+    n = len(clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M)) * per_cluster
     port = free_udp_port()
     out_dir.mkdir(parents=True, exist_ok=True)
     tlog = out_dir / f"{world_name}.tlog"
@@ -191,7 +195,8 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
         line = proc.stdout.readline() if proc.stdout else ""
         if "sitl-stub: world" not in line:
             raise RuntimeError(f"stub did not start: {line}")
-        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s, frame=frame, on_fleet=on_fleet))
+        done = asyncio.run(fly_orbits(port, world, tlog, timeout_s=timeout_s, frame=frame, on_fleet=on_fleet,
+                                      per_cluster=per_cluster))
     finally:
         proc.terminate()
         try:
