@@ -289,21 +289,27 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
         return np.concatenate([cand.distance(pts), np.concatenate([dv, dp]) * w_prior, turn * w_turn])
 
     scale = np.concatenate([np.ones(2 * n), np.full(n, 0.05)])
-    try:
-        fit = least_squares(residuals, x0, jac_sparsity=sparsity, max_nfev=s.polish_evaluations, loss="soft_l1",
-                            f_scale=1.0, x_scale=scale)
-    except (ValueError, np.linalg.LinAlgError):
-        return None
-    v, ph = split(fit.x)
-    try:
-        out = Splinegon(v, np.column_stack([np.cos(ph), np.sin(ph)]))
-    except ValueError:
-        return None
-    if out.max_sweep > s.max_sweep_rad or not out.is_simple() or not out.to_polygon(0.05).is_valid:
-        return None
     before = float(np.mean(np.minimum(sg.distance(pts), 3.0)))
-    after = float(np.mean(np.minimum(out.distance(pts), 3.0)))
-    return out if after < before else None
+    # A fit that folds an edge (a long thin wall's end, mostly) is retried with a shorter budget, which
+    # stops nearer the local fit: the best simple result of the tries is kept, or none.
+    for evaluations in (s.polish_evaluations, s.polish_evaluations // 2, s.polish_evaluations // 4):
+        if evaluations < 2:
+            break
+        try:
+            fit = least_squares(residuals, x0, jac_sparsity=sparsity, max_nfev=evaluations, loss="soft_l1",
+                                f_scale=1.0, x_scale=scale)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        v, ph = split(fit.x)
+        try:
+            out = Splinegon(v, np.column_stack([np.cos(ph), np.sin(ph)]))
+        except ValueError:
+            continue
+        if out.max_sweep > s.max_sweep_rad or not out.is_simple() or not out.to_polygon(0.05).is_valid:
+            continue
+        after = float(np.mean(np.minimum(out.distance(pts), 3.0)))
+        return out if after < before else None
+    return None
 
 
 def guard_tangents(v: F64, t: F64, max_turn: float) -> F64:
