@@ -91,7 +91,7 @@ def run() -> Iterator[dict[str, Any]]:
     with tempfile.TemporaryDirectory() as tmp:
         per = int(os.environ.get("MAPPING_PER_CLUSTER_MULTI", "3"))
         for noise, args, k in (("nobias", ("--no-gps-bias",), 1), ("default", (), 1), (f"default_x{per}", (), per)):
-            if k > 1 and per <= 1:
+            if noise.startswith("default_x") and per <= 1:
                 continue
             for world in worlds:
                 scores, info = score_world(world, Path(tmp) / noise, *args, frame=frame, per_cluster=k)

@@ -156,12 +156,17 @@ class GlobalMap:
         s = self.settings
         ids = np.unique(who)
         shift = {int(v): np.zeros(2) for v in ids}
-        for _ in range(s.align_iterations):
-            q = p + np.array([shift[int(v)] for v in who]) if len(p) else p
+        base: float | None = None
+        for _ in range(s.align_iterations + 1):
+            q = p + np.array([shift[int(v)] for v in who])
             pieces = fit_pieces(q, o, s.fit)
             if not pieces or pieces[0].splinegon is None:
                 break
             sg = pieces[0].splinegon
+            d_all = np.abs(sg.signed_distance(q))
+            score = float(np.median(np.minimum(d_all, s.align_gate_m)))
+            if base is None:
+                base = score
             step = {}
             for v in ids:
                 m = who == v
@@ -170,16 +175,18 @@ class GlobalMap:
                     pts = pts[np.linspace(0, len(pts) - 1, s.explain_sample).astype(np.int64)]
                 d = sg.signed_distance(pts)
                 near = np.abs(d) < s.align_gate_m  # returns of other obstacles or strays do not pull
+                step[int(v)] = np.zeros(2)
                 if near.sum() < 20:
-                    step[int(v)] = np.zeros(2)
                     continue
                 e = 0.05
                 gx = (sg.signed_distance(pts[near] + [e, 0.0]) - d[near]) / e
                 gy = (sg.signed_distance(pts[near] + [0.0, e]) - d[near]) / e
                 g = np.column_stack([gx, gy])
                 a = g.T @ g
-                if np.linalg.cond(a) > 1e6:  # a straight wall seen along one side: only its normal is known
-                    a = a + np.eye(2) * 1e-3 * np.trace(a)
+                # A view of a nearly straight stretch fixes the shift across it only: leave such a
+                # vehicle where it is rather than slide it along.
+                if np.linalg.cond(a) > s.align_max_condition:
+                    continue
                 step[int(v)] = -np.linalg.solve(a, g.T @ d[near])
             mean = np.mean([step[int(v)] for v in ids], axis=0)
             moved = 0.0
@@ -189,6 +196,15 @@ class GlobalMap:
                 moved = max(moved, float(np.hypot(*delta)))
             if moved < 0.05:
                 break
+        # Kept only when the views agree better for it: on a thin wall a view can latch onto the
+        # wrong face, and a shift that makes the union fit worse is no alignment.
+        q = p + np.array([shift[int(v)] for v in who])
+        pieces = fit_pieces(q, o, s.fit)
+        if base is None or not pieces or pieces[0].splinegon is None:
+            return p, o
+        after = float(np.median(np.minimum(np.abs(pieces[0].splinegon.signed_distance(q)), s.align_gate_m)))
+        if after > s.align_gain * base:
+            return p, o
         off = np.array([shift[int(v)] for v in who])
         return p + off, o + off
 

@@ -34,7 +34,10 @@ class MapSettings:
     it (``explain_sample`` returns checked per member).  Tracks that stay under ``min_points`` for
     ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run).
     A group refitted from several vehicles' returns is first aligned (``align_iterations`` rounds of
-    one translation per vehicle, from the returns within ``align_gate_m`` of the fitted curve)."""
+    one translation per vehicle, from the returns within ``align_gate_m`` of the fitted curve; a
+    vehicle whose view fixes a shift in one direction only (normal equations' condition number above
+    ``align_max_condition``) is not moved), and the alignment is kept only when it brings the median
+    distance of the returns to the fused curve below ``align_gain`` times its unaligned value."""
 
     association: AssociationSettings = field(default_factory=AssociationSettings)
     fit: FitSettings = field(default_factory=FitSettings)
@@ -44,7 +47,9 @@ class MapSettings:
     refit_min_new: int = 40
     stray_after_s: float = 60.0
     align_iterations: int = 3
-    align_gate_m: float = 8.0
+    align_gate_m: float = 3.0
+    align_max_condition: float = 30.0
+    align_gain: float = 0.9
     explain_m: float = 1.5
     explain_fraction: float = 0.9
     explain_sample: int = 400
