@@ -53,8 +53,6 @@ class FitSettings:
     min_points: int = 6
     max_sweep_rad: float = np.pi
     max_turn_rad: float = np.radians(45.0)
-    far_factor: float = 3.0
-    far_min_m: float = 40.0
     polish_evaluations: int = 15
     polish_points: int = 3000
     polish_prior_m: float = 2.0
@@ -89,10 +87,8 @@ def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings(),
     10-50x the cost of the local fit, so it is for the map at the end of a
     mission or on request, not for every waypoint.
     """
-    pts_all = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    org_all = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
-    kept = _near_returns(pts_all, org_all, settings)
-    pts, org = pts_all[kept], org_all[kept]
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
     out = outline(pts, org, settings.outline)
     shapes: list[FittedShape] = []
     for k, ring in enumerate(out.rings):
@@ -105,7 +101,7 @@ def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings(),
             better = polish_splinegon(sg, pts[members], settings)
             if better is not None:
                 sg, verts, poly = better, np.asarray(better.vertices), better.to_polygon(0.05)
-        shapes.append(FittedShape(sg, verts, poly, kind, kept[members]))
+        shapes.append(FittedShape(sg, verts, poly, kind, members))
     shapes.sort(key=lambda f: -f.polygon.area)
     return shapes
 
@@ -143,27 +139,6 @@ def smooth_ring(ring: F64, step: float, window: float) -> F64:
     return np.column_stack([np.convolve(padded[:, 0], kernel, "valid"), np.convolve(padded[:, 1], kernel, "valid")])
 
 
-def _near_returns(pts: F64, org: F64, s: FitSettings) -> NDArray[np.int64]:
-    """Indices of the returns to fit: those not much farther than the near ones.
-
-    A return's cross-range error grows with its range (1 degree of heading
-    is 0.3 m at 15 m and 2 m at 120 m), and its covariance cannot say so
-    usefully here: the shared GPS bias dominates it.  Where an obstacle was
-    also seen from close (its orbit), far returns from other vehicles'
-    passes only blur the outline (the bundled S-wall fused from its orbit
-    and a neighbour's distant view: 0.96 IoU alone, 0.81 together).  So
-    returns beyond ``far_factor`` times the lower-quartile range (and beyond
-    ``far_min_m``) are left out, unless too few would remain.
-    """
-    idx = np.arange(len(pts), dtype=np.int64)
-    if len(pts) < 4 * s.vertices:
-        return idx
-    rng = np.hypot(pts[:, 0] - org[:, 0], pts[:, 1] - org[:, 1])
-    limit = max(s.far_factor * float(np.percentile(rng, 25)), s.far_min_m)
-    keep = rng <= limit
-    return idx[keep] if keep.sum() >= 4 * s.vertices else idx
-
-
 def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F64, shapely.Polygon, str] | None:
     smooth = smooth_ring(ring, s.smooth_step_m, s.smooth_window_m)
     thin = shapely.simplify(shapely.Polygon(smooth), s.simplify_m, preserve_topology=True)
@@ -189,7 +164,9 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
         except ValueError:
             continue
         if sg.max_sweep <= s.max_sweep_rad and sg.is_simple():
-            return sg, np.asarray(sg.vertices), sg.to_polygon(0.05), "splinegon"
+            poly_sg = sg.to_polygon(0.05)
+            if poly_sg.is_valid:  # simple as arcs, but a chord could still graze: keep only valid shapes
+                return sg, np.asarray(sg.vertices), poly_sg, "splinegon"
     return None, v_fit, poly, "polygon"
 
 

@@ -41,6 +41,14 @@ class GlobalObstacle:
     members: tuple[Member, ...]
 
 
+def _overlap(a: shapely.Geometry, b: shapely.Geometry) -> float:
+    """Area of a & b; a polygon GEOS finds a topology fault in (a sliver at 0.05 m) is repaired first."""
+    try:
+        return float(a.intersection(b).area) if a.intersects(b) else 0.0
+    except shapely.errors.GEOSException:
+        return float(shapely.make_valid(a).intersection(shapely.make_valid(b)).area)
+
+
 class GlobalMap:
     def __init__(self, settings: MapSettings = MapSettings()) -> None:
         self.settings = settings
@@ -230,8 +238,9 @@ class GlobalMap:
             if ids[i] is not None:
                 continue
             for g in free_old:
-                if g.shape.polygon.intersects(shape.polygon):
-                    pairs.append((g.shape.polygon.intersection(shape.polygon).area, i, g.id))
+                area = _overlap(g.shape.polygon, shape.polygon)
+                if area > 0:
+                    pairs.append((area, i, g.id))
         for area, i, gid in sorted(pairs, key=lambda p: (-p[0], p[1], p[2])):
             if ids[i] is None and gid not in taken and area > 0:
                 ids[i] = gid
