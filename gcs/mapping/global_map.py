@@ -142,7 +142,8 @@ class GlobalMap:
         p = np.concatenate([a[0] for a in arrays])
         o = np.concatenate([a[2] for a in arrays])
         who = np.concatenate([np.full(len(a[0]), sysid) for (sysid, _), a in zip(members, arrays)])
-        if len(np.unique(who)) > 1 and self.settings.align_iterations > 0:
+        # Aligning costs several fits; it is part of the final polish, not of every live fusion.
+        if polish and len(np.unique(who)) > 1 and self.settings.align_iterations > 0:
             p, o = self._align(p, o, who)
         pieces = fit_pieces(p, o, self.settings.fit, polish=polish)
         return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]

@@ -187,16 +187,22 @@ class LocalMap:
 
     def _merge(self, into: int, others: set[int]) -> None:
         keep = self.tracks[into]
+        sizes = [self._fitted_size.pop(oid, 0) for oid in others] + [self._fitted_size.get(into, 0)]
         for oid in others:
             gone = self.tracks.pop(oid)
-            self._fitted_size.pop(oid, None)
             p, c, o, s = gone.arrays()
             keep.add(p, c, o, s, gone.updated)
             self.dirty.discard(oid)
             self.counters["merges"] += 1
         self.cells.relabel({oid: into for oid in others})
         self.dirty.add(into)
-        self._fitted_size.pop(into, None)  # a merged obstacle is refitted at the next update
+        # Two fitted obstacles that merge are refitted at the next update (else the one absorbed would
+        # vanish from the map until the merged one grew 15 %); fragments that were never fitted joining
+        # a fitted one are new returns like any others.
+        if sum(1 for n in sizes if n) >= 2:
+            self._fitted_size.pop(into, None)
+        else:
+            self._fitted_size[into] = max(sizes)
 
     # -- fitting --------------------------------------------------------------
 
