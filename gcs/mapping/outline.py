@@ -62,6 +62,9 @@ class OutlineSettings:
     min_area_m2: float = 4.0
     open_m: float = 1.5
     min_neighbours: int = 3
+    far_factor: float = 3.0
+    far_min_m: float = 40.0
+    far_cover_m: float = 2.0
     max_cells: int = 4_000_000
 
     def __post_init__(self) -> None:
@@ -111,6 +114,7 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         solid = counts >= s.min_neighbours
     else:
         solid = np.ones(len(pts), dtype=bool)
+    solid &= ~_blurring(pts, org, s)
     occ = np.bincount(ij[solid, 1] * nx + ij[solid, 0], minlength=ny * nx).reshape(ny, nx).astype(np.int32)
     free = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
 
@@ -155,6 +159,33 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         rings.append(ring)
     labels = piece_of_label[lab[ij[:, 1], ij[:, 0]]]
     return Outline(tuple(rings), labels)
+
+
+def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
+    """Far returns that nearer returns already cover: they mark no cell (their rays still count).
+
+    A return's cross-range error grows with its range (1 degree of heading
+    is 0.3 m at 15 m, 1.7 m at 100 m).  A long wall orbited at 15 m is also
+    seen from across its own bend at 100 m, and those returns thickened its
+    outline (the bundled S-wall: 0.84-0.96 IoU from run to run).  A return
+    farther than ``far_factor`` times the lower-quartile range (and than
+    ``far_min_m``) with a near return within ``far_cover_m`` adds nothing
+    but blur; where it is the only view of its stretch it stays.  Whether a
+    return is a stray is decided before this, on all returns, so thinning
+    here cannot turn sparse near returns into strays.
+    """
+    out = np.zeros(len(pts), dtype=bool)
+    if s.far_factor <= 0 or len(pts) < 8:
+        return out
+    rng = np.hypot(pts[:, 0] - org[:, 0], pts[:, 1] - org[:, 1])
+    limit = max(s.far_factor * float(np.percentile(rng, 25)), s.far_min_m)
+    near = rng <= limit
+    if near.all() or not near.any():
+        return out
+    far = np.flatnonzero(~near)
+    dist, _ = cKDTree(pts[near]).query(pts[far], distance_upper_bound=s.far_cover_m)
+    out[far[np.isfinite(dist)]] = True
+    return out
 
 
 def _simple(ring: F64) -> F64 | None:
