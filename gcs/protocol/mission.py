@@ -452,6 +452,10 @@ class ClearState(enum.Enum):
 class _Transfer:
     """What the three machines share: addressing, filtering, timer, counters."""
 
+    #: the mission types this machine transfers, and how an error names them
+    _TYPES: frozenset[int] = _PLAN_TYPES
+    _TYPES_NAMED = "mission, fence or rally"
+
     def __init__(
         self,
         *,
@@ -467,6 +471,8 @@ class _Transfer:
             raise ValueError("target_system must be 1..255")
         if not 0 <= target_component <= 255:
             raise ValueError("target_component must be 0..255")
+        if mission_type not in self._TYPES:
+            raise ValueError(f"mission_type {mission_type} is not {self._TYPES_NAMED}")
         self.target_system = target_system
         # 0: any component of the system answers (MAV_COMP_ID_ALL).
         self.target_component = target_component
@@ -556,8 +562,6 @@ class MissionUpload(_Transfer):
             gcs_system=gcs_system,
             gcs_component=gcs_component,
         )
-        if mission_type not in _PLAN_TYPES:
-            raise ValueError(f"mission_type {mission_type} is not mission, fence or rally")
         wire = self._wire_items(tuple(items), home)
         if len(wire) > 0xFFFF:
             raise ValueError("more items than MISSION_COUNT.count (uint16) can announce")
@@ -737,8 +741,6 @@ class MissionDownload(_Transfer):
             gcs_system=gcs_system,
             gcs_component=gcs_component,
         )
-        if mission_type not in _PLAN_TYPES:
-            raise ValueError(f"mission_type {mission_type} is not mission, fence or rally")
         self.state = DownloadState.IDLE
         self.result: DownloadDone | None = None
         self.count: int | None = None
@@ -895,6 +897,9 @@ class MissionClear(_Transfer):
     MISSION_CLEAR_ALL is refused.)
     """
 
+    _TYPES = _PLAN_TYPES | {_ALL}
+    _TYPES_NAMED = "mission, fence, rally or all"
+
     def __init__(
         self,
         *,
@@ -915,8 +920,6 @@ class MissionClear(_Transfer):
             gcs_system=gcs_system,
             gcs_component=gcs_component,
         )
-        if mission_type not in _PLAN_TYPES and mission_type != _ALL:
-            raise ValueError(f"mission_type {mission_type} is not mission, fence, rally or all")
         self.state = ClearState.IDLE
         self.result: ClearDone | None = None
 
