@@ -16,9 +16,12 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from . import __version__
+
+if TYPE_CHECKING:
+    from .fleet.mapping import LiveMapper
 from .link.address import AddressError, parse_address
 from .link.transport import TransportError
 
@@ -217,7 +220,7 @@ async def _watch(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_map(mapper: object, path: Path, *, final: bool) -> None:
+def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
     """Write the map file atomically (a reader never sees half a file); ``final`` fuses first.
 
     Mid-run, the map is the session's own latest fusion (it fuses every 10 s
@@ -226,8 +229,8 @@ def _write_map(mapper: object, path: Path, *, final: bool) -> None:
     import json
 
     if final:
-        mapper.fuse(final=True)  # type: ignore[attr-defined]
-    fc = mapper.map_geojson()  # type: ignore[attr-defined]
+        mapper.fuse(final=True)
+    fc = mapper.map_geojson()
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(fc))
     tmp.replace(path)

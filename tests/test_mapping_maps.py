@@ -226,7 +226,7 @@ def test_a_split_keeps_the_id_on_the_bigger_piece() -> None:
     stub = FittedShape(None, np.zeros((4, 2)), shapely.box(95, 0, 100, 20), "polygon", np.zeros(0, np.int64))
     main = FittedShape(None, np.zeros((4, 2)), shapely.box(0, 0, 94, 20), "polygon", np.zeros(0, np.int64))
     groups: dict = {(((1, 1, 1),), False): [], (((1, 2, 1),), False): []}
-    gm._assign_ids([(stub, frozenset({1}), 1.0, ((1, 1, 1),), True), (main, frozenset({1}), 1.0, ((1, 2, 1),), True)],
+    gm._assign_ids([(stub, frozenset({1}), 1.0, ((1, 1, 1),), None), (main, frozenset({1}), 1.0, ((1, 2, 1),), None)],
                    groups, False)
     assert gm.obstacles[1].shape is main
 

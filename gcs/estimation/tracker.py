@@ -198,6 +198,11 @@ class FleetTracker:
         except ValueError:
             return None
 
+    def time(self, sysid: int) -> float | None:
+        """The vehicle's filter time (its message time, s); None before it has a pose."""
+        v = self.vehicles.get(sysid)
+        return v.ekf.t if v is not None and v.ekf.ready else None
+
     def feed(self, sysid: int, msg: Any) -> RangeReturns | None:
         """One message from ``sysid``; a batch of returns when one is ready, else None."""
         self.counters.messages += 1

@@ -86,16 +86,15 @@ class GlobalMap:
             key = tuple(sorted((entries[i][0], entries[i][1].id, entries[i][1].version) for i in idx))
             groups[key] = idx
         new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
-        results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]] = []
+        # (shape, observed by, updated, group key, its id when unchanged since the last fusion)
+        results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]] = []
         for key, idx in groups.items():
             # A polished fit also serves later unpolished fusions of the same returns.
-            cached = self._groups.get((key, True))
-            if cached is None and not polish:
-                cached = self._groups.get((key, False))
+            ck = (key, True) if (key, True) in self._groups else (key, False)
+            cached = self._groups.get(ck) if ck[1] or not polish else None
             if cached is not None:
-                ck = (key, True) if (key, True) in self._groups else (key, False)
                 new_groups[ck] = cached
-                results.extend((g.shape, g.observed_by, g.updated, key, False) for g in cached)
+                results.extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
                 continue
             members = [entries[i][1] for i in idx]
             updated = max(m.updated for m in members)
@@ -107,7 +106,7 @@ class GlobalMap:
             else:
                 shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps, polish)
                 self.counters["group_refits"] += 1
-            results.extend((s, observed, updated, key, True) for s in shapes)
+            results.extend((s, observed, updated, key, None) for s in shapes)
             new_groups[(key, polish)] = []
         return self._assign_ids(results, new_groups, polish)
 
@@ -119,7 +118,7 @@ class GlobalMap:
         one with more returns is kept.  Where they saw different parts (or
         disagree by more than ``explain_m``) the group is refitted.
         """
-        best_sysid, best = max(members, key=lambda m: m[1].points)
+        _, best = max(members, key=lambda m: m[1].points)
         if len(members) == 1:
             return best.shape
         sg = best.shape.splinegon
@@ -172,10 +171,8 @@ class GlobalMap:
             if not pieces or pieces[0].splinegon is None:
                 break
             sg = pieces[0].splinegon
-            d_all = np.abs(sg.signed_distance(q))
-            score = float(np.median(np.minimum(d_all, s.align_gate_m)))
-            if base is None:
-                base = score
+            if base is None:  # how well the unaligned views agree: what the alignment must beat
+                base = float(np.median(np.minimum(np.abs(sg.signed_distance(q)), s.align_gate_m)))
             step = {}
             for v in ids:
                 m = who == v
@@ -217,7 +214,7 @@ class GlobalMap:
         off = np.array([shift[int(v)] for v in who])
         return p + off, o + off
 
-    def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], bool]],
+    def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]],
                     new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]],
                     polish: bool) -> list[int]:
         old = dict(self.obstacles)
@@ -225,12 +222,11 @@ class GlobalMap:
         out: dict[int, GlobalObstacle] = {}
         changed: list[int] = []
         ids: list[int | None] = [None] * len(results)
-        # Unchanged results keep their ids outright.
-        for i, (shape, _, _, _, fresh) in enumerate(results):
-            if not fresh:
-                ids[i] = next((g.id for g in old.values() if g.shape is shape and g.id not in taken), None)
-                if ids[i] is not None:
-                    taken.add(ids[i])
+        # Unchanged results keep their ids outright (the cache holds the last fusion's groups only).
+        for i, (*_, kept) in enumerate(results):
+            if kept is not None and kept in old and kept not in taken:
+                ids[i] = kept
+                taken.add(kept)
         # Changed ones inherit old ids by overlap, largest overlaps first (a wall that split into the
         # wall and a stub keeps its id on the wall, whichever piece is listed first).
         pairs = []
@@ -246,15 +242,14 @@ class GlobalMap:
             if ids[i] is None and gid not in taken and area > 0:
                 ids[i] = gid
                 taken.add(gid)
-        for i, (shape, observed, updated, key, fresh) in enumerate(results):
+        for i, (shape, observed, updated, key, kept) in enumerate(results):
             gid = ids[i]
             if gid is None:
                 gid = self._take_id()
-            if fresh:
-                changed.append(gid)
             g = GlobalObstacle(gid, shape, observed, updated, key)
             out[gid] = g
-            if fresh:
+            if kept is None:  # fresh: new or refitted
+                changed.append(gid)
                 new_groups[(key, polish)].append(g)
         changed.extend(gid for gid in old if gid not in out)
         self.obstacles = out

@@ -69,12 +69,13 @@ class MappedObstacle:
 
 
 class ObstacleTrack:
-    """The returns of one obstacle (points, covariances, sensor origins) and its fit."""
+    """The returns of one obstacle (points, covariances, sensor origins) and its fit (one vehicle's: a
+    local map holds one vehicle's returns, so who saw them is the map's sysid, not a column)."""
 
     def __init__(self, oid: int) -> None:
         self.id = oid
-        self._chunks: list[tuple[F64, F64, F64, NDArray[np.int64]]] = []
-        self._cache: tuple[F64, F64, F64, NDArray[np.int64]] | None = None
+        self._chunks: list[tuple[F64, F64, F64]] = []
+        self._cache: tuple[F64, F64, F64] | None = None
         self.version = 0  # bumps when returns are added
         self.total = 0  # returns ever added (trimming drops old ones, this keeps counting)
         self.first_seen = math.inf
@@ -82,36 +83,33 @@ class ObstacleTrack:
         self.fit: list[FittedShape] = []
         self.updated = 0.0
 
-    def add(self, points: F64, cov: F64, origins: F64, sysid: NDArray[np.int64], t: float) -> None:
+    def add(self, points: F64, cov: F64, origins: F64, t: float) -> None:
         if len(points):
-            self._chunks.append((points, cov, origins, sysid))
+            self._chunks.append((points, cov, origins))
             self._cache = None
             self.version += 1
             self.total += len(points)
             self.updated = max(self.updated, t)
             self.first_seen = min(self.first_seen, t)
 
-    def arrays(self) -> tuple[F64, F64, F64, NDArray[np.int64]]:
+    def arrays(self) -> tuple[F64, F64, F64]:
         if self._cache is None:
             if not self._chunks:
-                self._cache = (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
+                self._cache = (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 2)))
             else:
                 self._cache = tuple(np.concatenate(c) for c in zip(*self._chunks))  # type: ignore[assignment]
                 self._chunks = [self._cache]  # type: ignore[list-item]
         return self._cache  # type: ignore[return-value]
 
     def trim(self, max_points: int) -> None:
-        p, c, o, s = self.arrays()
+        p, c, o = self.arrays()
         if len(p) > max_points:
-            self._cache = (p[-max_points:], c[-max_points:], o[-max_points:], s[-max_points:])
+            self._cache = (p[-max_points:], c[-max_points:], o[-max_points:])
             self._chunks = [self._cache]
 
     def __len__(self) -> int:
         return sum(len(c[0]) for c in self._chunks)
 
-    @property
-    def observed_by(self) -> frozenset[int]:
-        return frozenset(np.unique(self.arrays()[3]).tolist())
 
 
 class LocalMap:
@@ -170,10 +168,9 @@ class LocalMap:
             owner[members] = oid
         owner = np.array([live(int(o)) for o in owner], dtype=np.int64) if alias else owner
         touched = set(np.unique(owner).tolist())
-        sysid = np.full(len(pts), self.sysid, dtype=np.int64)
         for oid in touched:
             m = owner == oid
-            self.tracks[oid].add(pts[m], cov[m], org[m], sysid[m], t)
+            self.tracks[oid].add(pts[m], cov[m], org[m], t)
         self.cells.add(pts, cov, owner)
         self.counters["returns"] += len(pts)
         self.dirty |= touched
@@ -190,8 +187,8 @@ class LocalMap:
         sizes = [self._fitted_size.pop(oid, 0) for oid in others] + [self._fitted_size.get(into, 0)]
         for oid in others:
             gone = self.tracks.pop(oid)
-            p, c, o, s = gone.arrays()
-            keep.add(p, c, o, s, gone.updated)
+            p, c, o = gone.arrays()
+            keep.add(p, c, o, gone.updated)
             self.dirty.discard(oid)
             self.counters["merges"] += 1
         self.cells.relabel({oid: into for oid in others})
@@ -247,7 +244,7 @@ class LocalMap:
         self.counters["strays_dropped"] += 1
 
     def _refit(self, track: ObstacleTrack, t: float) -> list[int]:
-        p, c, o, s = track.arrays()
+        p, c, o = track.arrays()
         pieces = fit_pieces(p, o, self.settings.fit)
         self.counters["refits"] += 1
         pieces = [f for f in pieces if len(f.points) >= self.settings.min_points]
@@ -262,18 +259,18 @@ class LocalMap:
         for f in pieces[1:]:
             claimed[f.points] = True
             new = self.tracks[self._new_track()]
-            new.add(p[f.points], c[f.points], o[f.points], s[f.points], t)
+            new.add(p[f.points], c[f.points], o[f.points], t)
             new.fit = [FittedShape(f.splinegon, f.vertices, f.polygon, f.kind, np.arange(len(f.points)))]
             new.fitted_version = new.version
             new.updated = t
             ids.append(new.id)
             self.counters["splits"] += 1
         keep = ~claimed
-        track._chunks, track._cache = [(p[keep], c[keep], o[keep], s[keep])], None
+        track._chunks, track._cache = [(p[keep], c[keep], o[keep])], None
         track.fitted_version = track.version
         self.cells.drop(track.id)
         for oid in ids:
-            q, qc, _, _ = self.tracks[oid].arrays()
+            q, qc, _ = self.tracks[oid].arrays()
             self.cells.add(q, qc, np.full(len(q), oid, dtype=np.int64))
         return ids
 
@@ -282,8 +279,9 @@ class LocalMap:
     def obstacles(self) -> list[MappedObstacle]:
         """The fitted obstacles, by id."""
         out = []
+        seen = frozenset({self.sysid})
         for oid in sorted(self.tracks):
             tr = self.tracks[oid]
             if tr.fit:
-                out.append(MappedObstacle(oid, tr.fit[0], len(tr), tr.observed_by, tr.updated, tr.fitted_version))
+                out.append(MappedObstacle(oid, tr.fit[0], len(tr), seen, tr.updated, tr.fitted_version))
         return out

@@ -64,10 +64,9 @@ class MappingSession:
         kind = msg.get_type()
         if kind != "MISSION_ITEM_REACHED" and kind != "GLOBAL_POSITION_INT":
             return
-        pose = self.tracker.pose(sysid)
-        if pose is None:
+        t = self.tracker.time(sysid)  # the schedule needs the time only, not a pose prediction
+        if t is None:
             return
-        t = pose.t
         self.t_end = max(self.t_end, t)
         if self._last_fuse is None:
             self._last_fuse = self.t_end
