@@ -28,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -39,19 +38,12 @@ from typing import Iterator
 os.environ.setdefault("MAVLINK20", "1")
 
 from gcs.fleet import Fleet, FleetSettings  # noqa: E402
+from tests.conftest import free_udp_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PER_STUB = 50
 BIN_S = 1e-5  # histogram resolution: 10 us
 BINS = 50_000  # up to 500 ms; later ones go to the overflow count
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
 
 def _rss_mb() -> float:
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -177,7 +169,7 @@ def run() -> Iterator[dict]:
     seconds = float(env) if env else 60.0
     print(f"# soak: {seconds:.0f} s wall ({'SOAK_SECONDS' if env else 'default; SOAK_SECONDS=600 for the full run'})",
           file=sys.stderr, flush=True)
-    ports = (_free_port(), _free_port())
+    ports = (free_udp_port(), free_udp_port())
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
         procs = []
         try:

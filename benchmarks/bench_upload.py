@@ -32,7 +32,6 @@ import json
 import math
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -44,6 +43,7 @@ from typing import Iterator
 os.environ.setdefault("MAVLINK20", "1")
 
 from gcs.fleet import Fleet, FleetSettings  # noqa: E402
+from tests.conftest import free_udp_port  # noqa: E402
 from gcs.protocol.dialect import mavlink as M  # noqa: E402
 from gcs.protocol.mission import MissionItemInt, MissionUpload  # noqa: E402
 
@@ -59,17 +59,9 @@ LOSS_RETRY_MS = int(os.environ.get("UPLOAD_LOSS_RETRY_MS", "40"))  # 250: the de
 HOME_LAT, HOME_LON = 47.397742, 8.545594
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 class Stub:
     def __init__(self, loss: float, tmp: Path, tag: str, retry_ms: int | None = None) -> None:
-        self.port = _free_port()
+        self.port = free_udp_port()
         self.summary = tmp / f"summary-{tag}.json"
         cmd = [sys.executable, "-m", "sitl_stub", "--quiet", "--vehicles", "1", "--autopilot", "px4",
                "--frame", "plane", "--seed", str(SEED), "--gcs", f"udp:127.0.0.1:{self.port}",
