@@ -19,7 +19,6 @@ import numpy as np
 import shapely
 from pymavlink.dialects.v20 import common as M
 
-from gcs.estimation.frames import LocalFrame
 from gcs.fleet.fleet import Fleet, FleetSettings
 from gcs.planner.mapping_plan import standoff_orbit
 from gcs.protocol.mission import MissionError, MissionItemInt

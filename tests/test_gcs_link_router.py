@@ -85,7 +85,7 @@ def test_serial_link_over_a_pty() -> None:
 
     async def main() -> None:
         router = Router()
-        link = await router.open(f"serial:{name}:57600")
+        await router.open(f"serial:{name}:57600")
         heard: list = []
         router.subscribe(lambda m, link: heard.append(m))
         enc = M.MAVLink(None, 4, 1)

@@ -300,7 +300,7 @@ def test_copter_limits_and_stop(targets, speed) -> None:
         vmax = p.max_speed if speed is None else min(speed, p.max_speed)
         overshoot = 0.0
         for _ in range(int((d0 / vmax + 40.0) / DT)):
-            ve, vn, vu, yaw = s.ve, s.vn, s.vu, s.yaw
+            ve, vn, yaw = s.ve, s.vn, s.yaw
             m.step(s, cmd, DT)
             assert math.hypot(s.ve - ve, s.vn - vn) <= p.max_accel * DT * (1 + 1e-9)
             assert math.hypot(s.ve, s.vn) <= vmax * (1 + 1e-9)
