@@ -16,10 +16,13 @@ flight's timing.
   (outline, DCE, local fits, splinegon), median over the six obstacles,
   and ``mapping_polish_ms``, the least-squares polish on top.
 * ``mapping_fusion_50_*``: 50 obstacles (the six scanned ones, copied on a
-  grid), each seen by two vehicles (its returns split between them):
-  the first fusion (every group refitted from both vehicles' returns),
-  an incremental one after one vehicle's update of one obstacle, and one
-  with nothing changed.
+  grid), each orbited whole by two vehicles whose scans have their own
+  noise and GPS bias (2.5 m per axis, as the stub draws it): the first
+  fusion (a group whose best view explains the other's, once their
+  offset is estimated, costs no refit; the barn and the silo, 12 m apart,
+  are seen in parts and are refitted), the same with every group
+  refitted (``refit_all``), an incremental one after one vehicle's
+  update of one obstacle, and one with nothing changed.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 
 from gcs.mapping.fit import fit_pieces, polish_splinegon
 from gcs.mapping.global_map import GlobalMap
-from gcs.mapping.local_map import LocalMap
+from gcs.mapping.local_map import LocalMap, MapSettings
 from tests.scenes import scan_world
 
 
@@ -80,27 +83,33 @@ def run() -> Iterator[dict[str, Any]]:
            "unit": "ms per obstacle (median of 6, ~700-1200 returns)"}
     yield {"name": "mapping_polish_ms", "value": _ms(statistics.median(pol)), "unit": "ms per obstacle (median)"}
 
-    # 50 obstacles on a grid, each seen by two vehicles.
-    maps = {1: LocalMap(1), 2: LocalMap(2)}
-    base = [(s.points[s.obstacle == k], s.cov[s.obstacle == k], s.origin[s.obstacle == k])
-            for k in np.unique(s.obstacle)]
-    centre = [p.mean(axis=0) for p, _, _ in base]
-    for i in range(50):
-        p, c, o = base[i % len(base)]
-        shift = np.array([(i % 10) * 400.0, (i // 10) * 400.0]) - centre[i % len(base)]
-        half = np.arange(len(p)) % 2
-        for sysid in (1, 2):
-            m = half == sysid - 1
-            maps[sysid].add(p[m] + shift, c[m], o[m] + shift, 1.0)
-    for lm in maps.values():
-        lm.update(1.0, force=True)
+    # 50 obstacles on a grid, each orbited whole by two vehicles with independent noise and GPS biases
+    # drawn like the stub's (2.5 m per axis): what two vehicles mapping the same area hand over.
+    scans = {1: scan_world("default", seed=3, bias_sigma=2.5), 2: scan_world("default", seed=4, bias_sigma=2.5)}
+    kinds = np.unique(scans[1].obstacle)
+    centre = {int(k): scans[1].points[scans[1].obstacle == k].mean(axis=0) for k in kinds}
+    maps = {v: LocalMap(v) for v in scans}
+    for v, sc in scans.items():
+        for i in range(50):
+            k = int(kinds[i % len(kinds)])
+            m = sc.obstacle == k
+            shift = np.array([(i % 10) * 400.0, (i // 10) * 400.0]) - centre[k]
+            maps[v].add(sc.points[m] + shift, sc.cov[m], sc.origin[m] + shift, 1.0)
+        maps[v].update(1.0, force=True)
     gm = GlobalMap()
     t0 = time.perf_counter()
     gm.fuse(maps, 1.0)
     first = time.perf_counter() - t0
     n_obs = len(gm.obstacles)
-    p, c, o = base[0]
-    shift = -centre[0]
+    first_refits = gm.counters["group_refits"]
+    every = GlobalMap(MapSettings(explain_fraction=1.01))  # no group explained: every one refitted
+    t0 = time.perf_counter()
+    every.fuse(maps, 1.0)
+    refit_all = time.perf_counter() - t0
+    k = int(kinds[0])
+    m = scans[1].obstacle == k
+    p, c, o = scans[1].points[m], scans[1].cov[m], scans[1].origin[m]
+    shift = -centre[k]
     maps[1].add(p[::2] + shift + 0.01, c[::2], o[::2] + shift, 2.0)
     maps[1].update(2.0, force=True)
     t0 = time.perf_counter()
@@ -110,7 +119,9 @@ def run() -> Iterator[dict[str, Any]]:
     gm.fuse(maps, 3.0)
     nothing = time.perf_counter() - t0
     yield {"name": "mapping_fusion_50_first_ms", "value": _ms(first), "unit": "ms", "obstacles": n_obs,
-           "goal_ms": 50.0}
+           "groups_refitted": first_refits, "goal_ms": 50.0}
+    yield {"name": "mapping_fusion_50_refit_all_ms", "value": _ms(refit_all), "unit": "ms (every group refitted)",
+           "groups_refitted": every.counters["group_refits"]}
     yield {"name": "mapping_fusion_50_incremental_ms", "value": _ms(incremental), "unit": "ms (one obstacle changed)",
            "changed": len(changed), "goal_ms": 50.0}
     yield {"name": "mapping_fusion_50_unchanged_ms", "value": _ms(nothing), "unit": "ms (nothing changed)",

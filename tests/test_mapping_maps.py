@@ -272,3 +272,34 @@ def test_two_vehicles_displaced_by_their_gps_bias_are_aligned_before_fusion() ->
         (g,) = mb.global_map.obstacles.values()
         ious[align] = g.shape.polygon.intersection(truth).area / g.shape.polygon.union(truth).area
     assert ious[3] > 0.985 and ious[3] > ious[0] + 0.01, ious
+
+
+def test_two_whole_views_offset_by_their_biases_fuse_without_a_refit_at_their_mean() -> None:
+    # Both vehicles orbited the obstacle whole; their GPS biases differ by 3 m. The best-observed view
+    # explains the other once the offset is estimated, so the live fusion costs no refit, and the
+    # shape sits between the two (at the mean of the biases), not on either vehicle's.
+    truth = shapely.Point(100, 50).buffer(25, quad_segs=128)
+    maps = {}
+    for sysid, offset, n in ((1, (1.5, 0.0), 1000), (2, (-1.5, 0.0), 900)):
+        p, c, o = ring_points(100, 50, 25, n, seed=sysid)
+        maps[sysid] = LocalMap(sysid)
+        maps[sysid].add(p + offset, c, o + offset, 1.0)
+        maps[sysid].update(1.0, force=True)
+    gm = GlobalMap()
+    gm.fuse(maps, 1.0)
+    (g,) = gm.obstacles.values()
+    assert gm.counters["group_refits"] == 0 and g.observed_by == {1, 2}
+    centre = g.shape.polygon.centroid
+    assert abs(centre.x - 100.0) < 0.3 and abs(centre.y - 50.0) < 0.3, (centre.x, centre.y)
+    iou = g.shape.polygon.intersection(truth).area / g.shape.polygon.union(truth).area
+    one_view = maps[1].obstacles()[0].shape.polygon
+    assert iou > one_view.intersection(truth).area / one_view.union(truth).area + 0.02, iou
+    # Views that agree need no offset: the best member's shape comes through unmoved.
+    maps[2] = LocalMap(2)
+    p, c, o = ring_points(100, 50, 25, 900, seed=5)
+    maps[2].add(p + (1.5, 0.0), c, o + (1.5, 0.0), 1.0)
+    maps[2].update(1.0, force=True)
+    gm = GlobalMap()
+    gm.fuse(maps, 1.0)
+    (g,) = gm.obstacles.values()
+    assert gm.counters["group_refits"] == 0 and g.shape is maps[1].obstacles()[0].shape

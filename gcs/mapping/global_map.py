@@ -14,15 +14,17 @@ takes the id of the previous obstacle it overlaps most.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import shapely
+import shapely.affinity
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from gcs.geometry.splinegon import Splinegon
 from gcs.mapping.fit import FittedShape, fit_pieces
 from gcs.mapping.local_map import LocalMap, MapSettings
 
@@ -111,29 +113,53 @@ class GlobalMap:
         return self._assign_ids(results, new_groups, polish)
 
     def _explained(self, members: list[tuple[int, Any]], local_maps: Mapping[int, LocalMap]) -> FittedShape | None:
-        """The shape of the best-observed member when it explains every other member's returns, else None.
+        """The best-observed member's shape when it explains every other vehicle's returns, else None.
 
-        Deciding "one obstacle" this way costs a distance query instead of a
-        refit: two vehicles that saw the same obstacle whole agree, and the
-        one with more returns is kept.  Where they saw different parts (or
-        disagree by more than ``explain_m``) the group is refitted.
+        Deciding "one obstacle" this way costs a few distance queries instead
+        of a refit: two vehicles that saw the same obstacle whole agree, up to
+        the offset between their GPS biases.  That offset is estimated (one
+        least-squares translation per vehicle, `_translation`) before the
+        check, and the shape returned is moved by the mean of the vehicles'
+        offsets, so it sits at the average of their biases, as a refit of
+        their aligned returns would (`_align`).  Where they saw different
+        parts, or still disagree by more than ``explain_m``, the group is
+        refitted from its returns.
         """
-        _, best = max(members, key=lambda m: m[1].points)
+        best_sysid, best = max(members, key=lambda m: m[1].points)
         if len(members) == 1:
             return best.shape
         sg = best.shape.splinegon
         if sg is None:
             return None
         s = self.settings
+        views: dict[int, list[F64]] = {}
         for sysid, ob in members:
-            if ob is best:
-                continue
-            pts = local_maps[sysid].tracks[ob.id].arrays()[0]
-            if len(pts) > s.explain_sample:
-                pts = pts[np.linspace(0, len(pts) - 1, s.explain_sample).astype(np.int64)]
-            if np.mean(sg.distance(pts) <= s.explain_m) < s.explain_fraction:
+            if ob is not best:
+                views.setdefault(sysid, []).append(local_maps[sysid].tracks[ob.id].arrays()[0])
+        shifts = [np.zeros(2)]  # the best member's vehicle
+        for sysid in sorted(views):
+            pts = _spread(np.concatenate(views[sysid]), s.explain_sample)
+            d = sg.signed_distance(pts)
+            shift = np.zeros(2)
+            if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
+                moved = d
+                for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
+                    step = _translation(sg, pts + shift, moved, s)
+                    if step is None:
+                        break
+                    shift = shift + step
+                    moved = sg.signed_distance(pts + shift)
+                    if np.hypot(*step) < 0.05:
+                        break
+                if _spread_m(moved, s) <= s.align_gain * _spread_m(d, s):  # kept only if it helps
+                    d = moved
+                else:
+                    shift = np.zeros(2)
+                shifts.append(shift)
+            if np.mean(np.abs(d) <= s.explain_m) < s.explain_fraction:
                 return None
-        return best.shape
+        off = -np.mean(shifts, axis=0)
+        return best.shape if not off.any() else _translate(best.shape, off)
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
                polish: bool = False) -> list[FittedShape]:
@@ -172,28 +198,12 @@ class GlobalMap:
                 break
             sg = pieces[0].splinegon
             if base is None:  # how well the unaligned views agree: what the alignment must beat
-                base = float(np.median(np.minimum(np.abs(sg.signed_distance(q)), s.align_gate_m)))
+                base = _spread_m(sg.signed_distance(q), s)
             step = {}
             for v in ids:
-                m = who == v
-                pts = q[m]
-                if len(pts) > s.explain_sample:
-                    pts = pts[np.linspace(0, len(pts) - 1, s.explain_sample).astype(np.int64)]
-                d = sg.signed_distance(pts)
-                near = np.abs(d) < s.align_gate_m  # returns of other obstacles or strays do not pull
-                step[int(v)] = np.zeros(2)
-                if near.sum() < 20:
-                    continue
-                e = 0.05
-                gx = (sg.signed_distance(pts[near] + [e, 0.0]) - d[near]) / e
-                gy = (sg.signed_distance(pts[near] + [0.0, e]) - d[near]) / e
-                g = np.column_stack([gx, gy])
-                a = g.T @ g
-                # A view of a nearly straight stretch fixes the shift across it only: leave such a
-                # vehicle where it is rather than slide it along.
-                if np.linalg.cond(a) > s.align_max_condition:
-                    continue
-                step[int(v)] = -np.linalg.solve(a, g.T @ d[near])
+                pts = _spread(q[who == v], s.explain_sample)
+                got = _translation(sg, pts, sg.signed_distance(pts), s)
+                step[int(v)] = np.zeros(2) if got is None else got
             mean = np.mean([step[int(v)] for v in ids], axis=0)
             moved = 0.0
             for v in ids:
@@ -208,8 +218,7 @@ class GlobalMap:
         pieces = fit_pieces(q, o, s.fit)
         if base is None or not pieces or pieces[0].splinegon is None:
             return p, o
-        after = float(np.median(np.minimum(np.abs(pieces[0].splinegon.signed_distance(q)), s.align_gate_m)))
-        if after > s.align_gain * base:
+        if _spread_m(pieces[0].splinegon.signed_distance(q), s) > s.align_gain * base:
             return p, o
         off = np.array([shift[int(v)] for v in who])
         return p + off, o + off
@@ -278,3 +287,45 @@ class GlobalMap:
                                  "properties": {**props, "vertices": len(g.shape.vertices), "arcs": [],
                                                 "area_m2": round(g.shape.polygon.area, 3)}})
         return {"type": "FeatureCollection", "features": features}
+
+
+def _spread(points: F64, n: int) -> F64:
+    """At most ``n`` of ``points``, evenly spread over the array (returns are stored in time order)."""
+    if len(points) <= n:
+        return points
+    return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
+
+
+def _spread_m(signed: F64, s: MapSettings) -> float:
+    """How far returns lie from a curve: their median distance, each capped at ``align_gate_m`` (strays)."""
+    return float(np.median(np.minimum(np.abs(signed), s.align_gate_m)))
+
+
+def _translation(sg: Splinegon, pts: F64, d: F64, s: MapSettings) -> F64 | None:
+    """The translation that moves ``pts`` (signed distances ``d``) onto ``sg``: one Gauss-Newton step.
+
+    Only returns within ``align_gate_m`` of the curve pull (another obstacle's
+    or a stray's do not).  None when fewer than 20 do, or when they fix the
+    shift in one direction only (normal equations' condition number above
+    ``align_max_condition``: a view of a nearly straight stretch would slide
+    along it).  The gradient is by finite differences, both in one query.
+    """
+    near = np.abs(d) < s.align_gate_m
+    k = int(near.sum())
+    if k < 20:
+        return None
+    q = pts[near]
+    e = 0.05
+    dd = sg.signed_distance(np.concatenate([q + (e, 0.0), q + (0.0, e)]))
+    g = (dd.reshape(2, k) - d[near]).T / e
+    a = g.T @ g
+    if np.linalg.cond(a) > s.align_max_condition:
+        return None
+    return -np.linalg.solve(a, g.T @ d[near])
+
+
+def _translate(shape: FittedShape, off: F64) -> FittedShape:
+    sg = shape.splinegon
+    moved = None if sg is None else Splinegon(sg.vertices + off, sg.tangents, sg.sweep_limit)
+    return replace(shape, splinegon=moved, vertices=shape.vertices + off,
+                   polygon=shapely.affinity.translate(shape.polygon, float(off[0]), float(off[1])))

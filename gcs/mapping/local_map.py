@@ -30,8 +30,9 @@ class MapSettings:
     at its last fit, and at least ``refit_min_new``: a refit over a handful of new returns moves
     nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms).
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
-    no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
-    it (``explain_sample`` returns checked per member).  Tracks that stay under ``min_points`` for
+    no refit, when ``explain_fraction`` of every other vehicle's returns lie within ``explain_m`` of
+    it (``explain_sample`` returns checked per vehicle) once that vehicle's offset (GPS bias against
+    the best member's) is estimated in up to ``explain_align_steps`` Gauss-Newton steps.  Tracks that stay under ``min_points`` for
     ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run).
     A group refitted from several vehicles' returns is first aligned (``align_iterations`` rounds of
     one translation per vehicle, from the returns within ``align_gate_m`` of the fitted curve; a
@@ -53,6 +54,7 @@ class MapSettings:
     explain_m: float = 1.5
     explain_fraction: float = 0.9
     explain_sample: int = 400
+    explain_align_steps: int = 4
 
 
 @dataclass(frozen=True, eq=False)
