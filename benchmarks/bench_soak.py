@@ -20,6 +20,9 @@ Measured over the soak, after all 100 are discovered (SOAK_SECONDS, default
   while the loop is busy shows as event-loop lag (a 10 ms sleeper's
   overshoot), reported next to it.
 * Resident memory (VmRSS) at start, middle and end, sampled every 5 s.
+
+The fleet runs on the loop the `gcs` command uses (`gcs.event_loop`,
+reported as ``gcs_loop``; ``GCS_EVENT_LOOP=asyncio`` for asyncio's own).
 Goals: p99 < 50 ms, RSS < 400 MB and flat.
 """
 
@@ -37,6 +40,8 @@ from typing import Iterator
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from gcs.event_loop import loop_name  # noqa: E402
+from gcs.event_loop import run as run_loop  # noqa: E402
 from gcs.fleet import Fleet, FleetSettings  # noqa: E402
 from tests.conftest import free_udp_port  # noqa: E402
 
@@ -175,13 +180,14 @@ def run() -> Iterator[dict]:
         try:
             for k, port in enumerate(ports):
                 procs.append(_start_stub(port, k * PER_STUB, seconds, Path(tmp) / f"s{k}.json"))
-            r = asyncio.run(soak(ports, seconds))
+            r = run_loop(soak(ports, seconds))
         finally:
             for p in procs:
                 _stop(p)
     lat, lag, rss = r["lat"], r["lag"], r["rss"]
     mid = rss[len(rss) // 2][1]
-    base = {"soak_s": round(r["wall_s"], 1), "soak_seconds_source": "SOAK_SECONDS" if env else "default"}
+    base = {"soak_s": round(r["wall_s"], 1), "soak_seconds_source": "SOAK_SECONDS" if env else "default",
+            "gcs_loop": loop_name()}
     yield {"name": "soak_100_vehicles_cpu", "value": round(r["cpu_s"] / r["wall_s"], 3), "unit": "cores",
            "msgs_per_s": round(r["received"] / r["wall_s"]), "vehicles": r["vehicles"],
            "stale_vehicles": r["stale"], "seq_gaps": r["seq_gaps"], "bad_crc": r["bad_crc"],

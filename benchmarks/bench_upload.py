@@ -21,8 +21,9 @@ which makes a 500-item upload take over a minute). Goal: gcs no slower
 than MAVSDK at 0 % loss.
 
 Parts of it: ``UPLOAD_SIZES=100,500``, ``UPLOAD_LOSSES=0,0.2``,
-``UPLOAD_REPEAT=5``; ``UPLOAD_LOOP=uvloop`` runs the gcs side on uvloop (if
-installed; reported as ``gcs_loop``).
+``UPLOAD_REPEAT=5``. The gcs side runs on the loop the `gcs` command uses
+(`gcs.event_loop`: uvloop where installed; ``GCS_EVENT_LOOP=asyncio`` for
+asyncio's own), reported as ``gcs_loop``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ from typing import Iterator
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from gcs.event_loop import loop_name  # noqa: E402
+from gcs.event_loop import run as run_loop  # noqa: E402
 from gcs.fleet import Fleet, FleetSettings  # noqa: E402
 from tests.conftest import free_udp_port  # noqa: E402
 from gcs.protocol.dialect import mavlink as M  # noqa: E402
@@ -53,8 +56,7 @@ SEED = 7
 # UPLOAD_SIZES=100,500 UPLOAD_LOSSES=0 to run a part (e.g. while tuning the 0 % case).
 SIZES = tuple(int(x) for x in os.environ.get("UPLOAD_SIZES", "100,500").split(","))
 LOSSES = tuple(float(x) for x in os.environ.get("UPLOAD_LOSSES", "0,0.2").split(","))
-# UPLOAD_LOOP=uvloop runs the gcs side on uvloop (if installed) instead of asyncio's own loop.
-LOOP = os.environ.get("UPLOAD_LOOP", "asyncio")
+LOOP = loop_name()  # as the CLI runs: GCS_EVENT_LOOP=asyncio|uvloop to choose
 LOSS_RETRY_MS = int(os.environ.get("UPLOAD_LOSS_RETRY_MS", "40"))  # 250: the dev guide's (slow: minutes)
 HOME_LAT, HOME_LON = 47.397742, 8.545594
 
@@ -171,12 +173,7 @@ def case(gcs_port: int, mavsdk_port: int, n: int) -> dict[str, dict]:
             res["gcs"]["duplicates"] = sum(m.duplicates for m in machines)
 
     try:
-        if LOOP == "uvloop":
-            import uvloop
-
-            uvloop.run(main())
-        else:
-            asyncio.run(main())
+        run_loop(main())
     finally:
         sdk.destroy()
     return res

@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from . import __version__
+from .event_loop import EventLoopError
+from .event_loop import run as run_loop
 
 if TYPE_CHECKING:
     from .fleet.mapping import LiveMapper
@@ -262,11 +264,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         if args.command == "watch":
-            return asyncio.run(_watch(args))
+            return run_loop(_watch(args))
         if args.command == "mission":
             if args.action is None:
                 parser.parse_args(["mission", "--help"])
-            return asyncio.run(_mission(args))
+            return run_loop(_mission(args))
         if args.command == "plan":
             from .cli_plan import run as run_plan
 
@@ -275,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .cli_replay import run as run_replay
 
             return run_replay(args)
-    except (TransportError, AddressError) as exc:
+    except (TransportError, AddressError, EventLoopError) as exc:
         print(f"gcs: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
