@@ -219,6 +219,7 @@ async def _watch(args: argparse.Namespace) -> int:
         finally:
             if mapper is not None:
                 _write_map(mapper, args.map, final=True)
+                mapper.close()
     return 0
 
 

@@ -42,6 +42,6 @@ def test_a_bad_choice_is_a_clear_error_and_leaves_no_coroutine_behind(monkeypatc
 
 def test_the_cli_says_what_was_wrong_with_the_choice() -> None:
     out = subprocess.run([sys.executable, "-m", "gcs", "watch", "--connect", "udpin:127.0.0.1:0", "--duration", "0"],
-                         env={**os.environ, ENV: "nope"}, capture_output=True, text=True, timeout=60)
+                         env={**os.environ, ENV: "nope"}, capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 2
     assert "GCS_EVENT_LOOP='nope'" in out.stderr and "Traceback" not in out.stderr

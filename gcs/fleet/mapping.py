@@ -6,48 +6,162 @@
         fc = mapper.map_geojson()     # DESIGN.md map file, as of the latest fusion (every 10 s)
         pose = mapper.pose(3)         # vehicle 3's EKF pose and covariance
         mapper.fuse(final=True)       # at the end: refit what changed and polish
+        mapper.close()
 
 It subscribes to the fleet's router, so it sees what the tlog records, in
 the same order: `gcs replay` of that tlog rebuilds the same map, and the
 same intermediate maps (the session refits at the vehicles' waypoints and
-fuses every 10 s of *message* time, never on the wall clock).  The
-session is pure and cheap per message (about 12 us: the EKF step or a
-range reading queued); a refit is 10-30 ms, at waypoints.
+fuses every 10 s of *message* time, never on the wall clock).
+
+The router calls us from the link's receive callback, on the event loop.
+The session's tracker (the EKF step, a range reading queued: about 12 us
+a message) and its schedule stay there; the map builder's work (a refit
+is 10-45 ms at a waypoint, a fusion that must refit is as much per
+obstacle) goes to a thread of its own (`MappingThread`), in the order the
+session made it, so the maps are still the ones a replay builds. Run
+inline, every refit would stall every link for its length: heartbeats,
+the round trips of a mission upload, everyone's telemetry. numpy, scipy
+and GEOS release the GIL in their heavy parts; the pure-Python parts of a
+fit hold it for at most the interpreter's switch interval (5 ms) at a time.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
+import queue
+import threading
+from collections.abc import Callable
 from typing import Any
 
 from gcs.estimation.ekf import Pose
 from gcs.estimation.frames import LocalFrame
+from gcs.estimation.range_points import RangeReturns
+from gcs.mapping.builder import MapBuilder
 from gcs.mapping.session import MappingSession, SessionSettings
 
-__all__ = ["LiveMapper"]
+__all__ = ["LiveMapper", "MappingThread"]
 
 _log = logging.getLogger(__name__)
 
+_STOP = object()
+
+
+class MappingThread:
+    """A `MapBuilder` whose calls run, in the order made, on a worker thread.
+
+    It stands in for the builder inside a `MappingSession` (the calls the
+    session makes: `add`, `waypoint`, `fuse`, `to_geojson`). `add`,
+    `waypoint` and a periodic `fuse` are queued and return at once (their
+    results are not used by the session); a final `fuse` waits for
+    everything queued before it and returns the changed ids. The map is
+    read from the builder's latest fusion, which the worker replaces whole.
+    A call that raises is counted (`errors`) and logged the first time;
+    the calls after it still run.
+    """
+
+    def __init__(self, builder: MapBuilder) -> None:
+        self.builder = builder
+        self.settings = builder.settings
+        self.errors = 0
+        self.queued = 0
+        self.done = 0
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="gcs-mapping", daemon=True)
+        self._thread.start()
+
+    @property
+    def backlog(self) -> int:
+        """Calls handed over and not finished yet (the map lags the telemetry by these)."""
+        return self.queued - self.done
+
+    def add(self, returns: RangeReturns) -> None:
+        self._put(self.builder.add, (returns,))
+
+    def waypoint(self, sysid: int, t: float) -> None:
+        self._put(self.builder.waypoint, (sysid, t))
+
+    def fuse(self, t: float, *, final: bool = False) -> list[int]:
+        if not final:
+            self._put(self.builder.fuse, (t,))
+            return []
+        done: concurrent.futures.Future[list[int]] = concurrent.futures.Future()
+        self._put(self.builder.fuse, (t,), {"final": True}, done)
+        return done.result()
+
+    def to_geojson(self, to_lonlat: Callable[..., Any]) -> dict[str, Any]:
+        return self.builder.to_geojson(to_lonlat)
+
+    def drain(self, timeout: float | None = None) -> None:
+        """Wait until everything queued so far has run."""
+        done: concurrent.futures.Future[None] = concurrent.futures.Future()
+        self._put(lambda: None, (), None, done)
+        done.result(timeout)
+
+    def close(self, timeout: float | None = 30.0) -> None:
+        """Finish what is queued and stop the thread."""
+        if self._thread.is_alive():
+            self._q.put(_STOP)
+            self._thread.join(timeout)
+
+    def _put(self, fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any] | None = None,
+             done: concurrent.futures.Future[Any] | None = None) -> None:
+        if not self._thread.is_alive():
+            raise RuntimeError("the mapping thread is closed")
+        self.queued += 1
+        self._q.put((fn, args, kwargs or {}, done))
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            fn, args, kwargs, done = item
+            try:
+                out = fn(*args, **kwargs)
+            except Exception as exc:  # noqa: BLE001 - a mapping bug must not stop the maps that follow
+                self.errors += 1
+                if self.errors == 1:
+                    _log.warning("live mapping failed in %s (counted, later calls still run)",
+                                 getattr(fn, "__name__", fn), exc_info=True)
+                if done is not None:
+                    done.set_exception(exc)
+            else:
+                if done is not None:
+                    done.set_result(out)
+            finally:
+                self.done += 1
+
 
 class LiveMapper:
-    def __init__(self, session: MappingSession) -> None:
+    def __init__(self, session: MappingSession, *, thread: bool = True) -> None:
+        """``thread``: run the map builder on a `MappingThread` (False: inline, on the caller's thread)."""
         self.session = session
-        self.errors = 0
+        self.worker: MappingThread | None = None
+        if thread:
+            self.worker = MappingThread(session.builder)
+            session.builder = self.worker  # type: ignore[assignment]
+        self._errors = 0
 
     @classmethod
     def attach(cls, fleet: Any, *, home: tuple[float, float, float] | None = None,
-               settings: SessionSettings = SessionSettings()) -> LiveMapper:
+               settings: SessionSettings = SessionSettings(), thread: bool = True) -> LiveMapper:
         """Start mapping everything ``fleet`` receives from now on (``home``: the local frame's origin)."""
-        mapper = cls(MappingSession(LocalFrame(*home) if home is not None else None, settings))
+        mapper = cls(MappingSession(LocalFrame(*home) if home is not None else None, settings), thread=thread)
         fleet.router.subscribe(mapper._on_message)
         return mapper
+
+    @property
+    def errors(self) -> int:
+        """Messages the session failed on, plus builder calls that raised on the worker."""
+        return self._errors + (self.worker.errors if self.worker is not None else 0)
 
     def _on_message(self, msg: Any, link: Any) -> None:
         try:
             self.session.feed(msg.get_srcSystem(), msg)
         except Exception:  # noqa: BLE001 - a mapping bug must not take the link down; it is counted
-            self.errors += 1
-            if self.errors == 1:  # said once, with the traceback; the count shows the rest
+            self._errors += 1
+            if self._errors == 1:  # said once, with the traceback; the count shows the rest
                 _log.warning("live mapping failed on a %s (counted, link unaffected)", type(msg).__name__,
                              exc_info=True)
 
@@ -55,7 +169,13 @@ class LiveMapper:
         return self.session.tracker.pose(sysid, t)
 
     def fuse(self, *, final: bool = False) -> list[int]:
+        """Fuse now; ``final`` waits for the worker and returns the changed ids (a periodic one: [])."""
         return self.session.fuse(final=final)
 
     def map_geojson(self) -> dict[str, Any]:
         return self.session.map_geojson()
+
+    def close(self) -> None:
+        """Stop the worker after what it has queued (the map stays readable)."""
+        if self.worker is not None:
+            self.worker.close()

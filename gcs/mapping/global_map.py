@@ -273,8 +273,9 @@ class GlobalMap:
     def to_geojson(self, to_lonlat: Callable[[F64], F64]) -> dict[str, Any]:
         """The map file of DESIGN.md: one Polygon feature per obstacle, lon/lat."""
         features = []
-        for gid in sorted(self.obstacles):
-            g = self.obstacles[gid]
+        obstacles = self.obstacles  # one fusion's: a fusion on another thread replaces the dict, never edits it
+        for gid in sorted(obstacles):
+            g = obstacles[gid]
             props = {"id": gid, "observed_by": sorted(g.observed_by), "updated": round(g.updated, 3),
                      "kind": g.shape.kind}
             if g.shape.splinegon is not None:
