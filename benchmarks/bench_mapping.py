@@ -19,8 +19,10 @@ flight's timing.
   grid), each orbited whole by two vehicles whose scans have their own
   noise and GPS bias (2.5 m per axis, as the stub draws it): the first
   fusion (a group whose best view explains the other's, once their
-  offset is estimated, costs no refit; the barn and the silo, 12 m apart,
-  are seen in parts and are refitted), the same with every group
+  offset is estimated, costs no refit; the barn's orbit in this scene
+  runs through the silo 12 m away, which hides part of it, so its two
+  local fits (IoU 0.57-0.69 against the truth) disagree and its 8 copies
+  are refitted), the same with every group
   refitted (``refit_all``), an incremental one after one vehicle's
   update of one obstacle, and one with nothing changed.
 """
@@ -88,11 +90,14 @@ def run() -> Iterator[dict[str, Any]]:
     scans = {1: scan_world("default", seed=3, bias_sigma=2.5), 2: scan_world("default", seed=4, bias_sigma=2.5)}
     kinds = np.unique(scans[1].obstacle)
     centre = {int(k): scans[1].points[scans[1].obstacle == k].mean(axis=0) for k in kinds}
+    # The scene orbits each obstacle with a "vehicle" of its own bias; a copy keeps the returns of
+    # its own obstacle's orbit only (one bias per vehicle, as in flight).
+    orbit = {int(k): int(np.bincount(scans[1].vehicle[scans[1].obstacle == k]).argmax()) for k in kinds}
     maps = {v: LocalMap(v) for v in scans}
     for v, sc in scans.items():
         for i in range(50):
             k = int(kinds[i % len(kinds)])
-            m = sc.obstacle == k
+            m = (sc.obstacle == k) & (sc.vehicle == orbit[k])
             shift = np.array([(i % 10) * 400.0, (i // 10) * 400.0]) - centre[k]
             maps[v].add(sc.points[m] + shift, sc.cov[m], sc.origin[m] + shift, 1.0)
         maps[v].update(1.0, force=True)
@@ -107,7 +112,7 @@ def run() -> Iterator[dict[str, Any]]:
     every.fuse(maps, 1.0)
     refit_all = time.perf_counter() - t0
     k = int(kinds[0])
-    m = scans[1].obstacle == k
+    m = (scans[1].obstacle == k) & (scans[1].vehicle == orbit[k])
     p, c, o = scans[1].points[m], scans[1].cov[m], scans[1].origin[m]
     shift = -centre[k]
     maps[1].add(p[::2] + shift + 0.01, c[::2], o[::2] + shift, 2.0)
