@@ -6,8 +6,9 @@ flown twice, with a `LiveMapper` attached: once as `gcs` runs it (the map
 builder on its `MappingThread`), once with the builder inline in the
 router's callback, as it ran before. Reported for each:
 
-* the event loop's lag: how late a 10 ms sleeper wakes (p50, p99, max);
-  every datagram of every link waits at least that long;
+* the event loop's lag: how late a 10 ms sleeper wakes (p50, p99, max,
+  and when in the flight the max was); every datagram of every link waits
+  at least that long;
 * the time the mapper's message handler holds the loop per message (p99,
   max): the tracker alone with the thread; tracker, refits and fusions
   inline;
@@ -37,6 +38,7 @@ SPEEDUP = float(os.environ.get("LIVE_MAPPING_SPEEDUP", "10"))
 
 def _flight(thread: bool, out: Path) -> dict[str, Any]:
     lags: list[float] = []
+    stamps: list[float] = []
     holds: list[float] = []
     mappers: list[LiveMapper] = []
 
@@ -45,6 +47,7 @@ def _flight(thread: bool, out: Path) -> dict[str, Any]:
             t = time.perf_counter()
             await asyncio.sleep(0.01)
             lags.append(time.perf_counter() - t - 0.01)
+            stamps.append(t)
 
     def on_fleet(fleet: Any) -> None:
         mapper = LiveMapper.attach(fleet, thread=thread)
@@ -70,7 +73,8 @@ def _flight(thread: bool, out: Path) -> dict[str, Any]:
     mapper.close()
     lag, hold = np.array(lags) * 1e3, np.array(holds) * 1e3
     return {"lag_p50": float(np.percentile(lag, 50)), "lag_p99": float(np.percentile(lag, 99)),
-            "lag_max": float(lag.max()), "hold_p99": float(np.percentile(hold, 99)), "hold_max": float(hold.max()),
+            "lag_max": float(lag.max()), "lag_max_at_s": float(stamps[int(lag.argmax())] - stamps[0]),
+            "flight_s": float(stamps[-1] - stamps[0]), "hold_p99": float(np.percentile(hold, 99)), "hold_max": float(hold.max()),
             "messages": len(holds), "backlog_at_end": backlog, "final_fuse_s": final_s,
             "obstacles": len(mapper.map_geojson()["features"]), "errors": mapper.errors,
             "orbits_done": sum(info["orbits_done"].values())}
@@ -87,7 +91,9 @@ def run() -> Iterator[dict[str, Any]]:
            "peer": "builder inline in the router callback", "peer_value": round(i["lag_p99"], 2),
            "ratio": round(r["lag_p99"] / i["lag_p99"], 3) if i["lag_p99"] > 0 else None,
            "p50_ms": round(r["lag_p50"], 2), "max_ms": round(r["lag_max"], 2),
-           "inline_p50_ms": round(i["lag_p50"], 2), "inline_max_ms": round(i["lag_max"], 2), **extra}
+           "max_at_s": round(r["lag_max_at_s"], 1), "flight_s": round(r["flight_s"], 1),
+           "inline_p50_ms": round(i["lag_p50"], 2), "inline_max_ms": round(i["lag_max"], 2),
+           "inline_max_at_s": round(i["lag_max_at_s"], 1), **extra}
     yield {"name": "live_mapping_handler_hold_max", "value": round(r["hold_max"], 2), "unit": "ms per message",
            "peer": "builder inline in the router callback", "peer_value": round(i["hold_max"], 2),
            "ratio": round(r["hold_max"] / i["hold_max"], 3) if i["hold_max"] > 0 else None,
