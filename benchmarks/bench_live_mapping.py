@@ -15,7 +15,9 @@ router's callback, as it ran before. Reported for each:
 * the worker's backlog at the end of the flight and the final map's size.
 
 Figures are wall-clock on a shared 2-core machine: the stub takes one
-core, so the mapping thread and the loop share the other.
+core, so the mapping thread and the loop share the other. The flight
+harness runs the fleet with `asyncio.run` (asyncio's own loop, reported as
+``gcs_loop``), in both runs alike.
 """
 
 from __future__ import annotations
@@ -84,7 +86,7 @@ def run() -> Iterator[dict[str, Any]]:
     with tempfile.TemporaryDirectory(prefix="bench-live-mapping-") as tmp:
         res = {mode: _flight(mode == "thread", Path(tmp) / mode) for mode in ("thread", "inline")}
     r, i = res["thread"], res["inline"]
-    extra = {"speedup": SPEEDUP, "messages": r["messages"], "backlog_at_end": r["backlog_at_end"],
+    extra = {"gcs_loop": "asyncio", "speedup": SPEEDUP, "messages": r["messages"], "backlog_at_end": r["backlog_at_end"],
              "obstacles": r["obstacles"], "errors": r["errors"], "orbits_done": r["orbits_done"],
              "final_fuse_s": round(r["final_fuse_s"], 2)}
     yield {"name": "live_mapping_loop_lag_p99", "value": round(r["lag_p99"], 2), "unit": "ms",

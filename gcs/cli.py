@@ -218,16 +218,19 @@ async def _watch(args: argparse.Namespace) -> int:
                     _write_map(mapper, args.map, final=False)  # the session's latest fusion
         finally:
             if mapper is not None:
-                _write_map(mapper, args.map, final=True)
-                mapper.close()
+                try:
+                    _write_map(mapper, args.map, final=True)
+                finally:
+                    mapper.close()
     return 0
 
 
 def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
     """Write the map file atomically (a reader never sees half a file); ``final`` fuses first.
 
-    Mid-run, the map is the session's own latest fusion (it fuses every 10 s
-    of message time), so `gcs replay` of the tlog rebuilds the same maps.
+    Mid-run, the map is the latest fusion the mapping thread has finished
+    (the session fuses every 10 s of message time), one of the maps `gcs
+    replay` of the tlog rebuilds.
     """
     import json
 

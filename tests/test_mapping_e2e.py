@@ -29,8 +29,9 @@ def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path
     assert all(info["orbits_done"].values()), info["orbits_done"]
     w = load_world("default")
     (mapper,) = live
+    mapper.fuse(final=True)  # waits for the mapping thread
+    mapper.close()
     assert mapper.errors == 0
-    mapper.fuse(final=True)
     for sysid in range(1, 6):
         pose = mapper.pose(sysid)
         assert pose is not None and pose.cov.shape == (3, 3)

@@ -245,7 +245,7 @@ def test_a_failing_message_is_counted_by_the_live_mapper_and_said_once(caplog) -
         def get_type(self) -> str:
             raise RuntimeError("hostile message object")
 
-    m = LiveMapper(MappingSession())
+    m = LiveMapper(MappingSession(), thread=False)
     for _ in range(3):
         m._on_message(Broken(), None)
     assert m.errors == 3

@@ -107,3 +107,32 @@ def test_a_final_fusion_that_raises_raises_to_its_caller_and_the_mapper_counts_i
         mapper.close()
     with pytest.raises(RuntimeError, match="closed"):
         mapper.worker.waypoint(1, 1.0)
+
+
+def test_after_close_nothing_is_taken_and_nobody_waits_forever() -> None:
+    release = threading.Event()
+
+    class Slow(MapBuilder):
+        def waypoint(self, sysid: int, t: float) -> list[int]:
+            release.wait(10)
+            return super().waypoint(sysid, t)
+
+    worker = MappingThread(Slow())
+    worker.waypoint(1, 1.0)
+    worker.close(timeout=0.01)  # still busy: returns, and takes nothing more
+    assert worker.closed
+    with pytest.raises(RuntimeError, match="closed"):
+        worker.fuse(2.0, final=True)
+    release.set()
+    worker.close()
+    worker.close()  # twice is fine
+    assert worker.backlog == 0
+
+
+def test_a_closed_live_mapper_refuses_a_final_fusion_before_touching_the_tracker() -> None:
+    mapper = LiveMapper(MappingSession())
+    mapper.close()
+    pending = mapper.session.tracker._pending
+    with pytest.raises(RuntimeError, match="closed"):
+        mapper.fuse(final=True)
+    assert mapper.session.tracker._pending == pending

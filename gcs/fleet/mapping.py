@@ -3,10 +3,10 @@
     async with Fleet(settings) as fleet:
         mapper = LiveMapper.attach(fleet, home=(lon, lat, alt))
         ...
-        fc = mapper.map_geojson()     # DESIGN.md map file, as of the latest fusion (every 10 s)
+        fc = mapper.map_geojson()     # DESIGN.md map file: the latest fusion done (one every 10 s)
         pose = mapper.pose(3)         # vehicle 3's EKF pose and covariance
-        mapper.fuse(final=True)       # at the end: refit what changed and polish
-        mapper.close()
+        mapper.fuse(final=True)       # at the end: refit what changed and polish (waits)
+        mapper.close()                # unsubscribe, stop the mapping thread
 
 It subscribes to the fleet's router, so it sees what the tlog records, in
 the same order: `gcs replay` of that tlog rebuilds the same map, and the
@@ -16,13 +16,17 @@ fuses every 10 s of *message* time, never on the wall clock).
 The router calls us from the link's receive callback, on the event loop.
 The session's tracker (the EKF step, a range reading queued: about 12 us
 a message) and its schedule stay there; the map builder's work (a refit
-is 10-45 ms at a waypoint, a fusion that must refit is as much per
-obstacle) goes to a thread of its own (`MappingThread`), in the order the
-session made it, so the maps are still the ones a replay builds. Run
-inline, every refit would stall every link for its length: heartbeats,
-the round trips of a mission upload, everyone's telemetry. numpy, scipy
-and GEOS release the GIL in their heavy parts; the pure-Python parts of a
-fit hold it for at most the interpreter's switch interval (5 ms) at a time.
+is 20-30 ms an obstacle at a waypoint, up to 45 ms for a fusion's group
+of two vehicles) goes to a thread of its own (`MappingThread`), in the
+order the session made it, so the maps are still the ones a replay
+builds. Run inline, every refit would stall every link for its length:
+heartbeats, the round trips of a mission upload, everyone's telemetry.
+numpy, scipy and GEOS release the GIL in their heavy parts; the
+pure-Python parts of a fit give it back every switch interval (5 ms), so
+the loop waits for the worker about that long at a time (the longest
+handler hold measured in `benchmarks/bench_live_mapping.py`: 7 ms). The
+map read mid-run is the latest fusion the worker has finished; the final
+fusion waits for it.
 """
 
 from __future__ import annotations
@@ -66,6 +70,7 @@ class MappingThread:
         self.errors = 0
         self.queued = 0
         self.done = 0
+        self._closed = False
         self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="gcs-mapping", daemon=True)
         self._thread.start()
@@ -98,39 +103,62 @@ class MappingThread:
         self._put(lambda: None, (), None, done)
         done.result(timeout)
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def close(self, timeout: float | None = 30.0) -> None:
-        """Finish what is queued and stop the thread."""
-        if self._thread.is_alive():
+        """Finish what is queued and stop the thread (nothing is accepted after this)."""
+        if not self._closed:
+            self._closed = True
             self._q.put(_STOP)
-            self._thread.join(timeout)
+        self._thread.join(timeout)
 
     def _put(self, fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any] | None = None,
              done: concurrent.futures.Future[Any] | None = None) -> None:
-        if not self._thread.is_alive():
+        if self._closed or not self._thread.is_alive():
             raise RuntimeError("the mapping thread is closed")
         self.queued += 1
         self._q.put((fn, args, kwargs or {}, done))
 
     def _run(self) -> None:
+        try:
+            while True:
+                item = self._q.get()
+                if item is _STOP:
+                    return
+                fn, args, kwargs, done = item
+                try:
+                    out = fn(*args, **kwargs)
+                except Exception as exc:  # noqa: BLE001 - a mapping bug must not stop the maps that follow
+                    self.errors += 1
+                    if self.errors == 1:
+                        _log.warning("live mapping failed in %s (counted, later calls still run)",
+                                     getattr(fn, "__name__", fn), exc_info=True)
+                    if done is not None:
+                        done.set_exception(exc)
+                except BaseException as exc:  # the thread ends: its caller must not wait forever
+                    if done is not None:
+                        done.set_exception(exc)
+                    raise
+                else:
+                    if done is not None:
+                        done.set_result(out)
+                finally:
+                    self.done += 1
+        finally:
+            self._closed = True
+            self._fail_pending()
+
+    def _fail_pending(self) -> None:
+        """Whoever waits on a call that will never run gets an error, not a hang."""
         while True:
-            item = self._q.get()
-            if item is _STOP:
-                return
-            fn, args, kwargs, done = item
             try:
-                out = fn(*args, **kwargs)
-            except Exception as exc:  # noqa: BLE001 - a mapping bug must not stop the maps that follow
-                self.errors += 1
-                if self.errors == 1:
-                    _log.warning("live mapping failed in %s (counted, later calls still run)",
-                                 getattr(fn, "__name__", fn), exc_info=True)
-                if done is not None:
-                    done.set_exception(exc)
-            else:
-                if done is not None:
-                    done.set_result(out)
-            finally:
-                self.done += 1
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return
+            if item is not _STOP and item[3] is not None:
+                item[3].set_exception(RuntimeError("the mapping thread is closed"))
 
 
 class LiveMapper:
@@ -142,13 +170,14 @@ class LiveMapper:
             self.worker = MappingThread(session.builder)
             session.builder = self.worker  # type: ignore[assignment]
         self._errors = 0
+        self._unsubscribe: Callable[[], None] | None = None
 
     @classmethod
     def attach(cls, fleet: Any, *, home: tuple[float, float, float] | None = None,
                settings: SessionSettings = SessionSettings(), thread: bool = True) -> LiveMapper:
         """Start mapping everything ``fleet`` receives from now on (``home``: the local frame's origin)."""
         mapper = cls(MappingSession(LocalFrame(*home) if home is not None else None, settings), thread=thread)
-        fleet.router.subscribe(mapper._on_message)
+        mapper._unsubscribe = fleet.router.subscribe(mapper._on_message)
         return mapper
 
     @property
@@ -170,12 +199,18 @@ class LiveMapper:
 
     def fuse(self, *, final: bool = False) -> list[int]:
         """Fuse now; ``final`` waits for the worker and returns the changed ids (a periodic one: [])."""
+        if self.worker is not None and self.worker.closed:
+            # Before the session flushes its tracker: those returns would be lost on a closed worker.
+            raise RuntimeError("the live mapper is closed")
         return self.session.fuse(final=final)
 
     def map_geojson(self) -> dict[str, Any]:
         return self.session.map_geojson()
 
     def close(self) -> None:
-        """Stop the worker after what it has queued (the map stays readable)."""
+        """Stop listening, then stop the worker after what it has queued (the map stays readable)."""
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+            self._unsubscribe = None
         if self.worker is not None:
             self.worker.close()

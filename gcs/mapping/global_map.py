@@ -3,11 +3,13 @@
 Local obstacles whose shapes come within the association link distance
 are one *group*, across vehicles.  A group of one is taken as it is; a
 group of several whose members agree (the best-observed member's curve
-explains the others' returns) is that member's shape; otherwise it is
-refitted from the union of its members' returns, and the outline of that
-union decides whether it is one obstacle or several (its pieces).  A group whose members and their versions are the
-same as at the last fusion keeps its result, so only what changed is
-refitted.  Global ids stay with the obstacle they named: a new result
+explains the others' returns once each vehicle's GPS-bias offset is
+estimated) is that member's shape, moved to the mean of the vehicles'
+offsets (a vehicle whose offset is not observable counts as zero);
+otherwise it is refitted from the union of its members' returns, and the
+outline of that union decides whether it is one obstacle or several (its
+pieces).  A group whose members and their versions are the same as at the
+last fusion keeps its result, so only what changed is refitted.  Global ids stay with the obstacle they named: a new result
 takes the id of the previous obstacle it overlaps most.
 """
 
@@ -71,8 +73,9 @@ class GlobalMap:
         entries = [(sysid, ob) for sysid, lm in sorted(local_maps.items()) for ob in lm.obstacles()]
         if not entries:
             changed = sorted(self.obstacles)
-            self.obstacles.clear()
-            self._groups.clear()
+            # Replaced, not cleared: `to_geojson` may be reading the old dict on another thread.
+            self.obstacles = {}
+            self._groups = {}
             return changed
         polys = np.array([ob.shape.polygon for _, ob in entries], dtype=object)
         # Shapes closer than the link distance are one group: the tree query does it exactly
@@ -135,31 +138,42 @@ class GlobalMap:
         views: dict[int, list[F64]] = {}
         for sysid, ob in members:
             if ob is not best:
-                views.setdefault(sysid, []).append(local_maps[sysid].tracks[ob.id].arrays()[0])
+                views.setdefault(sysid, []).append(
+                    _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
         shifts = [np.zeros(2)]  # the best member's vehicle
         for sysid in sorted(views):
-            pts = _spread(np.concatenate(views[sysid]), s.explain_sample)
-            d = sg.signed_distance(pts)
             shift = np.zeros(2)
             if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
-                moved = d
-                for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
-                    step = _translation(sg, pts + shift, moved, s)
-                    if step is None:
-                        break
-                    shift = shift + step
-                    moved = sg.signed_distance(pts + shift)
-                    if np.hypot(*step) < 0.05:
-                        break
-                if _spread_m(moved, s) <= s.align_gain * _spread_m(d, s):  # kept only if it helps
-                    d = moved
-                else:
-                    shift = np.zeros(2)
+                shift = self._offset(sg, _spread(np.concatenate(views[sysid]), s.explain_sample))
+                if shift is None:
+                    return None
                 shifts.append(shift)
-            if np.mean(np.abs(d) <= s.explain_m) < s.explain_fraction:
-                return None
+            # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
+            for pts in views[sysid]:
+                if np.mean(sg.distance(pts + shift) <= s.explain_m) < s.explain_fraction:
+                    return None
         off = -np.mean(shifts, axis=0)
         return best.shape if not off.any() else _translate(best.shape, off)
+
+    def _offset(self, sg: Splinegon, pts: F64) -> F64 | None:
+        """The translation that puts one vehicle's returns ``pts`` on ``sg``: zero when none helps, None
+        when it would exceed ``explain_max_shift_m`` (more likely another obstacle than a bias)."""
+        s = self.settings
+        d = moved = sg.signed_distance(pts)
+        shift = np.zeros(2)
+        for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
+            step = _translation(sg, pts + shift, moved, s)
+            if step is None:
+                break
+            shift = shift + step
+            moved = sg.signed_distance(pts + shift)
+            if np.hypot(*step) < 0.05:
+                break
+        if _spread_m(moved, s) > s.align_gain * _spread_m(d, s):  # kept only if it helps
+            return np.zeros(2)
+        if np.hypot(*shift) > s.explain_max_shift_m:
+            return None
+        return shift
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
                polish: bool = False) -> list[FittedShape]:
@@ -291,7 +305,7 @@ class GlobalMap:
 
 
 def _spread(points: F64, n: int) -> F64:
-    """At most ``n`` of ``points``, evenly spread over the array (returns are stored in time order)."""
+    """At most ``n`` of ``points``, every k-th of the array (a track's returns are in arrival order)."""
     if len(points) <= n:
         return points
     return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]

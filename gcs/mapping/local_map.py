@@ -31,8 +31,9 @@ class MapSettings:
     nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms).
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
     no refit, when ``explain_fraction`` of every other vehicle's returns lie within ``explain_m`` of
-    it (``explain_sample`` returns checked per vehicle) once that vehicle's offset (GPS bias against
-    the best member's) is estimated in up to ``explain_align_steps`` Gauss-Newton steps.  Tracks that stay under ``min_points`` for
+    it (``explain_sample`` returns checked per member) once that vehicle's offset (GPS bias against
+    the best member's) is estimated in up to ``explain_align_steps`` Gauss-Newton steps; an offset
+    over ``explain_max_shift_m`` is taken for another obstacle, not a bias, and the group refitted.  Tracks that stay under ``min_points`` for
     ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run).
     A group refitted from several vehicles' returns is first aligned (``align_iterations`` rounds of
     one translation per vehicle, from the returns within ``align_gate_m`` of the fitted curve; a
@@ -55,6 +56,9 @@ class MapSettings:
     explain_fraction: float = 0.9
     explain_sample: int = 400
     explain_align_steps: int = 4
+    # Two vehicles' biases of 2.5 m per axis differ by more than 6 m about one time in four: those
+    # groups are refitted (slower, never wrong); a pillar 6 m from another is not slid onto it.
+    explain_max_shift_m: float = 6.0
 
 
 @dataclass(frozen=True, eq=False)

@@ -88,7 +88,8 @@ class MappingSession:
             self.builder.add(got)
 
     def fuse(self, *, final: bool = False) -> list[int]:
-        """The global map from the local maps now; the global ids new or changed.
+        """The global map from the local maps now; the global ids new or changed (with the builder on
+        a `gcs.fleet.mapping.MappingThread`, a fusion that is not ``final`` is queued and returns []).
 
         The session fuses by itself every ``fuse_every_s`` of message time;
         call this for the final map (``final``), or for an extra fusion (which
