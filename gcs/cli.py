@@ -166,6 +166,7 @@ async def _mission(args: argparse.Namespace) -> int:
         return 2
     mtype = MISSION_TYPES[args.type]
     async with Fleet(FleetSettings(connect=tuple(args.connect), tlog=args.tlog)) as fleet:
+        _say_tlog(fleet)
         try:
             v = await fleet.vehicle(args.sysid, timeout=args.timeout)
         except asyncio.TimeoutError:
@@ -203,6 +204,7 @@ async def _watch(args: argparse.Namespace) -> int:
     if not args.connect:
         args.connect = ["udpin:0.0.0.0:14550"]
     async with Fleet(FleetSettings(connect=tuple(args.connect), tlog=args.tlog)) as fleet:
+        _say_tlog(fleet)
         mapper = None
         if args.map is not None:
             from .fleet.mapping import LiveMapper
@@ -223,6 +225,16 @@ async def _watch(args: argparse.Namespace) -> int:
                 finally:
                     mapper.close()
     return 0
+
+
+def _say_tlog(fleet: object) -> None:
+    tlog = getattr(fleet.router, "tlog", None)  # type: ignore[attr-defined]
+    if tlog is None:
+        return
+    if tlog.path != tlog.requested:
+        print(f"tlog: {tlog.requested} exists, not touched; this session goes to {tlog.path}", file=sys.stderr)
+    else:
+        print(f"tlog: {tlog.path}", file=sys.stderr)
 
 
 def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:

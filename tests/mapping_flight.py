@@ -184,7 +184,7 @@ def fly_world(world_name: str, out_dir: Path, *stub_args: str, speedup: float = 
     port = free_udp_port()
     out_dir.mkdir(parents=True, exist_ok=True)
     tlog = out_dir / f"{world_name}.tlog"
-    tlog.unlink(missing_ok=True)  # the tlog writer appends: a second run would replay both
+    tlog.unlink(missing_ok=True)  # a second run would go to default-1.tlog, and this reads default.tlog
     summary = out_dir / f"{world_name}.summary.json"
     cmd = [sys.executable, "-m", "sitl_stub", "--quiet", "--world", world_name, "--vehicles", str(n),
            "--gcs", f"udp:127.0.0.1:{port}", "--speedup", str(speedup), "--seed", str(seed),

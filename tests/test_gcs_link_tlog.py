@@ -94,3 +94,35 @@ def test_a_tlog_with_random_damage_replays_what_is_left(tmp_path: Path) -> None:
     # Each flip costs at most a record or two (CRC or framing); everything else still decodes.
     assert len(decoded) >= len(frames) - 2 * 60
     assert all(m.get_type() == "GLOBAL_POSITION_INT" for m in decoded)
+
+
+def test_a_second_session_never_writes_into_an_existing_log(tmp_path: Path) -> None:
+    path = tmp_path / "flight.tlog"
+    first = _write(path, 5)
+    before = path.read_bytes()
+    with TlogWriter(path) as w:  # same name again: the first flight stays as it was
+        w.write(first[0])
+    assert path.read_bytes() == before
+    assert w.requested == path and w.path == tmp_path / "flight-1.tlog"
+    assert len(list(read_records(w.path))) == 1
+    with TlogWriter(path) as w3:
+        pass
+    assert w3.path == tmp_path / "flight-2.tlog"
+    (tmp_path / "empty.tlog").touch()  # an empty file holds no flight: it is used
+    with TlogWriter(tmp_path / "empty.tlog") as we:
+        we.write(first[0])
+    assert we.path == tmp_path / "empty.tlog"
+    with TlogWriter(path, append=True) as wa:  # on purpose
+        wa.write(first[1])
+    assert wa.path == path and len(list(read_records(path))) == 6
+
+
+def test_the_cli_says_where_a_session_log_went(tmp_path: Path, capsys) -> None:
+    from gcs.cli import main as gcs_main
+
+    path = tmp_path / "watch.tlog"
+    path.write_bytes(b"\x00" * 8)  # somebody's earlier log
+    assert gcs_main(["watch", "--connect", "udpin:127.0.0.1:0", "--duration", "0", "--tlog", str(path)]) == 0
+    err = capsys.readouterr().err
+    assert f"{path} exists, not touched; this session goes to {tmp_path / 'watch-1.tlog'}" in err
+    assert path.read_bytes() == b"\x00" * 8
