@@ -303,3 +303,21 @@ def test_two_whole_views_offset_by_their_biases_fuse_without_a_refit_at_their_me
     gm.fuse(maps, 1.0)
     (g,) = gm.obstacles.values()
     assert gm.counters["group_refits"] == 0 and g.shape is maps[1].obstacles()[0].shape
+
+
+def test_an_offset_past_what_a_bias_can_be_is_refitted_not_slid() -> None:
+    maps = {}
+    for sysid, offset in ((1, 0.0), (2, 12.0)):
+        p, c, o = ring_points(100, 50, 25, 900, seed=sysid)
+        maps[sysid] = LocalMap(sysid)
+        maps[sysid].add(p + (offset, 0.0), c, o + (offset, 0.0), 1.0)
+        maps[sysid].update(1.0, force=True)
+    gm = GlobalMap()
+    assert gm.settings.explain_max_shift_m < 12.0
+    gm.fuse(maps, 1.0)
+    assert gm.counters["group_refits"] == 1
+    # Within the cap the same pair is one explained obstacle between the two.
+    gm = GlobalMap(MapSettings(explain_max_shift_m=15.0))
+    gm.fuse(maps, 1.0)
+    (g,) = gm.obstacles.values()
+    assert gm.counters["group_refits"] == 0 and abs(g.shape.polygon.centroid.x - 106.0) < 0.5

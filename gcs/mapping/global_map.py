@@ -157,7 +157,7 @@ class GlobalMap:
 
     def _offset(self, sg: Splinegon, pts: F64) -> F64 | None:
         """The translation that puts one vehicle's returns ``pts`` on ``sg``: zero when none helps, None
-        when it would exceed ``explain_max_shift_m`` (more likely another obstacle than a bias)."""
+        when it would exceed ``explain_max_shift_m`` (more likely a slide along the shape than a bias)."""
         s = self.settings
         d = moved = sg.signed_distance(pts)
         shift = np.zeros(2)

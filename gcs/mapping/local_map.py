@@ -56,9 +56,11 @@ class MapSettings:
     explain_fraction: float = 0.9
     explain_sample: int = 400
     explain_align_steps: int = 4
-    # Two vehicles' biases of 2.5 m per axis differ by more than 6 m about one time in four: those
-    # groups are refitted (slower, never wrong); a pillar 6 m from another is not slid onto it.
-    explain_max_shift_m: float = 6.0
+    # Two vehicles' biases of 2.5 m per axis differ by more than 10 m about one time in fifty; a
+    # larger "offset" is more likely the fit sliding along a shape than a bias: refitted instead.
+    # (Two like obstacles within the link distance are one group either way, and a refit's outline
+    # closing bridges gaps up to 4 m: it merges them too.)
+    explain_max_shift_m: float = 10.0
 
 
 @dataclass(frozen=True, eq=False)
