@@ -116,7 +116,7 @@ class GlobalMap:
         return self._assign_ids(results, new_groups, polish)
 
     def _explained(self, members: list[tuple[int, Any]], local_maps: Mapping[int, LocalMap]) -> FittedShape | None:
-        """The best-observed member's shape when it explains every other vehicle's returns, else None.
+        """The best-observed member's shape when it explains every other member's returns, else None.
 
         Deciding "one obstacle" this way costs a few distance queries instead
         of a refit: two vehicles that saw the same obstacle whole agree, up to
