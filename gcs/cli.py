@@ -252,7 +252,12 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(fc))
     tmp.replace(path)
-    print(f"map: {len(fc['features'])} obstacle(s) -> {path}", file=sys.stderr, flush=True)
+    health = ""
+    if mapper.worker is not None and mapper.worker.backlog:
+        health += f", {mapper.worker.backlog} mapping call(s) queued"  # the map lags the telemetry
+    if mapper.errors:
+        health += f", {mapper.errors} mapping error(s) (see the log)"
+    print(f"map: {len(fc['features'])} obstacle(s) -> {path}{health}", file=sys.stderr, flush=True)
 
 
 def watch_table(fleet: object) -> str:
