@@ -253,8 +253,11 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
     tmp.write_text(json.dumps(fc))
     tmp.replace(path)
     health = ""
-    if mapper.worker is not None and mapper.worker.backlog:
-        health += f", {mapper.worker.backlog} mapping call(s) queued"  # the map lags the telemetry
+    worker = mapper.worker
+    if worker is not None and not worker.alive:
+        health += ", the mapping thread has stopped (the map is as of then)"
+    elif worker is not None and (queued := worker.backlog):
+        health += f", {queued} mapping call(s) queued"  # the map lags the telemetry
     if mapper.errors:
         health += f", {mapper.errors} mapping error(s) (see the log)"
     print(f"map: {len(fc['features'])} obstacle(s) -> {path}{health}", file=sys.stderr, flush=True)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
+import pytest  # noqa: E402
 
 from gcs.link.tlog import TlogWriter, decode_tlog, play, read_records  # noqa: E402
 from gcs.protocol.dialect import mavlink as M  # noqa: E402
@@ -108,10 +109,17 @@ def test_a_second_session_never_writes_into_an_existing_log(tmp_path: Path) -> N
     with TlogWriter(path) as w3:
         pass
     assert w3.path == tmp_path / "flight-2.tlog"
-    (tmp_path / "empty.tlog").touch()  # an empty file holds no flight: it is used
-    with TlogWriter(tmp_path / "empty.tlog") as we:
-        we.write(first[0])
-    assert we.path == tmp_path / "empty.tlog"
+    # An empty file may be a session that has not flushed yet: not written into either.
+    (tmp_path / "empty.tlog").touch()
+    with TlogWriter(tmp_path / "empty.tlog") as we, TlogWriter(tmp_path / "empty.tlog") as we2:
+        pass
+    assert (we.path.name, we2.path.name) == ("empty-1.tlog", "empty-2.tlog")
+    (tmp_path / "dangling.tlog").symlink_to(tmp_path / "nowhere" / "x.tlog")
+    with TlogWriter(tmp_path / "dangling.tlog") as wd:  # taken, as the open would find it: next name
+        pass
+    assert wd.path.name == "dangling-1.tlog"
+    with pytest.raises(IsADirectoryError, match="is a directory"):
+        TlogWriter(tmp_path)
     with TlogWriter(path, append=True) as wa:  # on purpose
         wa.write(first[1])
     assert wa.path == path and len(list(read_records(path))) == 6

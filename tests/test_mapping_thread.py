@@ -118,21 +118,40 @@ def test_after_close_nothing_is_taken_and_nobody_waits_forever() -> None:
             return super().waypoint(sysid, t)
 
     worker = MappingThread(Slow())
-    worker.waypoint(1, 1.0)
-    worker.close(timeout=0.01)  # still busy: returns, and takes nothing more
-    assert worker.closed
-    with pytest.raises(RuntimeError, match="closed"):
-        worker.fuse(2.0, final=True)
-    release.set()
-    worker.close()
-    worker.close()  # twice is fine
+    try:
+        worker.waypoint(1, 1.0)
+        assert worker.close(timeout=0.01) is False  # still busy: says so, and takes nothing more
+        assert worker.closed
+        with pytest.raises(RuntimeError, match="closed"):
+            worker.fuse(2.0, final=True)
+    finally:
+        release.set()
+    assert worker.close() is True
+    assert worker.close() is True  # twice is fine
     assert worker.backlog == 0
+
+
+def test_a_thread_that_dies_fails_its_waiter_and_takes_nothing_more(caplog) -> None:
+    class Dying(MapBuilder):
+        def fuse(self, t: float, *, final: bool = False) -> list[int]:
+            raise SystemExit("interpreter leaving")
+
+    worker = MappingThread(Dying())
+    with caplog.at_level(logging.ERROR):
+        with pytest.raises(RuntimeError, match="died"):
+            worker.fuse(1.0, final=True)
+    worker._thread.join(10)
+    assert not worker.alive and worker.closed and worker.errors == 1 and worker.backlog == 0
+    assert any("mapping thread stopped on SystemExit" in r.message for r in caplog.records)
+    with pytest.raises(RuntimeError, match="closed"):
+        worker.waypoint(1, 1.0)
 
 
 def test_a_closed_live_mapper_refuses_a_final_fusion_before_touching_the_tracker() -> None:
     mapper = LiveMapper(MappingSession())
     mapper.close()
-    pending = mapper.session.tracker._pending
-    with pytest.raises(RuntimeError, match="closed"):
+    flushed: list[int] = []
+    mapper.session._flush = lambda: flushed.append(1)  # type: ignore[method-assign]
+    with pytest.raises(RuntimeError, match="live mapper is closed"):
         mapper.fuse(final=True)
-    assert mapper.session.tracker._pending == pending
+    assert flushed == []  # the tracker's half-filled batch is still there, not lost on a closed worker

@@ -24,7 +24,7 @@ heartbeats, the round trips of a mission upload, everyone's telemetry.
 numpy, scipy and GEOS release the GIL in their heavy parts; the
 pure-Python parts of a fit give it back every switch interval (5 ms), so
 the loop waits for the worker about that long at a time (the longest
-handler hold measured in `benchmarks/bench_live_mapping.py`: 7 ms). The
+handler hold measured in `benchmarks/bench_live_mapping.py`: 7-11 ms). The
 map read mid-run is the latest fusion the worker has finished; the final
 fusion waits for it.
 """
@@ -69,8 +69,11 @@ class MappingThread:
         self.settings = builder.settings
         self.errors = 0
         self.queued = 0
-        self.done = 0
+        self.done = 0  # calls finished, or dropped because the thread stopped
         self._closed = False
+        # Held round "accept a call" and round "stop accepting and fail what is left": a call is
+        # either run or failed, never left waiting on a thread that has gone.
+        self._gate = threading.Lock()
         self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="gcs-mapping", daemon=True)
         self._thread.start()
@@ -79,6 +82,10 @@ class MappingThread:
     def backlog(self) -> int:
         """Calls handed over and not finished yet (the map lags the telemetry by these)."""
         return self.queued - self.done
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
 
     def add(self, returns: RangeReturns) -> None:
         self._put(self.builder.add, (returns,))
@@ -107,21 +114,33 @@ class MappingThread:
     def closed(self) -> bool:
         return self._closed
 
-    def close(self, timeout: float | None = 30.0) -> None:
-        """Finish what is queued and stop the thread (nothing is accepted after this)."""
-        if not self._closed:
-            self._closed = True
-            self._q.put(_STOP)
+    def close(self, timeout: float | None = 30.0) -> bool:
+        """Finish what is queued and stop the thread (nothing is accepted after this).
+
+        True when the thread has stopped; False when it was still working at ``timeout`` (it then
+        stops after what it has queued, and the map keeps what it has done).
+        """
+        with self._gate:
+            if not self._closed:
+                self._closed = True
+                self._q.put(_STOP)
         self._thread.join(timeout)
+        if self._thread.is_alive():
+            _log.warning("the mapping thread is still busy after %s s; it stops after %d queued call(s)",
+                         timeout, self.backlog)
+            return False
+        return True
 
     def _put(self, fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any] | None = None,
              done: concurrent.futures.Future[Any] | None = None) -> None:
-        if self._closed or not self._thread.is_alive():
-            raise RuntimeError("the mapping thread is closed")
-        self.queued += 1
-        self._q.put((fn, args, kwargs or {}, done))
+        with self._gate:
+            if self._closed:
+                raise RuntimeError("the mapping thread is closed")
+            self.queued += 1
+            self._q.put((fn, args, kwargs or {}, done))
 
     def _run(self) -> None:
+        died: BaseException | None = None
         try:
             while True:
                 item = self._q.get()
@@ -131,34 +150,43 @@ class MappingThread:
                 try:
                     out = fn(*args, **kwargs)
                 except Exception as exc:  # noqa: BLE001 - a mapping bug must not stop the maps that follow
+                    self.done += 1  # before the waiter wakes: it may read the backlog at once
                     self.errors += 1
                     if self.errors == 1:
                         _log.warning("live mapping failed in %s (counted, later calls still run)",
                                      getattr(fn, "__name__", fn), exc_info=True)
                     if done is not None:
                         done.set_exception(exc)
-                except BaseException as exc:  # the thread ends: its caller must not wait forever
+                except BaseException as exc:  # SystemExit, KeyboardInterrupt: the thread ends here
+                    self.done += 1
+                    self.errors += 1
+                    died = exc
+                    _log.error("the mapping thread stopped on %s; the map keeps what it had", type(exc).__name__)
                     if done is not None:
-                        done.set_exception(exc)
-                    raise
+                        done.set_exception(RuntimeError("the mapping thread died"))
+                    return
                 else:
+                    self.done += 1
                     if done is not None:
                         done.set_result(out)
-                finally:
-                    self.done += 1
         finally:
-            self._closed = True
-            self._fail_pending()
+            with self._gate:
+                self._closed = True
+                self._fail_pending(died)
 
-    def _fail_pending(self) -> None:
-        """Whoever waits on a call that will never run gets an error, not a hang."""
+    def _fail_pending(self, died: BaseException | None) -> None:
+        """Whoever waits on a call that will never run gets an error, not a hang; each counts as done."""
         while True:
             try:
                 item = self._q.get_nowait()
             except queue.Empty:
                 return
-            if item is not _STOP and item[3] is not None:
-                item[3].set_exception(RuntimeError("the mapping thread is closed"))
+            if item is _STOP:
+                continue
+            self.done += 1
+            if item[3] is not None:
+                err = RuntimeError("the mapping thread died" if died is not None else "the mapping thread is closed")
+                item[3].set_exception(err)
 
 
 class LiveMapper:
@@ -209,8 +237,10 @@ class LiveMapper:
 
     def close(self) -> None:
         """Stop listening, then stop the worker after what it has queued (the map stays readable)."""
-        if self._unsubscribe is not None:
-            self._unsubscribe()
-            self._unsubscribe = None
-        if self.worker is not None:
-            self.worker.close()
+        try:
+            if self._unsubscribe is not None:
+                self._unsubscribe, unsubscribe = None, self._unsubscribe
+                unsubscribe()
+        finally:
+            if self.worker is not None:
+                self.worker.close()

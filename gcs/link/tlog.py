@@ -20,22 +20,19 @@ from .codec import FrameDecoder, LinkCounters
 _STAMP = struct.Struct(">Q")
 
 
-def free_path(path: Path) -> Path:
-    """``path`` when nothing is there (or an empty file), else the first free ``stem-N.suffix`` beside it."""
-    if not path.exists() or (path.is_file() and path.stat().st_size == 0):
-        return path
+def _candidates(path: Path) -> Iterator[Path]:
+    yield path
     n = 1
     while True:
-        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
-        if not candidate.exists():
-            return candidate
+        yield path.with_name(f"{path.stem}-{n}{path.suffix}")
         n += 1
 
 
 class TlogWriter:
     """Writes frames with their timestamps; buffered, flushed on close (and every ``flush_every`` records).
 
-    An existing log is never written over or into: a second session with the
+    An existing log is never written over or into, even an empty one (a
+    session that has not flushed yet looks empty): a second session with the
     same ``path`` goes to ``flight-1.tlog`` (then ``-2``...) beside it, and
     `path` says where (``requested`` is what was asked for). Appending would
     make one file of two flights, and a replay of it one map of both.
@@ -44,19 +41,22 @@ class TlogWriter:
 
     def __init__(self, path: str | Path, flush_every: int = 256, *, append: bool = False) -> None:
         self.requested = Path(path)
+        if self.requested.is_dir():
+            raise IsADirectoryError(f"tlog {self.requested}: is a directory, not a file name")
         self.requested.parent.mkdir(parents=True, exist_ok=True)
         if append:
             self.path = self.requested
             self._f: BinaryIO = open(self.path, "ab", buffering=1 << 16)
         else:
-            while True:
-                self.path = free_path(self.requested)
-                try:  # "x" unless reusing an empty file: a file that appeared meanwhile is not written into
-                    mode = "wb" if self.path.exists() else "xb"
-                    self._f = open(self.path, mode, buffering=1 << 16)
-                    break
+            # "x": created here or not at all, so two sessions started together get two files
+            # (a dangling link counts as taken, as the open would).
+            for candidate in _candidates(self.requested):
+                try:
+                    self._f = open(candidate, "xb", buffering=1 << 16)
                 except FileExistsError:
                     continue
+                self.path = candidate
+                break
         self._n = 0
         self._flush_every = flush_every
         self.records = 0

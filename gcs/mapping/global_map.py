@@ -150,7 +150,7 @@ class GlobalMap:
                 shifts.append(shift)
             # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
             for pts in views[sysid]:
-                if np.mean(sg.distance(pts + shift) <= s.explain_m) < s.explain_fraction:
+                if not len(pts) or np.mean(sg.distance(pts + shift) <= s.explain_m) < s.explain_fraction:
                     return None
         off = -np.mean(shifts, axis=0)
         return best.shape if not off.any() else _translate(best.shape, off)

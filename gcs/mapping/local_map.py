@@ -30,7 +30,7 @@ class MapSettings:
     at its last fit, and at least ``refit_min_new``: a refit over a handful of new returns moves
     nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms).
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
-    no refit, when ``explain_fraction`` of every other vehicle's returns lie within ``explain_m`` of
+    no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
     it (``explain_sample`` returns checked per member) once that vehicle's offset (GPS bias against
     the best member's) is estimated in up to ``explain_align_steps`` Gauss-Newton steps; an offset
     over ``explain_max_shift_m`` is taken for another obstacle, not a bias, and the group refitted.  Tracks that stay under ``min_points`` for
@@ -59,7 +59,7 @@ class MapSettings:
     # Two vehicles' biases of 2.5 m per axis differ by more than 10 m about one time in fifty; a
     # larger "offset" is more likely the fit sliding along a shape than a bias: refitted instead.
     # (Two like obstacles within the link distance are one group either way, and a refit's outline
-    # closing bridges gaps up to 4 m: it merges them too.)
+    # closing (close_m 4 m) bridges gaps up to 8 m: it merges them too.)
     explain_max_shift_m: float = 10.0
 
 
