@@ -155,3 +155,31 @@ def test_a_closed_live_mapper_refuses_a_final_fusion_before_touching_the_tracker
     with pytest.raises(RuntimeError, match="live mapper is closed"):
         mapper.fuse(final=True)
     assert flushed == []  # the tracker's half-filled batch is still there, not lost on a closed worker
+
+
+def test_the_watch_map_line_says_when_the_map_lags_or_the_thread_stopped(tmp_path, capsys) -> None:
+    from gcs.cli import _write_map
+
+    release = threading.Event()
+
+    class Slow(MapBuilder):
+        def waypoint(self, sysid: int, t: float) -> list[int]:
+            release.wait(10)
+            return super().waypoint(sysid, t)
+
+    mapper = LiveMapper(MappingSession(), thread=False)
+    mapper.session.builder = mapper.worker = MappingThread(Slow())  # type: ignore[assignment]
+    try:
+        mapper.worker.waypoint(1, 1.0)
+        mapper.worker.waypoint(1, 2.0)
+        _write_map(mapper, tmp_path / "map.geojson", final=False)
+        err = capsys.readouterr().err  # one call held in the builder, one behind it
+        assert "map: 0 obstacle(s)" in err and "2 mapping call(s) queued" in err
+    finally:
+        release.set()
+    mapper.worker.drain(10)
+    _write_map(mapper, tmp_path / "map.geojson", final=False)
+    assert "queued" not in capsys.readouterr().err
+    mapper.close()
+    _write_map(mapper, tmp_path / "map.geojson", final=False)
+    assert "the mapping thread has stopped" in capsys.readouterr().err
