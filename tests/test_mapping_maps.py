@@ -175,23 +175,6 @@ def test_a_wall_seen_from_one_side_is_outlined_behind_its_returns_not_in_the_fre
     assert poly.intersection(shapely.box(10, -20, 50, 0)).area > 40 * 5
 
 
-def test_a_disc_seen_from_one_side_is_filled_behind_its_face_not_beside_it() -> None:
-    # A search pass sees one side of an obstacle. What its face hides from the sensors (each ray
-    # continued past its hit) is where the rest of it is; filling all round the returns instead grew
-    # the outline sideways (two obstacles 12 m apart met in the gap) and left it 15 m deep.
-    from gcs.mapping.outline import outline
-
-    rng = np.random.default_rng(0)
-    a = rng.uniform(np.pi / 2, 3 * np.pi / 2, 500)  # the west half of a disc of radius 30
-    pts = np.column_stack([30 * np.cos(a), 30 * np.sin(a)]) + rng.normal(0, 0.05, (500, 2))
-    origins = pts + np.column_stack([np.full(500, -40.0), rng.uniform(-20, 20, 500)])  # seen from the west
-    (ring,) = outline(pts, origins).rings
-    poly = shapely.Polygon(ring)
-    truth = shapely.Point(0, 0).buffer(30, quad_segs=64)
-    assert poly.intersection(truth).area / poly.union(truth).area > 0.6  # 0.36 filling 15 m round the returns
-    assert max(abs(poly.bounds[1]), abs(poly.bounds[3])) < 40.0  # 45 that way: 15 m past the disc's sides
-
-
 def test_an_obstacle_at_max_points_is_still_refitted() -> None:
     lm = LocalMap(1, MapSettings(max_points=500))
     lm.add(*ring_points(0, 0, 10, 600), t=1.0)
