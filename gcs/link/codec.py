@@ -414,17 +414,7 @@ class FrameDecoder:
         c.bytes_in += n
         c.bytes_good += n
         c.received += 1
-        key = (data[5], data[6])
-        last_seq = self._last_seq
-        last = last_seq.get(key)
-        seq = last_seq[key] = data[4]
-        if last is not None:
-            gap = (seq - last - 1) & 0xFF
-            if gap:
-                if gap < 128:
-                    c.seq_gaps += gap
-                else:
-                    c.seq_repeats += 1
+        self._track_seq(data[5], data[6], data[4])
         c.pending = 0
 
     @staticmethod

@@ -9,8 +9,9 @@ offsets (a vehicle whose offset is not observable counts as zero);
 otherwise it is refitted from the union of its members' returns, and the
 outline of that union decides whether it is one obstacle or several (its
 pieces).  A group whose members and their versions are the same as at the
-last fusion keeps its result, so only what changed is refitted.  Global ids stay with the obstacle they named: a new result
-takes the id of the previous obstacle it overlaps most.
+last fusion keeps its result, so only what changed is refitted.  Global ids
+stay with the obstacle they named: a new result takes the id of the
+previous obstacle it overlaps most.
 """
 
 from __future__ import annotations
