@@ -314,3 +314,21 @@ def test_nearest_arc_matches_the_full_matrix(seed: int, n: int) -> None:
     np.testing.assert_allclose(d, full.min(axis=1), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(full[np.arange(len(p)), i], d, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(sg.distance(p), d)
+
+
+def test_translated_is_the_same_curve_moved() -> None:
+    a = np.linspace(0, 2 * np.pi, 17, endpoint=False)
+    sg = Splinegon.from_vertices(np.column_stack([(30 + 6 * np.cos(3 * a)) * np.cos(a), (30 + 6 * np.cos(3 * a)) * np.sin(a)]))
+    off = np.array([3.25, -1.5])
+    moved = sg.translated(off)
+    rebuilt = Splinegon(sg.vertices + off, sg.tangents, sg.sweep_limit)
+    np.testing.assert_allclose(moved.vertices, rebuilt.vertices)
+    for name in ("start", "end", "center", "radius", "sweep"):
+        np.testing.assert_allclose(getattr(moved.arcs, name), getattr(rebuilt.arcs, name), atol=1e-9)
+    np.testing.assert_array_equal(moved.fallback, rebuilt.fallback)
+    assert moved.area == pytest.approx(sg.area, rel=1e-12)
+    p = np.random.default_rng(0).uniform(-40, 40, (500, 2))
+    np.testing.assert_allclose(moved.signed_distance(p + off), sg.signed_distance(p), atol=1e-9)
+    assert not sg.translated((0.0, 0.0)).vertices.flags.writeable
+    with pytest.raises(ValueError, match="finite"):
+        sg.translated((np.nan, 0.0))

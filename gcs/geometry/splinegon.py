@@ -165,6 +165,22 @@ class Splinegon:
         object.__setattr__(self, "_arcs", arcs)
         object.__setattr__(self, "_fallback", fb)
 
+    def translated(self, offset: ArrayLike) -> Splinegon:
+        """The same curve moved by ``offset`` (2,): the arcs are moved, not rebuilt from the vertices
+        (a GPS-bias correction in global fusion moves every shape it keeps)."""
+        off = np.asarray(offset, dtype=np.float64).reshape(2)
+        if not np.all(np.isfinite(off)):
+            raise ValueError(f"Splinegon.translated: offset must be finite, got {off.tolist()}")
+        a = self._arcs
+        v = self.vertices + off
+        v.setflags(write=False)
+        out = object.__new__(Splinegon)
+        for name, value in (("vertices", v), ("tangents", self.tangents), ("sweep_limit", self.sweep_limit),
+                            ("_arcs", Arcs(a.start + off, a.end + off, a.center + off, a.radius, a.sweep)),
+                            ("_fallback", self._fallback)):
+            object.__setattr__(out, name, value)
+        return out
+
     @classmethod
     def from_vertices(cls, vertices: ArrayLike, tangents: ArrayLike | None = None, *,
                       sweep_limit: float = MAX_SWEEP) -> Splinegon:

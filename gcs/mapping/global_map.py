@@ -27,9 +27,9 @@ from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from gcs.geometry.splinegon import Splinegon
 from gcs.mapping.fit import FittedShape, fit_pieces
 from gcs.mapping.local_map import LocalMap, MapSettings
+from gcs.mapping.registration import CurveIndex
 
 __all__ = ["GlobalObstacle", "GlobalMap"]
 
@@ -122,7 +122,7 @@ class GlobalMap:
         Deciding "one obstacle" this way costs a few distance queries instead
         of a refit: two vehicles that saw the same obstacle whole agree, up to
         the offset between their GPS biases.  That offset is estimated (one
-        least-squares translation per vehicle, `_translation`) before the
+        least-squares translation per vehicle, `CurveIndex`) before the
         check, and the shape returned is moved by the mean of the vehicles'
         offsets, so it sits at the average of their biases, as a refit of
         their aligned returns would (`_align`).  Where they saw different
@@ -136,6 +136,7 @@ class GlobalMap:
         if sg is None:
             return None
         s = self.settings
+        curve = CurveIndex(sg)
         views: dict[int, list[F64]] = {}
         for sysid, ob in members:
             if ob is not best:
@@ -145,32 +146,32 @@ class GlobalMap:
         for sysid in sorted(views):
             shift = np.zeros(2)
             if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
-                shift = self._offset(sg, _spread(np.concatenate(views[sysid]), s.explain_sample))
+                shift = self._offset(curve, _spread(np.concatenate(views[sysid]), s.explain_align_sample))
                 if shift is None:
                     return None
                 shifts.append(shift)
             # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
             for pts in views[sysid]:
-                if not len(pts) or np.mean(sg.distance(pts + shift) <= s.explain_m) < s.explain_fraction:
+                if not len(pts) or np.mean(curve.residuals(pts + shift).dist <= s.explain_m) < s.explain_fraction:
                     return None
         off = -np.mean(shifts, axis=0)
         return best.shape if not off.any() else _translate(best.shape, off)
 
-    def _offset(self, sg: Splinegon, pts: F64) -> F64 | None:
-        """The translation that puts one vehicle's returns ``pts`` on ``sg``: zero when none helps, None
+    def _offset(self, curve: CurveIndex, pts: F64) -> F64 | None:
+        """The translation that puts one vehicle's returns ``pts`` on ``curve``: zero when none helps, None
         when it would exceed ``explain_max_shift_m`` (more likely a slide along the shape than a bias)."""
         s = self.settings
-        d = moved = sg.signed_distance(pts)
+        first = moved = curve.residuals(pts)
         shift = np.zeros(2)
         for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
-            step = _translation(sg, pts + shift, moved, s)
+            step = moved.translation(s.align_gate_m, s.align_max_condition)
             if step is None:
                 break
             shift = shift + step
-            moved = sg.signed_distance(pts + shift)
+            moved = curve.residuals(pts + shift)
             if np.hypot(*step) < 0.05:
                 break
-        if _spread_m(moved, s) > s.align_gain * _spread_m(d, s):  # kept only if it helps
+        if moved.spread(s.align_gate_m) > s.align_gain * first.spread(s.align_gate_m):  # kept only if it helps
             return np.zeros(2)
         if np.hypot(*shift) > s.explain_max_shift_m:
             return None
@@ -196,8 +197,8 @@ class GlobalMap:
         union of two vehicles' views of one obstacle is a blurred double
         outline.  The relative displacement *is* observable where the views
         overlap: fit the union, move each vehicle's returns by the least-
-        squares translation that puts them on the curve (signed distance,
-        its gradient by finite differences), refit, repeat.  The mean of the
+        squares translation that puts them on the curve (point-to-plane
+        steps, `gcs.mapping.registration`), refit, repeat.  The mean of the
         translations is removed: the common part of the biases stays
         unobservable, so the fused shape sits at the average of the vehicles'
         biases (sigma / sqrt(k) off for k vehicles) rather than at any one's.
@@ -211,13 +212,13 @@ class GlobalMap:
             pieces = fit_pieces(q, o, s.fit)
             if not pieces or pieces[0].splinegon is None:
                 break
-            sg = pieces[0].splinegon
+            curve = CurveIndex(pieces[0].splinegon)
             if base is None:  # how well the unaligned views agree: what the alignment must beat
-                base = _spread_m(sg.signed_distance(q), s)
+                base = curve.residuals(q).spread(s.align_gate_m)
             step = {}
             for v in ids:
-                pts = _spread(q[who == v], s.explain_sample)
-                got = _translation(sg, pts, sg.signed_distance(pts), s)
+                got = curve.residuals(_spread(q[who == v], s.explain_sample)).translation(
+                    s.align_gate_m, s.align_max_condition)
                 step[int(v)] = np.zeros(2) if got is None else got
             mean = np.mean([step[int(v)] for v in ids], axis=0)
             moved = 0.0
@@ -233,7 +234,7 @@ class GlobalMap:
         pieces = fit_pieces(q, o, s.fit)
         if base is None or not pieces or pieces[0].splinegon is None:
             return p, o
-        if _spread_m(pieces[0].splinegon.signed_distance(q), s) > s.align_gain * base:
+        if CurveIndex(pieces[0].splinegon).residuals(q).spread(s.align_gate_m) > s.align_gain * base:
             return p, o
         off = np.array([shift[int(v)] for v in who])
         return p + off, o + off
@@ -312,36 +313,8 @@ def _spread(points: F64, n: int) -> F64:
     return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
 
 
-def _spread_m(signed: F64, s: MapSettings) -> float:
-    """How far returns lie from a curve: their median distance, each capped at ``align_gate_m`` (strays)."""
-    return float(np.median(np.minimum(np.abs(signed), s.align_gate_m)))
-
-
-def _translation(sg: Splinegon, pts: F64, d: F64, s: MapSettings) -> F64 | None:
-    """The translation that moves ``pts`` (signed distances ``d``) onto ``sg``: one Gauss-Newton step.
-
-    Only returns within ``align_gate_m`` of the curve pull (another obstacle's
-    or a stray's do not).  None when fewer than 20 do, or when they fix the
-    shift in one direction only (normal equations' condition number above
-    ``align_max_condition``: a view of a nearly straight stretch would slide
-    along it).  The gradient is by finite differences, both in one query.
-    """
-    near = np.abs(d) < s.align_gate_m
-    k = int(near.sum())
-    if k < 20:
-        return None
-    q = pts[near]
-    e = 0.05
-    dd = sg.signed_distance(np.concatenate([q + (e, 0.0), q + (0.0, e)]))
-    g = (dd.reshape(2, k) - d[near]).T / e
-    a = g.T @ g
-    if np.linalg.cond(a) > s.align_max_condition:
-        return None
-    return -np.linalg.solve(a, g.T @ d[near])
-
-
 def _translate(shape: FittedShape, off: F64) -> FittedShape:
     sg = shape.splinegon
-    moved = None if sg is None else Splinegon(sg.vertices + off, sg.tangents, sg.sweep_limit)
+    moved = None if sg is None else sg.translated(off)
     return replace(shape, splinegon=moved, vertices=shape.vertices + off,
                    polygon=shapely.affinity.translate(shape.polygon, float(off[0]), float(off[1])))

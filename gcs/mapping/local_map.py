@@ -32,7 +32,8 @@ class MapSettings:
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
     no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
     it (``explain_sample`` returns checked per member) once that vehicle's offset (GPS bias against
-    the best member's) is estimated in up to ``explain_align_steps`` Gauss-Newton steps; an offset
+    the best member's) is estimated in up to ``explain_align_steps`` Gauss-Newton steps on
+    ``explain_align_sample`` of its returns (a translation is two numbers); an offset
     over ``explain_max_shift_m`` is taken for another obstacle, not a bias, and the group refitted.  Tracks that stay under ``min_points`` for
     ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run).
     A group refitted from several vehicles' returns is first aligned (``align_iterations`` rounds of
@@ -56,6 +57,7 @@ class MapSettings:
     explain_fraction: float = 0.9
     explain_sample: int = 400
     explain_align_steps: int = 4
+    explain_align_sample: int = 150
     # Two vehicles' biases of 2.5 m per axis differ by more than 10 m about one time in fifty; a
     # larger "offset" is more likely the fit sliding along a shape than a bias: refitted instead.
     # (Two like obstacles within the link distance are one group either way, and a refit's outline

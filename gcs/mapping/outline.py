@@ -231,10 +231,18 @@ def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], 
     u, o, t_in, span = u[keep], o[keep], t_in[keep], span[keep]
     step = 0.7 * c
     counts = np.ceil(span / step).astype(np.int64)
+    # In cell units every ray's samples start where it enters and advance a fixed step along it:
+    # x = x0[ray] + k dx[ray], k the sample's index on its ray.  One pass over the samples per
+    # axis (this held 2-D temporaries of every sample before, 4x slower; a refit's largest part).
+    inv = 1.0 / c
+    x0 = (o[:, 0] + u[:, 0] * t_in - lo[0]) * inv
+    y0 = (o[:, 1] + u[:, 1] * t_in - lo[1]) * inv
+    dx, dy = u[:, 0] * (step * inv), u[:, 1] * (step * inv)
     ray = np.repeat(np.arange(len(span)), counts)
-    first = np.repeat(np.cumsum(counts) - counts, counts)
-    tt = t_in[ray] + (np.arange(len(ray)) - first) * step
-    q = o[ray] + u[ray] * tt[:, None]
-    ij = np.floor((q - lo) / c).astype(np.int64)
-    inb = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
-    return np.bincount(ij[inb, 1] * nx + ij[inb, 0], minlength=ny * nx).reshape(shape)
+    k = np.arange(len(ray), dtype=np.float64)
+    k -= np.repeat((np.cumsum(counts) - counts).astype(np.float64), counts)
+    fx = x0[ray] + k * dx[ray]
+    fy = y0[ray] + k * dy[ray]
+    ix, iy = fx.astype(np.int64), fy.astype(np.int64)  # truncation is floor where fx, fy >= 0
+    inb = (fx >= 0) & (ix < nx) & (fy >= 0) & (iy < ny)
+    return np.bincount((iy * nx + ix)[inb], minlength=ny * nx).reshape(shape)

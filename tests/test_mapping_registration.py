@@ -1,0 +1,63 @@
+"""Point-to-plane registration of returns onto a curve (gcs.mapping.registration)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.geometry.splinegon import Splinegon
+from gcs.mapping.registration import CurveIndex
+
+
+def _circle(r: float, cx: float = 0.0, cy: float = 0.0, n: int = 16) -> Splinegon:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return Splinegon.from_vertices(np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a)]))
+
+
+def _kidney() -> Splinegon:
+    a = np.linspace(0, 2 * np.pi, 18, endpoint=False)
+    rad = 30 + 8 * np.cos(2 * a) + 4 * np.sin(3 * a)
+    return Splinegon.from_vertices(np.column_stack([rad * np.cos(a), rad * np.sin(a)]))
+
+
+def test_residuals_are_the_signed_distance_near_the_curve() -> None:
+    sg = _kidney()
+    rng = np.random.default_rng(1)
+    on = sg.sample(0.37)
+    pts = on + rng.normal(0, 1.0, on.shape)
+    r = CurveIndex(sg).residuals(pts)
+    # Outward normal, so the sign agrees with the splinegon's (negative inside); within 1 cm.
+    np.testing.assert_allclose(r.signed, sg.signed_distance(pts), atol=0.01)
+    assert np.all(r.dist >= np.abs(r.signed) - 1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(10.0, 60.0), st.floats(-4.0, 4.0), st.floats(-4.0, 4.0), st.integers(0, 10_000))
+def test_steps_recover_a_whole_views_offset(r: float, dx: float, dy: float, seed: int) -> None:
+    sg = _circle(r, 100.0, -50.0)
+    rng = np.random.default_rng(seed)
+    pts = sg.sample(1.0) + (dx, dy) + rng.normal(0, 0.2, (len(sg.sample(1.0)), 2))
+    curve = CurveIndex(sg)
+    shift = np.zeros(2)
+    for _ in range(6):
+        step = curve.residuals(pts + shift).translation(gate=6.0, max_condition=30.0)
+        assert step is not None
+        shift += step
+    np.testing.assert_allclose(shift, (-dx, -dy), atol=0.1)
+    assert curve.residuals(pts + shift).spread(6.0) < 0.25
+
+
+def test_a_straight_stretch_fixes_no_offset_along_itself() -> None:
+    sg = _circle(500.0)
+    arc = sg.sample(2.0)
+    pts = arc[np.abs(arc[:, 1]) < 30] + (1.0, 0.0)  # 60 m of a 500 m circle: nearly straight
+    assert CurveIndex(sg).residuals(pts).translation(gate=3.0, max_condition=30.0) is None
+
+
+def test_too_few_returns_near_the_curve_move_nothing() -> None:
+    sg = _circle(20.0)
+    pts = np.array([[0.0, 0.0], [1.0, 1.0], [100.0, 0.0]])
+    r = CurveIndex(sg).residuals(pts)
+    assert r.translation(gate=3.0, max_condition=30.0) is None
+    assert r.spread(3.0) == 3.0  # every one capped at the gate
