@@ -175,6 +175,46 @@ def test_a_wall_seen_from_one_side_is_outlined_behind_its_returns_not_in_the_fre
     assert poly.intersection(shapely.box(10, -20, 50, 0)).area > 40 * 5
 
 
+def test_a_disc_seen_from_one_side_is_filled_behind_its_face_not_beside_it() -> None:
+    # A search pass sees one side of an obstacle. What its face hides from the sensors (each ray
+    # continued past its hit) is where the rest of it is; filling all round the returns instead grew
+    # the outline sideways (two obstacles 12 m apart met in the gap) and left it 15 m deep.
+    from gcs.mapping.outline import outline
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(np.pi / 2, 3 * np.pi / 2, 500)  # the west half of a disc of radius 30
+    pts = np.column_stack([30 * np.cos(a), 30 * np.sin(a)]) + rng.normal(0, 0.05, (500, 2))
+    origins = pts + np.column_stack([np.full(500, -40.0), rng.uniform(-20, 20, 500)])  # seen from the west
+    (ring,) = outline(pts, origins).rings
+    poly = shapely.Polygon(ring)
+    truth = shapely.Point(0, 0).buffer(30, quad_segs=64)
+    assert poly.intersection(truth).area / poly.union(truth).area > 0.6  # 0.36 filling 15 m round the returns
+    assert max(abs(poly.bounds[1]), abs(poly.bounds[3])) < 40.0  # 45 that way: 15 m past the disc's sides
+
+
+def test_only_a_one_sided_view_is_filled_from_the_rays_shadows() -> None:
+    # An orbit's seen boundary closes by itself; its unseen fill stays the 15 m round the returns,
+    # so the shadow of a neighbour's returns held in its track cannot run on into the gap between
+    # them (session 3: a lobe on the silo, toward the barn).
+    from gcs.mapping.outline import OutlineSettings, _surround, outline
+
+    rng = np.random.default_rng(1)
+    th = rng.uniform(0, 2 * np.pi, 1500)
+    sensor = np.column_stack([30 * np.cos(th), 30 * np.sin(th)])
+    pts = 15 * sensor / 30 + rng.normal(0, 0.05, (1500, 2))  # a disc of radius 15, orbited at 30 m
+    assert _surround(pts, sensor) == 1.0
+    half = sensor[:, 0] < 0
+    assert 0.4 <= _surround(pts[half], sensor[half]) < 0.75  # (the half-disc's centre is west of the disc's)
+    west = th % (2 * np.pi)
+    side = (west > 0.8 * np.pi) & (west < 1.2 * np.pi)
+    assert _surround(pts[side], sensor[side]) < 0.5
+    orbited = outline(pts, sensor).rings
+    assert [r.tolist() for r in orbited] == [r.tolist() for r in outline(pts, sensor, OutlineSettings(shadow_m=0)).rings]
+    truth = shapely.Point(0, 0).buffer(15, quad_segs=64)
+    (ring,) = orbited
+    assert shapely.Polygon(ring).symmetric_difference(truth).area < 0.05 * truth.area
+
+
 def test_an_obstacle_at_max_points_is_still_refitted() -> None:
     lm = LocalMap(1, MapSettings(max_points=500))
     lm.add(*ring_points(0, 0, 10, 600), t=1.0)

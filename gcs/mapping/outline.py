@@ -15,10 +15,18 @@ So the outline is built on a small raster round the points:
   segment, stopping `margin_m` short of the hit so heading noise does not
   carve into the obstacle), where free passes outnumber hits;
 * obstacle = (closing of the occupied cells with their enclosed holes
-  filled) or (unseen cells within `reach_m` of a return, minus the free
-  cells).  The second term fills the parts of a shape that no ray reached,
-  a horseshoe's bay sides, instead of leaving a gap that lets the fill leak
-  out; the free cells carve the concavities that were seen back out of it.
+  filled) or (unseen cells, minus the free cells).  The second term fills
+  the parts of a shape that no ray reached, a horseshoe's bay sides or
+  the far side of an obstacle a search pass saw from one side, instead of
+  leaving a gap that lets the fill leak out; the free cells carve the
+  concavities that were seen back out of it.  "Unseen" depends on how the
+  obstacle was seen.  Seen from all round (an orbit: the sensors'
+  positions surround the returns), it is every cell within `reach_m` of
+  a return.  Seen from one side (a search pass), it is what the seen
+  surface hides: each ray continued past its hit for up to `shadow_m`,
+  until it meets the far side or open space, and `round_m` round the
+  returns; 15 m round a one-sided view was a crescent with its ends grown
+  sideways, while the rest of the obstacle lies in the rays' shadow.
   Free space does not carve the closed region: with a noisy bearing, the
   recorded path of a grazing ray crosses a thin wall it never entered (a
   1 degree error is a metre at 60 m), and carving with it cut the bundled
@@ -49,8 +57,11 @@ _CROSS = ndimage.generate_binary_structure(2, 1)
 @dataclass(frozen=True, slots=True)
 class OutlineSettings:
     """``cell_m`` raster cell; ``close_m`` gaps in the seen boundary up to twice this are bridged;
-    ``reach_m`` unseen cells this close to a return count as obstacle; ``margin_m`` rays stop this
-    short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise); ``open_m``
+    ``reach_m`` unseen cells this close to a return count as obstacle, and the raster reaches this
+    far past the returns; a view from less than ``surround`` of the way round (`_surround`: 1 an
+    orbit) is one-sided, and then the unseen fill is the rays' shadows, ``shadow_m`` behind their hits at most (cut at the raster's edge)
+    until ``free_run_m`` of free cells, and ``round_m`` round the returns;
+    ``margin_m`` rays stop this short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise); ``open_m``
     spurs thinner than twice this are cut off (a few stray returns in a gap between two obstacles
     otherwise grow a spike that DCE keeps as a vertex); ``min_neighbours`` returns with fewer other
     returns within ``close_m`` are strays and left out."""
@@ -66,9 +77,13 @@ class OutlineSettings:
     far_min_m: float = 40.0
     far_cover_m: float = 2.0
     max_cells: int = 4_000_000
+    surround: float = 0.75
+    shadow_m: float = 45.0
+    round_m: float = 8.0
+    free_run_m: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("cell_m", "close_m", "reach_m", "margin_m", "min_area_m2"):
+        for name in ("cell_m", "close_m", "reach_m", "shadow_m", "round_m", "margin_m", "min_area_m2"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"OutlineSettings.{name} must be finite and >= 0, got {v!r}")
@@ -98,8 +113,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         return Outline((), np.full(len(pts), -1, dtype=np.int64))
     c = s.cell_m
     k_close = max(1, int(round(s.close_m / c)))
-    # The unseen fill reaches reach_m from the returns: the raster must hold all of it, or a one-sided
-    # view's fill runs into the edge and its contour comes back open (it then traced the free side).
+    # The unseen fill reaches reach_m from the returns: the raster must hold all of it, or a view's
+    # fill runs into the edge and its contour comes back open (it then traced the free side). A
+    # one-sided view's shadow reaching past it is cut at the edge (the zero ring round the field
+    # below keeps the contour closed there).
     pad = max((2 * k_close + 2) * c, s.reach_m + 3 * c)
     lo = pts.min(axis=0) - pad
     hi = pts.max(axis=0) + pad
@@ -122,7 +139,15 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     freeb = ndimage.binary_dilation(free > occ, _CROSS) & ~occb
     closed = ndimage.binary_erosion(ndimage.binary_fill_holes(ndimage.binary_dilation(occb, _CROSS, k_close)),
                                     _CROSS, k_close)
-    near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+    if _surround(pts[solid], org[solid]) < s.surround:
+        # What the seen surface hides from the sensors that saw it, and the cells round the returns
+        # (a face seen edge-on hides little along its own rays).  Not for views from all round:
+        # their seen boundary closes by itself, and there the shadow of a few returns of a
+        # neighbour held in the track (the barn's, in the silo's) ran on into the gap between them.
+        hidden = _hidden(pts[solid], org[solid], lo, c, occb, freeb, s.shadow_m, s.free_run_m)
+        near = hidden | (ndimage.distance_transform_edt(~occb) <= s.round_m / c)
+    else:
+        near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
     # Free space carves only the unseen fill: a region the seen boundary closes is kept whole, because a
     # ray's recorded path (noisy bearing) can graze through a thin wall it never entered.
     mask = closed | (near & ~freeb) | occb
@@ -209,25 +234,82 @@ def _simple(ring: F64) -> F64 | None:
 def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int64]:
     """How many ray samples fall in each cell, sampling each sensor -> hit segment every 0.7 cell."""
     ny, nx = shape
-    free = np.zeros(shape, dtype=np.int64)
     d = pts - org
     length = np.hypot(d[:, 0], d[:, 1])
     ok = length > margin
     if not ok.any():
-        return free
+        return np.zeros(shape, dtype=np.int64)
     d, length, o = d[ok], length[ok], org[ok]
-    u = d / length[:, None]
-    # Only the part of each ray inside the raster matters: start where it enters the box.
+    _, ix, iy = _samples(o, d / length[:, None], length - margin, lo, c, shape)
+    return np.bincount(iy * nx + ix, minlength=ny * nx).reshape(shape)
+
+
+def _surround(pts: F64, org: F64, sectors: int = 16) -> float:
+    """How much of the way round the sensors saw the returns from: the fraction of ``sectors``
+    equal bearings from the returns' centre that hold a sensor position of at least 1 % of them
+    (1 for an orbit, about 0.6 for half of one, under 0.5 for a pass along one side)."""
+    if not len(pts):
+        return 0.0
+    d = org - pts.mean(axis=0)
+    k = np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(np.int64) % sectors
+    held = np.bincount(k, minlength=sectors) >= max(1.0, 0.01 * len(pts))
+    return float(held.mean())
+
+
+def _hidden(pts: F64, org: F64, lo: F64, c: float, occb: NDArray[np.bool_], freeb: NDArray[np.bool_],
+            reach: float, free_run: float) -> NDArray[np.bool_]:
+    """The cells each ray would have reached past its hit, up to ``reach``: what the obstacle hides.
+
+    A shadow runs through unknown cells: once out of the hit's own occupied
+    cells, it stops at the next occupied one (the far side of the obstacle)
+    or after ``free_run`` of cells seen free (it has come out into open
+    space). Past those the space is not hidden by this surface: a shadow that
+    ran on through a thin wall or across the seen part of a bay filled the
+    unseen space beyond it.
+    """
+    hidden = np.zeros(occb.shape, dtype=bool)
+    d = pts - org
+    length = np.hypot(d[:, 0], d[:, 1])
+    ok = length > 0
+    if not ok.any():
+        return hidden
+    ray, ix, iy = _samples(pts[ok], d[ok] / length[ok, None], np.full(int(ok.sum()), reach), lo, c, occb.shape)
+    if not len(ray):
+        return hidden
+    occ, free = occb[iy, ix], freeb[iy, ix]
+    start = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])  # each ray's first sample
+    out = _running_count(~occ, start) > 0
+    # Free cells right behind a surface are mostly grazing rays' noise (a degree of heading is a
+    # metre at 60 m): only a stretch of them, free_run_m, is open space the shadow has come out in.
+    stop = (_running_count(out & occ, start) > 0) | (_running_count(out & free, start) * 0.7 * c >= free_run)
+    hidden[iy[~stop], ix[~stop]] = True
+    return hidden
+
+
+def _running_count(flag: NDArray[np.bool_], start: NDArray[np.intp]) -> NDArray[np.int64]:
+    """Within each run of samples (runs begin at ``start``), how many have ``flag`` so far."""
+    cs = np.cumsum(flag)
+    before = np.r_[0, cs][start]  # the count before each run
+    return cs - np.repeat(before, np.diff(np.r_[start, len(flag)]))
+
+
+def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
+             shape: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Points every 0.7 cell along the segments o + u t, 0 <= t <= t1, inside the raster, in order
+    along each segment: (segment, column, row)."""
+    ny, nx = shape
+    empty = np.zeros(0, dtype=np.intp)
+    # Only the part of each segment inside the raster matters: from where it enters to where it leaves.
     hi = lo + c * np.array([nx, ny])
     with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = np.where(u != 0, (lo - o) / u, -np.inf)
-        t2 = np.where(u != 0, (hi - o) / u, np.inf)
-    t_in = np.clip(np.max(np.minimum(t1, t2), axis=1), 0.0, None)
-    t_out = length - margin
-    span = t_out - t_in
+        e1 = np.where(u != 0, (lo - o) / u, -np.inf)
+        e2 = np.where(u != 0, (hi - o) / u, np.inf)
+    t_in = np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0)
+    span = np.minimum(t1, np.min(np.maximum(e1, e2), axis=1)) - t_in
     keep = span > 0
     if not keep.any():
-        return free
+        return empty, empty, empty
+    seg = np.flatnonzero(keep)
     u, o, t_in, span = u[keep], o[keep], t_in[keep], span[keep]
     step = 0.7 * c
     counts = np.ceil(span / step).astype(np.int64)
@@ -243,6 +325,6 @@ def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], 
     k -= np.repeat((np.cumsum(counts) - counts).astype(np.float64), counts)
     fx = x0[ray] + k * dx[ray]
     fy = y0[ray] + k * dy[ray]
-    ix, iy = fx.astype(np.int64), fy.astype(np.int64)  # truncation is floor where fx, fy >= 0
+    ix, iy = fx.astype(np.intp), fy.astype(np.intp)  # truncation is floor where fx, fy >= 0
     inb = (fx >= 0) & (ix < nx) & (fy >= 0) & (iy < ny)
-    return np.bincount((iy * nx + ix)[inb], minlength=ny * nx).reshape(shape)
+    return seg[ray[inb]], ix[inb], iy[inb]
