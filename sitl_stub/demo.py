@@ -90,9 +90,14 @@ class Avoider:
     sends the vehicle (GUIDED / reposition) to a point off to the freer
     side; once the view ahead has stayed clear for a while it resumes the
     mission where it was.
+
+    ``trigger_m`` 90: at 119 (nearly the sensor's reach) the planes turned
+    away from everything 100 m off, flew circles in the open, and in three
+    of six flights never came near the barn and the silo; at 70 one or two
+    of four crashed in each of three flights, at 80-90 none in nine.
     """
 
-    def __init__(self, client: "Client", world: World, clock, trigger_m: float = 119.0) -> None:
+    def __init__(self, client: "Client", world: World, clock, trigger_m: float = 90.0) -> None:
         self.client = client
         self.world = world
         self.clock = clock  # simulated seconds (the client's estimate)
@@ -229,6 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=20.0)
     ap.add_argument("--max-sim-time", type=float, default=900.0, help="stop after this many simulated seconds")
     ap.add_argument("--port", type=int, default=14550)
+    ap.add_argument("--avoid-m", type=float, default=90.0,
+                    help="turn away from anything the range sensor sees nearer than this within 50 deg of the nose")
     ap.add_argument("--tlog", type=Path, default=None,
                     help="record every message received to this .tlog (what `gcs replay` maps from)")
     args = ap.parse_args(argv)
@@ -266,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
             r2 = client.command(sysid, M.MAV_CMD_MISSION_START)
             print(f"demo: vehicle {sysid}: arm {'ok' if r == 0 else r}, start {'ok' if r2 == 0 else r2}", flush=True)
         last_print = 0.0
-        avoider = Avoider(client, world, lambda: (time.monotonic() - t_start) * args.speedup)
+        avoider = Avoider(client, world, lambda: (time.monotonic() - t_start) * args.speedup, args.avoid_m)
         while True:
             client.pump(0.02)
             for sysid in range(1, args.vehicles + 1):
