@@ -23,9 +23,9 @@ So the outline is built on a small raster round the points:
   obstacle was seen.  Seen from all round (an orbit: the sensors'
   positions surround the returns), it is every cell within `reach_m` of
   a return.  Seen from one side (a search pass), it is what the seen
-  surface hides: each ray continued past its hit for up to `shadow_m`,
-  until it meets the far side or open space, and `round_m` round the
-  returns; 15 m round a one-sided view was a crescent with its ends grown
+  surface hides: each ray continued past its hit, until it meets the far
+  side or open space, or the raster's edge `reach_m` past the returns, and
+  `round_m` round the returns; 15 m round a one-sided view was a crescent with its ends grown
   sideways, while the rest of the obstacle lies in the rays' shadow.
   Free space does not carve the closed region: with a noisy bearing, the
   recorded path of a grazing ray crosses a thin wall it never entered (a
@@ -59,8 +59,9 @@ class OutlineSettings:
     """``cell_m`` raster cell; ``close_m`` gaps in the seen boundary up to twice this are bridged;
     ``reach_m`` unseen cells this close to a return count as obstacle, and the raster reaches this
     far past the returns; a view from less than ``surround`` of the way round (`_surround`: 1 an
-    orbit) is one-sided, and then the unseen fill is the rays' shadows, ``shadow_m`` behind their hits at most (cut at the raster's edge)
-    until ``free_run_m`` of free cells, and ``round_m`` round the returns;
+    orbit) is one-sided, and then the unseen fill is the rays' shadows, ``shadow_m`` behind their
+    hits at most (in practice the raster's edge cuts them first) until ``free_run_m`` of free cells,
+    and ``round_m`` round the returns; pieces that hold no return are dropped (pure fill);
     ``margin_m`` rays stop this short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise); ``open_m``
     spurs thinner than twice this are cut off (a few stray returns in a gap between two obstacles
     otherwise grow a spike that DCE keeps as a vertex); ``min_neighbours`` returns with fewer other
@@ -78,7 +79,7 @@ class OutlineSettings:
     far_cover_m: float = 2.0
     max_cells: int = 4_000_000
     surround: float = 0.75
-    shadow_m: float = 45.0
+    shadow_m: float = 120.0
     round_m: float = 8.0
     free_run_m: float = 2.0
 
@@ -162,7 +163,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     rings: list[F64] = []
     piece_of_label = np.full(n + 1, -1, dtype=np.int64)
     areas = ndimage.sum_labels(mask, lab, np.arange(1, n + 1)) * c * c
-    for k in np.flatnonzero(areas >= s.min_area_m2) + 1:
+    # A piece no return falls in is fill alone (a shadow that ran on past a corner): no obstacle.
+    held = np.zeros(n + 1, dtype=bool)
+    held[lab[ij[solid, 1], ij[solid, 0]]] = True
+    for k in np.flatnonzero((areas >= s.min_area_m2) & held[1:]) + 1:
         # A ring of zeros round the field: every contour of the piece is closed.
         z = np.pad((lab == k).astype(np.float64), 1)
         gen = contourpy.contour_generator(x=np.concatenate([[xs[0] - c], xs, [xs[-1] + c]]),
