@@ -12,7 +12,10 @@ so a busy machine disturbs both alike; the median counts.
   with its own defaults, called in a worker thread of this process.
 
 Reported per case: median and every time, failures (with their errors),
-and retries: ours from the `MissionUpload` machine (`retries`: resends
+the client's answer time per item request as its stub timed it
+(``answer_us``: n, median, p90 and mean, from the datagram with the
+request leaving the stub to the item arriving; the rest of a round trip is the stub's, the same for
+both clients), and retries: ours from the `MissionUpload` machine (`retries`: resends
 after our timer ran out; `duplicates`: re-requests answered again), and
 from each stub's summary JSON `uploads_ok` / `uploads_failed` and its link
 fault stats (frames lost each way). At 20 % loss the stubs re-request an
@@ -184,7 +187,8 @@ def _stub_counters(summary: dict) -> dict:
     link = (summary.get("links") or [{}])[0]
     return {"uploads_ok": v.get("uploads_ok"), "uploads_failed": v.get("uploads_failed"),
             "lost_to_client": link.get("faults_out", {}).get("lost"),
-            "lost_from_client": link.get("faults_in", {}).get("lost")}
+            "lost_from_client": link.get("faults_in", {}).get("lost"),
+            "answer_us": link.get("mission_answer_us")}
 
 
 def _ms(ts: list[float]) -> list[float]:
@@ -219,6 +223,9 @@ def run() -> Iterator[dict]:
                     fig["errors"] = {"gcs": ours["errors"], "mavsdk": peer["errors"]}
                 if loss == 0:
                     fig["goal"] = "value <= peer_value"
+                    # The client's share of each round trip, timed by its stub (request out -> item in):
+                    # the stub's own share is the same for both clients.
+                    fig["answer_us"] = {c: _stub_counters(summaries[c])["answer_us"] for c in ("gcs", "mavsdk")}
                 yield fig
 
 

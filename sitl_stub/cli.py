@@ -13,7 +13,7 @@ from typing import Sequence
 
 from .faults import FaultConfig
 from .sensors import NoiseConfig, RangeSensorConfig
-from .server import NetConfig, RunResult, parse_signing_key, parse_udp_address, run
+from .server import NetConfig, RunResult, answer_summary, parse_signing_key, parse_udp_address, run
 from .sim import SimConfig, Simulation, TruthLog
 from .world import WorldError, bundled_worlds, load_world
 
@@ -158,7 +158,7 @@ def summary_dict(r: RunResult) -> dict:
     sim = r.sim
     links = []
     for ep in r.endpoints:
-        links.append({"name": ep.name, **dataclasses.asdict(ep.stats),
+        links.append({"name": ep.name, **dataclasses.asdict(ep.stats), "mission_answer_us": answer_summary(ep.answer_times),
                       "faults_out": dataclasses.asdict(ep.outbound.stats),
                       "faults_in": dataclasses.asdict(ep.inbound.stats)})
     vehicles = []

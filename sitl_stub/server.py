@@ -23,6 +23,7 @@ import signal
 import socket
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -84,6 +85,28 @@ class LinkStats:
     handler_errors: int = 0  # a message our vehicle code could not digest (a stub bug: logged once)
 
 
+_REQUEST_IDS = (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT)
+_ITEM_IDS = (M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_ITEM_INT)
+
+
+def _frame_id(frame: bytes) -> int:
+    """The message id of the MAVLink frame ``frame`` starts with (-1 if it starts with none)."""
+    if len(frame) >= 10 and frame[0] == 0xFD:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    if len(frame) >= 6 and frame[0] == 0xFE:
+        return frame[5]
+    return -1
+
+
+def answer_summary(times: "deque[float]") -> dict | None:
+    """Median, p90 and mean of the answer times in microseconds, and how many (None if none)."""
+    if not times:
+        return None
+    us = np.asarray(times) * 1e6
+    return {"n": len(us), "median": round(float(np.median(us)), 1), "p90": round(float(np.percentile(us, 90)), 1),
+            "mean": round(float(us.mean()), 1)}
+
+
 class Endpoint(asyncio.DatagramProtocol):
     """One UDP socket and the vehicles behind it."""
 
@@ -104,6 +127,12 @@ class Endpoint(asyncio.DatagramProtocol):
         self.encoders = {v.sysid: M.MAVLink(None, v.sysid, COMPONENT_ID) for v in vehicles}
         self.transport: asyncio.DatagramTransport | None = None
         self._ready: list[bytes] = []
+        # How long the ground station takes to answer a mission item request: from the datagram
+        # holding the request leaving this socket to the item arriving (perf_counter seconds).
+        # The stub's own share of an upload's round trip is the same for every client; this is
+        # the client's (its code, its event loop and both kernel crossings).
+        self.answer_times: deque[float] = deque(maxlen=20_000)
+        self._request_sent: float | None = None
         self.set_signing_key(signing_key)
 
     # -- signing -------------------------------------------------------------
@@ -138,6 +167,9 @@ class Endpoint(asyncio.DatagramProtocol):
         self.stats.send_errors += 1
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self._request_sent is not None and _frame_id(data) in _ITEM_IDS:
+            self.answer_times.append(time.perf_counter() - self._request_sent)
+            self._request_sent = None
         self.stats.rx_datagrams += 1
         self.stats.rx_bytes += len(data)
         if self.remote is None:
@@ -226,14 +258,18 @@ class Endpoint(asyncio.DatagramProtocol):
             return
         batch: list[bytes] = []
         size = 0
+        request = False
         for frame in frames:
             if size + len(frame) > MAX_DATAGRAM and batch:
                 self._send(b"".join(batch))
                 batch, size = [], 0
             batch.append(frame)
             size += len(frame)
+            request = request or _frame_id(frame) in _REQUEST_IDS
         if batch:
             self._send(b"".join(batch))
+        if request:
+            self._request_sent = time.perf_counter()
 
     def _send(self, datagram: bytes) -> None:
         assert self.transport is not None

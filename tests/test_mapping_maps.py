@@ -208,11 +208,30 @@ def test_only_a_one_sided_view_is_filled_from_the_rays_shadows() -> None:
     west = th % (2 * np.pi)
     side = (west > 0.8 * np.pi) & (west < 1.2 * np.pi)
     assert _surround(pts[side], sensor[side]) < 0.5
-    orbited = outline(pts, sensor).rings
-    assert [r.tolist() for r in orbited] == [r.tolist() for r in outline(pts, sensor, OutlineSettings(shadow_m=0)).rings]
     truth = shapely.Point(0, 0).buffer(15, quad_segs=64)
-    (ring,) = orbited
-    assert shapely.Polygon(ring).symmetric_difference(truth).area < 0.05 * truth.area
+    for st in (OutlineSettings(), OutlineSettings(surround=1.01)):  # the 15 m fill, and shadows forced
+        (ring,) = outline(pts, sensor, st).rings
+        assert shapely.Polygon(ring).symmetric_difference(truth).area < 0.05 * truth.area
+
+
+def test_a_shadow_stops_at_the_far_side_and_in_open_space() -> None:
+    from gcs.mapping.outline import _hidden, _running_count
+
+    assert _running_count(np.array([1, 0, 1, 1, 1, 0, 1], dtype=bool), np.array([0, 3])).tolist() == [1, 1, 2, 1, 2, 2, 3]
+    c, lo = 0.5, np.array([0.0, 0.0])
+    occb = np.zeros((20, 100), dtype=bool)
+    occb[:, 10] = occb[:, 60] = True  # the near face (x 5 m) and the far one (x 30 m)
+    freeb = np.zeros_like(occb)
+    freeb[10:, 70:80] = True  # open space behind the far face in the upper rows
+    pts = np.column_stack([np.full(20, 5.25), 0.25 + 0.5 * np.arange(20)])
+    org = pts - (5.0, 0.0)  # rays heading +x
+    hid = _hidden(pts, org, lo, c, occb, freeb, reach=120.0, free_run=2.0)
+    assert hid[:, 11:60].all()  # hidden between the faces
+    assert not hid[:10, 61:].any()  # the far side stops it
+    occb[:, 60] = False  # no far face seen: on through the open space, stopped 2 m into it
+    hid = _hidden(pts, org, lo, c, occb, freeb, reach=120.0, free_run=2.0)
+    assert hid[:10, 11:].all() and hid[10:, 11:70].all()
+    assert not hid[10:, 75:].any()
 
 
 def test_an_obstacle_at_max_points_is_still_refitted() -> None:

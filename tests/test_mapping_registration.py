@@ -37,15 +37,43 @@ def test_residuals_are_the_signed_distance_near_the_curve() -> None:
 def test_steps_recover_a_whole_views_offset(r: float, dx: float, dy: float, seed: int) -> None:
     sg = _circle(r, 100.0, -50.0)
     rng = np.random.default_rng(seed)
-    pts = sg.sample(1.0) + (dx, dy) + rng.normal(0, 0.2, (len(sg.sample(1.0)), 2))
+    on = sg.sample(0.5)
+    pts = on + (dx, dy) + rng.normal(0, 0.2, on.shape)
     curve = CurveIndex(sg)
     shift = np.zeros(2)
     for _ in range(6):
         step = curve.residuals(pts + shift).translation(gate=6.0, max_condition=30.0)
         assert step is not None
         shift += step
-    np.testing.assert_allclose(shift, (-dx, -dy), atol=0.1)
+    # The estimate's own noise: 0.2 m over the returns, half of them fixing each axis; 5 sigma.
+    np.testing.assert_allclose(shift, (-dx, -dy), atol=5 * 0.2 * np.sqrt(2 / len(pts)) + 0.01)
     assert curve.residuals(pts + shift).spread(6.0) < 0.25
+
+
+def test_a_corner_keeps_each_faces_normal() -> None:
+    # A square whose every edge the sweep guard turned into its chord: four straight faces.
+    sq = Splinegon(np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]]),
+                   np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]), sweep_limit=0.05)
+    assert sq.fallback.all()
+    rng = np.random.default_rng(2)
+    pts = sq.sample(0.3) + rng.normal(0, 1.0, (len(sq.sample(0.3)), 2))
+    r = CurveIndex(sq).residuals(pts)
+    err = np.abs(r.signed - sq.signed_distance(pts))
+    # Off the corners the residual is the distance; a return beyond a corner sees one face's line.
+    corner = np.min(np.hypot(*(pts[:, None, :] - sq.vertices[None]).transpose(2, 0, 1)), axis=1) < 3.0
+    assert np.max(err[~corner]) < 1e-6
+    assert np.percentile(err[corner], 90) < 0.5
+
+
+def test_non_finite_returns_never_pull() -> None:
+    sg = _circle(20.0)
+    pts = np.vstack([sg.sample(1.0) + (0.5, 0.0), [[np.nan, 0.0], [np.inf, 1.0]]])
+    r = CurveIndex(sg).residuals(pts)
+    assert np.isinf(r.dist[-2:]).all() and np.isnan(r.signed[-2:]).all()
+    step = r.translation(gate=3.0, max_condition=30.0)
+    assert step is not None and np.all(np.isfinite(step))
+    assert np.isfinite(r.spread(3.0))
+    assert CurveIndex(sg).residuals(np.array([20.0, 0.0])).dist.shape == (1,)  # one point as (2,)
 
 
 def test_a_straight_stretch_fixes_no_offset_along_itself() -> None:

@@ -332,3 +332,10 @@ def test_translated_is_the_same_curve_moved() -> None:
     assert not sg.translated((0.0, 0.0)).vertices.flags.writeable
     with pytest.raises(ValueError, match="finite"):
         sg.translated((np.nan, 0.0))
+    # With edges the guard turned into chords (NaN centres): moved the same way, the fallback kept.
+    sq = Splinegon(np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]]),
+                   np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]), sweep_limit=0.05)
+    assert sq.fallback.all()
+    moved_sq = sq.translated(off)
+    np.testing.assert_array_equal(moved_sq.fallback, sq.fallback)
+    np.testing.assert_allclose(moved_sq.to_polygon().bounds, np.array(sq.to_polygon().bounds) + np.r_[off, off])

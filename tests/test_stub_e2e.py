@@ -105,3 +105,30 @@ def test_corruption_reaches_the_peer_as_bad_crc(stub) -> None:
     assert corrupted > 0 and bad > 0 and good > 0
     # About a fifth of the frames were corrupted (one byte flip can still leave a parsable prefix).
     assert 0.1 < corrupted / summary["links"][0]["faults_out"]["submitted"] < 0.3
+
+
+def test_the_summary_times_how_fast_the_ground_station_answers_item_requests(stub) -> None:
+    # What an upload benchmark compares between clients: the stub's own share of the round trip is
+    # the same for all of them. Here the client is mavutil, answering each request as it comes.
+    s = stub("--autopilot", "px4")
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{s.port}", source_system=255, source_component=190)
+    _first_heartbeat(conn)
+    n = 30
+    conn.mav.mission_count_send(1, 1, n, M.MAV_MISSION_TYPE_MISSION)
+    deadline = time.monotonic() + 20
+    ack = None
+    while time.monotonic() < deadline and ack is None:
+        msg = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True, timeout=2)
+        if msg is None:
+            continue
+        if msg.get_type() == "MISSION_ACK":
+            ack = msg
+            break
+        conn.mav.mission_item_int_send(1, 1, msg.seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT,
+                                       0, 1, 0, 0, 0, 0, 473977420 + msg.seq * 100, 85455940, 40,
+                                       M.MAV_MISSION_TYPE_MISSION)
+    assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
+    conn.close()
+    answer = s.stop()["links"][0]["mission_answer_us"]
+    assert answer is not None and answer["n"] >= n - 1  # (a re-requested item is timed once)
+    assert 0 < answer["median"] <= answer["p90"] < 1e6

@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from typing import Any, Final
 
@@ -174,10 +174,10 @@ class Splinegon:
         a = self._arcs
         v = self.vertices + off
         v.setflags(write=False)
-        out = object.__new__(Splinegon)
-        for name, value in (("vertices", v), ("tangents", self.tangents), ("sweep_limit", self.sweep_limit),
-                            ("_arcs", Arcs(a.start + off, a.end + off, a.center + off, a.radius, a.sweep)),
-                            ("_fallback", self._fallback)):
+        parts = {f.name: getattr(self, f.name) for f in fields(self)}
+        parts.update(vertices=v, _arcs=Arcs(a.start + off, a.end + off, a.center + off, a.radius, a.sweep))
+        out = object.__new__(type(self))  # the constructor would rebuild what is only moved
+        for name, value in parts.items():
             object.__setattr__(out, name, value)
         return out
 

@@ -25,7 +25,8 @@ So the outline is built on a small raster round the points:
   a return.  Seen from one side (a search pass), it is what the seen
   surface hides: each ray continued past its hit, until it meets the far
   side or open space, or the raster's edge `reach_m` past the returns, and
-  `round_m` round the returns; 15 m round a one-sided view was a crescent with its ends grown
+  `round_m` round the returns (an orbit less than about 60 % flown counts
+  as one-sided); 15 m round a one-sided view was a crescent with its ends grown
   sideways, while the rest of the obstacle lies in the rays' shadow.
   Free space does not carve the closed region: with a noisy bearing, the
   recorded path of a grazing ray crosses a thin wall it never entered (a
@@ -60,8 +61,9 @@ class OutlineSettings:
     ``reach_m`` unseen cells this close to a return count as obstacle, and the raster reaches this
     far past the returns; a view from less than ``surround`` of the way round (`_surround`: 1 an
     orbit) is one-sided, and then the unseen fill is the rays' shadows, ``shadow_m`` behind their
-    hits at most (in practice the raster's edge cuts them first) until ``free_run_m`` of free cells,
-    and ``round_m`` round the returns; pieces that hold no return are dropped (pure fill);
+    hits at most (in practice the raster's edge cuts them first) until they have crossed
+    ``free_run_m`` of free cells in all, and ``round_m`` round the returns; a piece that holds no
+    return (pure fill) is dropped, whichever way the view was seen;
     ``margin_m`` rays stop this short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise); ``open_m``
     spurs thinner than twice this are cut off (a few stray returns in a gap between two obstacles
     otherwise grow a spike that DCE keeps as a vertex); ``min_neighbours`` returns with fewer other
@@ -84,7 +86,8 @@ class OutlineSettings:
     free_run_m: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("cell_m", "close_m", "reach_m", "shadow_m", "round_m", "margin_m", "min_area_m2"):
+        for name in ("cell_m", "close_m", "reach_m", "shadow_m", "round_m", "free_run_m", "margin_m",
+                     "min_area_m2", "surround"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"OutlineSettings.{name} must be finite and >= 0, got {v!r}")
@@ -284,7 +287,8 @@ def _hidden(pts: F64, org: F64, lo: F64, c: float, occb: NDArray[np.bool_], free
     start = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])  # each ray's first sample
     out = _running_count(~occ, start) > 0
     # Free cells right behind a surface are mostly grazing rays' noise (a degree of heading is a
-    # metre at 60 m): only a stretch of them, free_run_m, is open space the shadow has come out in.
+    # metre at 60 m): only free_run_m of them in all (counted since the shadow left the surface's
+    # cells, not necessarily in a row) is open space the shadow has come out in.
     stop = (_running_count(out & occ, start) > 0) | (_running_count(out & free, start) * 0.7 * c >= free_run)
     hidden[iy[~stop], ix[~stop]] = True
     return hidden

@@ -6,18 +6,20 @@ together.  Between two vehicles that offset is observable where their
 views overlap: it is the translation that puts one vehicle's returns on
 the other's curve.
 
-The curve is sampled every ``step`` metres and the samples go into a
-k-d tree, with the outward normal at each (central differences of the
-CCW samples).  A return's residual is its offset along the normal of its
-nearest sample, which is its signed distance to the curve up to the
-curvature over the sample spacing (point-to-plane ICP).  One least-
-squares step of the translation t then solves the 2x2 normal equations
-of sum (r_i + n_i . t)^2.
+The curve is sampled every ``step`` metres into a closed polyline of short
+chords; the chords' midpoints go into a k-d tree, each with its chord's
+outward normal.  A return's residual is its offset along the normal of
+its nearest chord: its signed distance to the curve up to the chord's
+sagitta, step^2 / (8 radius), and a little more off the curve (point-to-
+plane ICP).  A corner (an edge the splinegon's guard replaced by its
+chord) keeps each face's own normal, except on the one chord that spans
+it.  One least-squares step of the translation t then solves the 2x2
+normal equations of sum (r_i + n_i . t)^2.
 
-This replaced the splinegon's exact signed distance with a finite-
-difference gradient: three exact queries per step, each ~0.3 ms of fixed
-numpy overhead whatever the number of points.  Deciding a two-vehicle
-group (`GlobalMap._explained`) went from ~3 ms to ~1.5 ms.
+This replaced exact signed-distance queries of the splinegon with a
+finite-difference gradient, two per step, each ~0.3 ms of fixed numpy
+overhead whatever the number of points.  Deciding a two-vehicle group
+(`GlobalMap._explained`) went from ~3 ms to ~1.5 ms.
 """
 
 from __future__ import annotations
@@ -34,28 +36,32 @@ __all__ = ["CurveIndex", "Residuals"]
 
 F64 = NDArray[np.float64]
 
-# The nearest sample is at most step/2 along the curve from the foot of the normal, and the
-# point-to-plane residual's error is of order (step/2)^2 / (2 radius): 6 mm on a 5 m bend at 0.5 m.
+# A chord of 0.5 m sits within 6 mm of a 5 m bend; a point 3 m off it, within about 1 cm.
 SAMPLE_STEP_M = 0.5
-MAX_SAMPLES = 20_000  # a kilometre-long wall is sampled more coarsely, not without bound
+MAX_SAMPLES = 20_000  # a curve over 10 km long is sampled more coarsely, not without bound
 
 
 @dataclass(frozen=True, slots=True)
 class Residuals:
-    """Per return: ``signed`` offset along the nearest sample's outward normal (> 0 outside),
-    ``dist`` to that sample, ``normal`` (m, 2)."""
+    """Per return: ``signed`` offset along the nearest chord's outward normal (> 0 outside),
+    ``dist`` to that chord's midpoint, ``normal`` (m, 2).  A non-finite return has ``dist`` inf,
+    ``signed`` NaN and a zero normal: it is never near the curve, and never pulls."""
 
     signed: F64
     dist: F64
     normal: F64
 
+    def distance(self, gate: float) -> F64:
+        """Distance to the curve: |residual| within ``gate`` of it (the midpoint's distance runs up
+        to half a chord over), the distance to the nearest midpoint beyond."""
+        return np.where(self.dist < gate, np.abs(self.signed), self.dist)
+
     def spread(self, gate: float) -> float:
-        """How far the returns lie from the curve: the median |residual|, each capped at ``gate``
+        """How far the returns lie from the curve: the median distance, each capped at ``gate``
         (a stray or another obstacle's return counts as ``gate``, however far it is)."""
         if not len(self.dist):
             return gate
-        dev = np.where(self.dist < gate, np.abs(self.signed), gate)
-        return float(np.median(dev))
+        return float(np.median(np.minimum(self.distance(gate), gate)))
 
     def translation(self, gate: float, max_condition: float, min_points: int = 20) -> F64 | None:
         """One Gauss-Newton step of the translation that moves these returns onto the curve.
@@ -77,19 +83,28 @@ class Residuals:
 
 
 class CurveIndex:
-    """A curve's samples in a k-d tree, for residuals and translations of many returns."""
+    """A curve's chords in a k-d tree, for residuals and translations of many returns."""
 
     def __init__(self, curve: Splinegon) -> None:
         step = max(SAMPLE_STEP_M, curve.perimeter / MAX_SAMPLES)
         pts = curve.sample(step)
-        tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
-        tangent /= np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-12)[:, None]
-        self._points = pts
-        self._normals = np.column_stack([tangent[:, 1], -tangent[:, 0]])  # CCW curve: right of travel is out
-        self._tree = cKDTree(pts)
+        nxt = np.roll(pts, -1, axis=0)
+        chord = nxt - pts
+        chord /= np.maximum(np.hypot(chord[:, 0], chord[:, 1]), 1e-12)[:, None]
+        self._points = 0.5 * (pts + nxt)
+        self._normals = np.column_stack([chord[:, 1], -chord[:, 0]])  # CCW curve: right of travel is out
+        self._tree = cKDTree(self._points)
 
     def residuals(self, pts: F64) -> Residuals:
-        dist, i = self._tree.query(pts)
-        n = self._normals[i]
-        signed = np.einsum("ij,ij->i", pts - self._points[i], n)
-        return Residuals(signed, dist, n)
+        p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+        ok = np.isfinite(p).all(axis=1)
+        dist = np.full(len(p), np.inf)
+        signed = np.full(len(p), np.nan)
+        normal = np.zeros((len(p), 2))
+        if ok.any():
+            q = p[ok]
+            d, i = self._tree.query(q)
+            n = self._normals[i]
+            dist[ok], normal[ok] = d, n
+            signed[ok] = np.einsum("ij,ij->i", q - self._points[i], n)
+        return Residuals(signed, dist, normal)
