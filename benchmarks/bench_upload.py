@@ -13,8 +13,8 @@ so a busy machine disturbs both alike; the median counts.
 
 Reported per case: median and every time, failures (with their errors),
 the client's answer time per item request as its stub timed it
-(``answer_us``: n, median, p90 and mean, from the datagram with the
-request leaving the stub to the item arriving; the rest of a round trip is the stub's, the same for
+(0 % loss only, ``answer_us``: n, median, p90 and mean, from the
+request's datagram leaving the stub to the item's arriving, docs/sitl_stub.md; the rest of a round trip is the stub's, the same for
 both clients), and retries: ours from the `MissionUpload` machine (`retries`: resends
 after our timer ran out; `duplicates`: re-requests answered again), and
 from each stub's summary JSON `uploads_ok` / `uploads_failed` and its link
@@ -187,8 +187,7 @@ def _stub_counters(summary: dict) -> dict:
     link = (summary.get("links") or [{}])[0]
     return {"uploads_ok": v.get("uploads_ok"), "uploads_failed": v.get("uploads_failed"),
             "lost_to_client": link.get("faults_out", {}).get("lost"),
-            "lost_from_client": link.get("faults_in", {}).get("lost"),
-            "answer_us": link.get("mission_answer_us")}
+            "lost_from_client": link.get("faults_in", {}).get("lost")}
 
 
 def _ms(ts: list[float]) -> list[float]:
@@ -225,7 +224,8 @@ def run() -> Iterator[dict]:
                     fig["goal"] = "value <= peer_value"
                     # The client's share of each round trip, timed by its stub (request out -> item in):
                     # the stub's own share is the same for both clients.
-                    fig["answer_us"] = {c: _stub_counters(summaries[c])["answer_us"] for c in ("gcs", "mavsdk")}
+                    fig["answer_us"] = {c: ((summaries[c].get("links") or [{}])[0]).get("mission_answer_us")
+                                        for c in ("gcs", "mavsdk")}
                 yield fig
 
 

@@ -89,16 +89,25 @@ _REQUEST_IDS = (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUE
 _ITEM_IDS = (M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_ITEM_INT)
 
 
-def _frame_id(frame: bytes) -> int:
-    """The message id of the MAVLink frame ``frame`` starts with (-1 if it starts with none)."""
+def _mission_key(frame: bytes) -> tuple[bool, int, int] | None:
+    """(is a request, vehicle sysid, seq) when ``frame`` starts with a MISSION_REQUEST(_INT) (sent by
+    the vehicle) or a MISSION_ITEM(_INT) (sent to it), else None.  Wire order puts a request's seq
+    first, and an item's seq at byte 28 and target_system at 32 (after params, x, y, z)."""
     if len(frame) >= 10 and frame[0] == 0xFD:
-        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
-    if len(frame) >= 6 and frame[0] == 0xFE:
-        return frame[5]
-    return -1
+        msg_id, sysid, payload = frame[7] | (frame[8] << 8) | (frame[9] << 16), frame[5], frame[10:10 + frame[1]]
+    elif len(frame) >= 6 and frame[0] == 0xFE:
+        msg_id, sysid, payload = frame[5], frame[3], frame[6:6 + frame[1]]
+    else:
+        return None
+    payload = payload.ljust(34, b"\0")  # MAVLink 2 cuts trailing zero bytes
+    if msg_id in _REQUEST_IDS:
+        return True, sysid, payload[0] | (payload[1] << 8)
+    if msg_id in _ITEM_IDS:
+        return False, payload[32], payload[28] | (payload[29] << 8)
+    return None
 
 
-def answer_summary(times: "deque[float]") -> dict | None:
+def answer_summary(times: deque[float]) -> dict | None:
     """Median, p90 and mean of the answer times in microseconds, and how many (None if none)."""
     if not times:
         return None
@@ -128,11 +137,12 @@ class Endpoint(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self._ready: list[bytes] = []
         # How long the ground station takes to answer a mission item request: from the datagram
-        # holding the request leaving this socket to the item arriving (perf_counter seconds).
-        # The stub's own share of an upload's round trip is the same for every client; this is
-        # the client's (its code, its event loop and both kernel crossings).
+        # holding the request leaving this socket to the datagram with that item (vehicle, seq)
+        # arriving, perf_counter seconds.  The stub's own share of an upload's round trip is the
+        # same for every client; this is the client's (its code, its event loop, both kernel
+        # crossings), plus however long this loop was busy before it read the socket.
         self.answer_times: deque[float] = deque(maxlen=20_000)
-        self._request_sent: float | None = None
+        self._requests: dict[tuple[int, int], float] = {}  # (vehicle sysid, seq) -> when sent
         self.set_signing_key(signing_key)
 
     # -- signing -------------------------------------------------------------
@@ -167,9 +177,12 @@ class Endpoint(asyncio.DatagramProtocol):
         self.stats.send_errors += 1
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        if self._request_sent is not None and _frame_id(data) in _ITEM_IDS:
-            self.answer_times.append(time.perf_counter() - self._request_sent)
-            self._request_sent = None
+        if self._requests:
+            key = _mission_key(data)
+            if key is not None and not key[0]:
+                sent = self._requests.pop(key[1:], None)
+                if sent is not None:
+                    self.answer_times.append(time.perf_counter() - sent)
         self.stats.rx_datagrams += 1
         self.stats.rx_bytes += len(data)
         if self.remote is None:
@@ -258,18 +271,26 @@ class Endpoint(asyncio.DatagramProtocol):
             return
         batch: list[bytes] = []
         size = 0
-        request = False
         for frame in frames:
             if size + len(frame) > MAX_DATAGRAM and batch:
-                self._send(b"".join(batch))
+                self._send_batch(batch)
                 batch, size = [], 0
             batch.append(frame)
             size += len(frame)
-            request = request or _frame_id(frame) in _REQUEST_IDS
         if batch:
-            self._send(b"".join(batch))
-        if request:
-            self._request_sent = time.perf_counter()
+            self._send_batch(batch)
+
+    def _send_batch(self, batch: list[bytes]) -> None:
+        self._send(b"".join(batch))
+        sent = None
+        for frame in batch:
+            key = _mission_key(frame)
+            if key is not None and key[0]:
+                if sent is None:
+                    sent = time.perf_counter()
+                    if len(self._requests) > 1000:  # requests nobody answered: forget them
+                        self._requests.clear()
+                self._requests[key[1:]] = sent
 
     def _send(self, datagram: bytes) -> None:
         assert self.transport is not None

@@ -130,5 +130,5 @@ def test_the_summary_times_how_fast_the_ground_station_answers_item_requests(stu
     assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
     conn.close()
     answer = s.stop()["links"][0]["mission_answer_us"]
-    assert answer is not None and answer["n"] >= n - 1  # (a re-requested item is timed once)
+    assert answer is not None and answer["n"] >= n - 1  # (each request of an item is timed once, if answered)
     assert 0 < answer["median"] <= answer["p90"] < 1e6

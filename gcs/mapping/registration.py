@@ -16,9 +16,9 @@ chord) keeps each face's own normal, except on the one chord that spans
 it.  One least-squares step of the translation t then solves the 2x2
 normal equations of sum (r_i + n_i . t)^2.
 
-This replaced exact signed-distance queries of the splinegon with a
-finite-difference gradient, two per step, each ~0.3 ms of fixed numpy
-overhead whatever the number of points.  Deciding a two-vehicle group
+This replaced two exact signed-distance queries of the splinegon per
+step (the value, and a finite-difference gradient), each ~0.3 ms of fixed
+numpy overhead whatever the number of points.  Deciding a two-vehicle group
 (`GlobalMap._explained`) went from ~3 ms to ~1.5 ms.
 """
 
@@ -53,7 +53,8 @@ class Residuals:
 
     def distance(self, gate: float) -> F64:
         """Distance to the curve: |residual| within ``gate`` of it (the midpoint's distance runs up
-        to half a chord over), the distance to the nearest midpoint beyond."""
+        to half a chord over), the distance to the nearest midpoint beyond.  Off a corner the
+        residual is the distance to one face's line (a few cm short of the corner's distance)."""
         return np.where(self.dist < gate, np.abs(self.signed), self.dist)
 
     def spread(self, gate: float) -> float:
