@@ -454,6 +454,28 @@ def test_upload_scripted_happy_path_answers_legacy_and_int_requests() -> None:
     assert up.progress == (3, 3) and up.next_deadline() is None and up.error is None
 
 
+def test_items_are_packed_when_first_needed_or_prepared_ahead() -> None:
+    # The MISSION_COUNT does not wait for 500 items to be packed; each item is packed once, on its
+    # first request or ahead of it (`prepare`, which the fleet calls after each answer).
+    items = plan(5)
+    up = upload(items)
+    up.start(0.0)
+    assert up._frames == [None] * 5
+    up.prepare(0)
+    up.prepare(0)  # packed already: the same object stays
+    first = up._frames[0]
+    assert first is not None and up._frames[1:] == [None] * 4
+    up.prepare(5)  # past the end: nothing
+    up.prepare(-1)
+    (i0,) = up.receive_request(0, *VEHICLE, *GCS, MISSION, 0.1)
+    assert i0 is first
+    (i3,) = up.receive_request(3, *VEHICLE, *GCS, MISSION, 0.2)  # not prepared: packed on demand
+    assert MissionItemInt.from_msg(over_wire(i3, GCS)) == items[3] and up._frames[3] is i3
+    # A resend after silence is the same packed item.
+    (again,) = up.poll(0.2 + up.settings.timeout_s + 1e-6)
+    assert again is i3
+
+
 def test_receive_request_from_fields_follows_the_same_rules_as_receive() -> None:
     # The fleet's express lane feeds requests as frame fields; every answer, counter
     # and state must be what the message path gives.

@@ -250,6 +250,11 @@ class Fleet:
             return []
         v = r.vehicle
         out = []
+        # The next item is packed while the vehicle works on the last (call_soon: after our answer
+        # has gone out, before the loop sleeps), the first one while it reads the MISSION_COUNT.
+        soon = asyncio.get_running_loop().call_soon
+        prepare = m.prepare
+        soon(prepare, 0)
         for msg_id in (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT):
             i_seq, i_ts, i_tc, i_mt = (_REQUEST_FIELDS[msg_id].index(name) for name in
                                        ("seq", "target_system", "target_component", "mission_type"))
@@ -259,8 +264,10 @@ class Fleet:
                 if r.future.done() or m.finished:
                     return None
                 try:  # `_step`, inlined (this runs once per item); the link sends the answers
-                    answers = m.receive_request(f[i_seq], frame[5], frame[6], f[i_ts], f[i_tc], f[i_mt],
+                    seq = f[i_seq]
+                    answers = m.receive_request(seq, frame[5], frame[6], f[i_ts], f[i_tc], f[i_mt],
                                                 time.monotonic())
+                    soon(prepare, seq + 1)
                     if r.progress is not None or m.finished:
                         self._after_step(r)
                 except Exception as exc:

@@ -536,8 +536,11 @@ class MissionUpload(_Transfer):
     again: they mean our item was lost ("Out-of-sequence messages ... are
     recoverable, and are not treated as errors").
 
-    Every item is built and struct-packed once, here; a request costs a
-    list index and the framing.
+    Every item is built and struct-packed once, when first needed: the
+    MISSION_COUNT goes out at once (packing 500 items first held it back
+    0.8 ms), and `prepare` packs the item the vehicle will ask for next
+    while it is busy with the last one (the fleet calls it after each
+    answer). A request then costs a list index and the framing.
     """
 
     def __init__(
@@ -568,7 +571,7 @@ class MissionUpload(_Transfer):
         #: The items as they go on the wire (with the placeholder home, if any).
         self.items: tuple[MissionItemInt, ...] = wire
         self.count = len(wire)
-        self._frames = [item.to_msg(target_system, target_component) for item in wire]
+        self._frames: list[Msg | None] = [None] * self.count
         self._count_msg = mission_count(target_system, target_component, self.count, mission_type)
         self.state = UploadState.IDLE
         self.result: UploadDone | None = None
@@ -654,7 +657,18 @@ class MissionUpload(_Transfer):
             # Our item was lost (or the request duplicated): answer again.
             self.duplicates += 1
         self._deadline = now + self.settings.timeout_s
-        return [self._frames[seq]]
+        return [self._frames[seq] or self._frame(seq)]
+
+    def _frame(self, seq: int) -> Msg:
+        msg = self._frames[seq]
+        if msg is None:
+            msg = self._frames[seq] = self.items[seq].to_msg(self.target_system, self.target_component)
+        return msg
+
+    def prepare(self, seq: int) -> None:
+        """Pack item ``seq`` ahead of its request (no-op past the end or when packed already)."""
+        if 0 <= seq < self.count and self._frames[seq] is None:
+            self._frame(seq)
 
     def _on_ack(self, msg: Msg) -> list[Msg]:
         code = msg.type
@@ -692,7 +706,7 @@ class MissionUpload(_Transfer):
         # The vehicle has gone quiet after our last item: it was lost, or
         # the request or ACK that followed it was. Resending the item makes
         # the vehicle re-request or (PX4, after the last one) re-ACK.
-        return [self._frames[self._highest]]
+        return [self._frame(self._highest)]
 
     def _stage(self) -> str:
         if self.count == 0 or self._highest == self.count - 1:
