@@ -657,7 +657,8 @@ class MissionUpload(_Transfer):
             # Our item was lost (or the request duplicated): answer again.
             self.duplicates += 1
         self._deadline = now + self.settings.timeout_s
-        return [self._frames[seq] or self._frame(seq)]
+        msg = self._frames[seq]
+        return [msg if msg is not None else self._frame(seq)]
 
     def _frame(self, seq: int) -> Msg:
         msg = self._frames[seq]
