@@ -474,6 +474,15 @@ def test_items_are_packed_when_first_needed_or_prepared_ahead() -> None:
     # A resend after silence is the same packed item.
     (again,) = up.poll(0.2 + up.settings.timeout_s + 1e-6)
     assert again is i3
+    # Nothing is packed before the first request, so bad target ids must fail at construction.
+    for bad in (1.5, "1", None):
+        with pytest.raises(ValueError, match="integers"):
+            MissionUpload(items, target_system=bad)  # type: ignore[arg-type]
+    # A negative seq (only a direct caller can send one: the wire's is unsigned) is an error too.
+    other = upload(items)
+    other.start(0.0)
+    other.receive_request(-1, *VEHICLE, *GCS, MISSION, 0.1)
+    assert other.state is UploadState.FAILED and isinstance(other.error, MissionProtocolError)
 
 
 def test_receive_request_from_fields_follows_the_same_rules_as_receive() -> None:

@@ -215,8 +215,9 @@ class Fleet:
         r = _Running(v, machine, fut, progress)
         self._running.append(r)
         self._by_vehicle.setdefault(v.sysid, []).append(r)
-        express = self._express_keys(r)
+        express: list[tuple[tuple[int, int], Callable[[tuple, bytes], list | None]]] = []
         try:
+            express = self._express_keys(r)
             self._send(v, machine.start(time.monotonic()))
             self._after_step(r)
             self._wake.set()
@@ -253,7 +254,7 @@ class Fleet:
         # The next item is packed while the vehicle works on the last (call_soon: after our answer
         # has gone out, before the loop sleeps), the first one while it reads the MISSION_COUNT.
         soon = asyncio.get_running_loop().call_soon
-        prepare = m.prepare
+        prepare = getattr(m, "prepare", None) or (lambda seq: None)
         soon(prepare, 0)
         for msg_id in (M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT):
             i_seq, i_ts, i_tc, i_mt = (_REQUEST_FIELDS[msg_id].index(name) for name in

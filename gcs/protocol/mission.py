@@ -467,6 +467,10 @@ class _Transfer:
         gcs_system: int | None,
         gcs_component: int | None,
     ) -> None:
+        try:  # (an upload packs its items as they are asked for: a bad id must fail here, not mid-transfer)
+            target_system, target_component = operator.index(target_system), operator.index(target_component)
+        except TypeError:
+            raise ValueError("target_system and target_component must be integers") from None
         if not 1 <= target_system <= 255:
             raise ValueError("target_system must be 1..255")
         if not 0 <= target_component <= 255:
@@ -540,7 +544,9 @@ class MissionUpload(_Transfer):
     MISSION_COUNT goes out at once (packing 500 items first held it back
     0.8 ms), and `prepare` packs the item the vehicle will ask for next
     while it is busy with the last one (the fleet calls it after each
-    answer). A request then costs a list index and the framing.
+    answer on the express lane; with a tlog, required signing or a stream
+    link each item is packed when its request comes, ~1.6 us). A request
+    then costs a list index and the framing.
     """
 
     def __init__(
@@ -647,7 +653,7 @@ class MissionUpload(_Transfer):
         return self._on_request(seq, now)
 
     def _on_request(self, seq: int, now: float) -> list[Msg]:
-        if seq >= self.count:
+        if not 0 <= seq < self.count:
             return self._fail(MissionProtocolError(f"vehicle requested item {seq} of a {self.count}-item upload"), cancel=True)
         self.state = UploadState.SENDING
         if seq > self._highest:
