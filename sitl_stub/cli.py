@@ -158,7 +158,8 @@ def summary_dict(r: RunResult) -> dict:
     sim = r.sim
     links = []
     for ep in r.endpoints:
-        links.append({"name": ep.name, **dataclasses.asdict(ep.stats), "mission_answer_us": answer_summary(ep.answer_times),
+        links.append({"name": ep.name, **dataclasses.asdict(ep.stats),
+                      "mission_answer_us": answer_summary(ep.answer_times),
                       "faults_out": dataclasses.asdict(ep.outbound.stats),
                       "faults_in": dataclasses.asdict(ep.inbound.stats)})
     vehicles = []

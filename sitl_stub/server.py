@@ -93,18 +93,20 @@ def _mission_key(frame: bytes) -> tuple[bool, int, int] | None:
     """(is a request, vehicle sysid, seq) when ``frame`` starts with a MISSION_REQUEST(_INT) (sent by
     the vehicle) or a MISSION_ITEM(_INT) (sent to it), else None.  Wire order puts a request's seq
     first, and an item's seq at byte 28 and target_system at 32 (after params, x, y, z)."""
+    # Every frame the stub sends passes here: the id decides before anything is sliced.
     if len(frame) >= 10 and frame[0] == 0xFD:
-        msg_id, sysid, payload = frame[7] | (frame[8] << 8) | (frame[9] << 16), frame[5], frame[10:10 + frame[1]]
+        msg_id, sysid, start = frame[7] | (frame[8] << 8) | (frame[9] << 16), frame[5], 10
     elif len(frame) >= 6 and frame[0] == 0xFE:
-        msg_id, sysid, payload = frame[5], frame[3], frame[6:6 + frame[1]]
+        msg_id, sysid, start = frame[5], frame[3], 6
     else:
         return None
-    payload = payload.ljust(34, b"\0")  # MAVLink 2 cuts trailing zero bytes
-    if msg_id in _REQUEST_IDS:
+    request = msg_id in _REQUEST_IDS
+    if not request and msg_id not in _ITEM_IDS:
+        return None
+    payload = frame[start:start + frame[1]].ljust(34, b"\0")  # MAVLink 2 cuts trailing zero bytes
+    if request:
         return True, sysid, payload[0] | (payload[1] << 8)
-    if msg_id in _ITEM_IDS:
-        return False, payload[32], payload[28] | (payload[29] << 8)
-    return None
+    return False, payload[32], payload[28] | (payload[29] << 8)
 
 
 def answer_summary(times: deque[float]) -> dict | None:
