@@ -663,8 +663,7 @@ class MissionUpload(_Transfer):
             # Our item was lost (or the request duplicated): answer again.
             self.duplicates += 1
         self._deadline = now + self.settings.timeout_s
-        msg = self._frames[seq]
-        return [msg if msg is not None else self._frame(seq)]
+        return [self._frame(seq)]
 
     def _frame(self, seq: int) -> Msg:
         msg = self._frames[seq]
@@ -674,7 +673,7 @@ class MissionUpload(_Transfer):
 
     def prepare(self, seq: int) -> None:
         """Pack item ``seq`` ahead of its request (no-op past the end or when packed already)."""
-        if 0 <= seq < self.count and self._frames[seq] is None:
+        if 0 <= seq < self.count:
             self._frame(seq)
 
     def _on_ack(self, msg: Msg) -> list[Msg]:
