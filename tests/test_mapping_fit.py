@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.mapping.fit import FitSettings, fit_pieces, refine_vertices
 from gcs.mapping.outline import outline
@@ -98,3 +100,14 @@ def test_a_ring_that_touches_itself_at_a_corner_is_made_simple() -> None:
     bowtie_ish = np.array([[0, 0], [2, 0], [2, 2], [4, 2], [4, 4], [2, 4], [2, 2], [0, 2]], dtype=float)
     fixed = _simple(bowtie_ish)
     assert fixed is not None and shapely.Polygon(fixed).is_valid and abs(shapely.Polygon(fixed).area - 4) < 1e-9
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(2, 40), st.integers(2, 40), st.floats(0.05, 0.95), st.integers(0, 2**32 - 1))
+def test_holes_are_filled_as_scipy_fills_them(ny: int, nx: int, density: float, seed: int) -> None:
+    from scipy import ndimage
+
+    from gcs.mapping.outline import _fill_holes
+
+    mask = np.random.default_rng(seed).random((ny, nx)) < density
+    assert np.array_equal(_fill_holes(mask), ndimage.binary_fill_holes(mask))
