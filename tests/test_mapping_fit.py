@@ -111,3 +111,19 @@ def test_holes_are_filled_as_scipy_fills_them(ny: int, nx: int, density: float, 
 
     mask = np.random.default_rng(seed).random((ny, nx)) < density
     assert np.array_equal(_fill_holes(mask), ndimage.binary_fill_holes(mask))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 30), st.integers(1, 30), st.floats(0.05, 0.95), st.integers(0, 4), st.integers(0, 2**32 - 1))
+def test_dilation_and_erosion_by_the_cross_are_scipys(ny: int, nx: int, density: float, k: int, seed: int) -> None:
+    from scipy import ndimage
+
+    from gcs.mapping.outline import _dilate, _erode
+
+    cross = ndimage.generate_binary_structure(2, 1)
+    mask = np.random.default_rng(seed).random((ny, nx)) < density
+    # scipy reads iterations < 1 as "until nothing changes": k = 0 is the mask itself here.
+    want_d = ndimage.binary_dilation(mask, cross, k) if k else mask
+    want_e = ndimage.binary_erosion(mask, cross, k) if k else mask
+    assert np.array_equal(_dilate(mask, k), want_d)
+    assert np.array_equal(_erode(mask, k), want_e)

@@ -52,7 +52,6 @@ from scipy.spatial import cKDTree
 __all__ = ["OutlineSettings", "Outline", "outline"]
 
 F64 = NDArray[np.float64]
-_CROSS = ndimage.generate_binary_structure(2, 1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,9 +139,8 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     free = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
 
     occb = occ > 0
-    freeb = ndimage.binary_dilation(free > occ, _CROSS) & ~occb
-    closed = ndimage.binary_erosion(_fill_holes(ndimage.binary_dilation(occb, _CROSS, k_close)),
-                                    _CROSS, k_close)
+    freeb = _dilate(free > occ, 1) & ~occb
+    closed = _erode(_fill_holes(_dilate(occb, k_close)), k_close)
     if _surround(pts[solid], org[solid]) < s.surround:
         # What the seen surface hides from the sensors that saw it, and the cells round the returns
         # (a face seen edge-on hides little along its own rays).  Not for views from all round:
@@ -156,7 +154,7 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     # ray's recorded path (noisy bearing) can graze through a thin wall it never entered.
     mask = closed | (near & ~freeb) | occb
     k_open = max(1, int(round(s.open_m / c)))
-    mask = _fill_holes(ndimage.binary_opening(mask, _CROSS, k_open))
+    mask = _fill_holes(_dilate(_erode(mask, k_open), k_open))  # an opening
 
     lab, n = ndimage.label(mask)
     if n == 0:
@@ -217,6 +215,35 @@ def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
     far = np.flatnonzero(~near)
     dist, _ = cKDTree(pts[near]).query(pts[far], distance_upper_bound=s.far_cover_m)
     out[far[np.isfinite(dist)]] = True
+    return out
+
+
+def _dilate(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
+    """``k`` dilations by the 4-neighbour cross, as ``ndimage.binary_dilation(mask, cross, k)``:
+    each pass ORs the mask shifted one cell each way. scipy's visits every cell through its
+    structuring element, 16x slower a pass on a barn's raster (0.27 against 0.017 ms)."""
+    out = mask.copy()
+    for _ in range(k):
+        prev = out.copy()
+        out[1:] |= prev[:-1]
+        out[:-1] |= prev[1:]
+        out[:, 1:] |= prev[:, :-1]
+        out[:, :-1] |= prev[:, 1:]
+    return out
+
+
+def _erode(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
+    """``k`` erosions by the cross, as ``ndimage.binary_erosion(mask, cross, k)``: outside the
+    raster counts as empty (scipy's ``border_value=0``), so the edge cells erode too."""
+    out = mask.copy()
+    for _ in range(k):
+        prev = out.copy()
+        out[1:] &= prev[:-1]
+        out[:-1] &= prev[1:]
+        out[:, 1:] &= prev[:, :-1]
+        out[:, :-1] &= prev[:, 1:]
+        out[0] = out[-1] = False
+        out[:, 0] = out[:, -1] = False
     return out
 
 
