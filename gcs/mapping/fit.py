@@ -199,23 +199,28 @@ def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings(), rin
     s_pts = s_grid[tree.query(pts)[1]]
     s_v = s_grid[tree.query(v)[1]]
     order = np.argsort(s_pts)
-    s_sorted = s_pts[order]
+    idx, vid = _windows(s_pts[order], order, s_v - radius, s_v + radius, length)
+    # One local quadratic h = a + b w + c w^2 per vertex, w = u / radius (so the 3x3 normal
+    # equations stay well conditioned), all vertices at once: a loop of 20 lstsq calls was a
+    # fifth of a refit.
+    d = pts[idx] - v[vid]
+    w = np.einsum("ij,ij->i", d, tau[vid]) / radius[vid]
+    h = np.einsum("ij,ij->i", d, normal[vid])
+    k = len(v)
+    powers = np.stack([np.bincount(vid, w**p, minlength=k) for p in range(5)], axis=1)
+    rhs = np.stack([np.bincount(vid, h * w**p, minlength=k) for p in range(3)], axis=1)
+    ok = powers[:, 0] >= s.min_points
+    normal_eq = powers[:, [[0, 1, 2], [1, 2, 3], [2, 3, 4]]]
+    # A window whose returns all sit at one spot along the edge fixes no slope: keep that vertex.
+    ok &= np.abs(np.linalg.det(normal_eq)) > 1e-9 * np.maximum(powers[:, 0], 1.0) ** 3
     out_v = v.copy()
     out_t = tau.copy()
-    for i in range(len(v)):
-        lo, hi = s_v[i] - radius[i], s_v[i] + radius[i]
-        idx = _circular_range(s_sorted, order, lo, hi, length)
-        if len(idx) < s.min_points:
-            continue
-        d = pts[idx] - v[i]
-        u = d @ tau[i]
-        h = d @ normal[i]
-        a = np.column_stack([np.ones_like(u), u, u * u])
-        coef, *_ = np.linalg.lstsq(a, h, rcond=None)
-        shift = float(np.clip(coef[0], -radius[i], radius[i]))
-        out_v[i] = v[i] + shift * normal[i]
-        t = tau[i] + float(coef[1]) * normal[i]
-        out_t[i] = t / np.linalg.norm(t)
+    if ok.any():
+        coef = np.linalg.solve(normal_eq[ok], rhs[ok][:, :, None])[:, :, 0]
+        shift = np.clip(coef[:, 0], -radius[ok], radius[ok])
+        out_v[ok] = v[ok] + shift[:, None] * normal[ok]
+        t = tau[ok] + (coef[:, 1] / radius[ok])[:, None] * normal[ok]
+        out_t[ok] = t / np.linalg.norm(t, axis=1, keepdims=True)
     return out_v, out_t
 
 
@@ -336,11 +341,14 @@ def guard_tangents(v: F64, t: F64, max_turn: float) -> F64:
     return out
 
 
-def _circular_range(s_sorted: F64, order: NDArray[np.int64], lo: float, hi: float, length: float) -> NDArray[np.int64]:
-    """Indices of the points whose ring position lies in [lo, hi], wrapping round the ring."""
-    parts = []
-    for a, b in ((lo, hi), (lo + length, hi + length), (lo - length, hi - length)):
-        i0, i1 = np.searchsorted(s_sorted, [a, b])
-        if i1 > i0:
-            parts.append(order[i0:i1])
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+def _windows(s_sorted: F64, order: NDArray[np.int64], lo: F64, hi: F64,
+             length: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """For each window [lo[i], hi[i]) of ring position (wrapping round the ring), the indices of the
+    points in it (``order`` sorts their positions into ``s_sorted``): (point index, window index)."""
+    wrap = np.array([0.0, length, -length])
+    i0 = np.searchsorted(s_sorted, (lo[:, None] + wrap).ravel())
+    i1 = np.searchsorted(s_sorted, (hi[:, None] + wrap).ravel())
+    n = np.maximum(i1 - i0, 0)
+    first = np.repeat(i0 - (np.cumsum(n) - n), n)  # each range's start, minus where it begins in the output
+    idx = order[first + np.arange(int(n.sum()))]
+    return idx, np.repeat(np.repeat(np.arange(len(lo)), len(wrap)), n)
