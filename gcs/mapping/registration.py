@@ -99,6 +99,11 @@ class CurveIndex:
     def residuals(self, pts: F64) -> Residuals:
         p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         ok = np.isfinite(p).all(axis=1)
+        if ok.all():  # the usual case, without the masked copies (a third of a call on 150 returns)
+            dist, i = self._tree.query(p)
+            n = self._normals[i]
+            q = p - self._points[i]
+            return Residuals(q[:, 0] * n[:, 0] + q[:, 1] * n[:, 1], dist, n)
         dist = np.full(len(p), np.inf)
         signed = np.full(len(p), np.nan)
         normal = np.zeros((len(p), 2))
