@@ -77,10 +77,16 @@ class Residuals:
         if int(near.sum()) < min_points:
             return None
         g, d = self.normal[near], self.signed[near]
-        a = g.T @ g
-        if np.linalg.cond(a) > max_condition:
+        gx, gy = g[:, 0], g[:, 1]
+        sxx, sxy, syy = float(gx @ gx), float(gx @ gy), float(gy @ gy)
+        # The 2x2 normal matrix's eigenvalues in closed form: its condition number is their ratio
+        # (np.linalg.cond's SVD and solve cost more than the rest of a step).
+        mean, half = 0.5 * (sxx + syy), float(np.hypot(0.5 * (sxx - syy), sxy))
+        if not mean + half <= max_condition * (mean - half):
             return None
-        return -np.linalg.solve(a, g.T @ d)
+        bx, by = float(gx @ d), float(gy @ d)
+        det = sxx * syy - sxy * sxy
+        return -np.array([(syy * bx - sxy * by) / det, (sxx * by - sxy * bx) / det])
 
 
 class CurveIndex:
