@@ -127,3 +127,23 @@ def test_dilation_and_erosion_by_the_cross_are_scipys(ny: int, nx: int, density:
     want_e = ndimage.binary_erosion(mask, cross, k) if k else mask
     assert np.array_equal(_dilate(mask, k), want_d)
     assert np.array_equal(_erode(mask, k), want_e)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 40), st.integers(1, 8), st.floats(5.0, 100.0), st.integers(0, 2**32 - 1))
+def test_vertex_windows_hold_the_returns_within_them_round_the_ring(n: int, k: int, length: float, seed: int) -> None:
+    from gcs.mapping.fit import _windows
+
+    rng = np.random.default_rng(seed)
+    s_pts = rng.uniform(0.0, length, n)
+    centre = rng.uniform(0.0, length, k)
+    radius = rng.uniform(0.0, 0.6 * length, k)
+    order = np.argsort(s_pts)
+    idx, vid = _windows(s_pts[order], order, centre - radius, centre + radius, length)
+    for i in range(k):
+        want = []
+        for shift in (0.0, length, -length):  # the ring's positions, half-open windows, wrapping
+            lo, hi = centre[i] - radius[i] + shift, centre[i] + radius[i] + shift
+            want += sorted(np.flatnonzero((s_pts >= lo) & (s_pts < hi)).tolist(), key=lambda j: (s_pts[j], j))
+        got = idx[vid == i].tolist()
+        assert sorted(got) == sorted(want)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcs.geometry.splinegon import Splinegon
-from gcs.mapping.registration import CurveIndex
+from gcs.mapping.registration import CurveIndex, Residuals
 
 
 def _circle(r: float, cx: float = 0.0, cy: float = 0.0, n: int = 16) -> Splinegon:
@@ -89,3 +89,30 @@ def test_too_few_returns_near_the_curve_move_nothing() -> None:
     r = CurveIndex(sg).residuals(pts)
     assert r.translation(gate=3.0, max_condition=30.0) is None
     assert r.spread(3.0) == 3.0  # every one capped at the gate
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 60), st.floats(0.0, np.pi), st.floats(1.5, 100.0), st.integers(0, 2**32 - 1))
+def test_a_translation_step_is_the_least_squares_one_and_refused_when_ill_conditioned(
+        n: int, fan: float, max_condition: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(-fan / 2, fan / 2, n)  # normals within a fan: a narrow one is a straight wall
+    normal = np.column_stack([np.cos(angle), np.sin(angle)])
+    r = Residuals(rng.normal(0.0, 1.0, n), rng.uniform(0.0, 4.0, n), normal)
+    near = r.dist < 3.0
+    got = r.translation(3.0, max_condition, min_points=0)
+    g = normal[near]
+    a = g.T @ g
+    cond = np.linalg.cond(a) if near.any() else np.inf
+    if not np.isfinite(cond) or abs(cond - max_condition) < 1e-6 * max_condition:
+        assume(False)  # a tie with the limit may go either way
+    if cond > max_condition:
+        assert got is None
+    else:
+        assert got is not None
+        np.testing.assert_allclose(got, -np.linalg.solve(a, g.T @ r.signed[near]), rtol=1e-9, atol=1e-12)
+
+
+def test_no_return_near_the_curve_fixes_nothing_even_when_none_are_required() -> None:
+    empty = Residuals(np.zeros(0), np.zeros(0), np.zeros((0, 2)))
+    assert empty.translation(1.0, 30.0, min_points=0) is None

@@ -219,7 +219,7 @@ def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
 
 
 def _dilate(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
-    """``k`` dilations by the 4-neighbour cross, as ``ndimage.binary_dilation(mask, cross, k)``:
+    """``k`` >= 1 dilations by the 4-neighbour cross, as ``ndimage.binary_dilation(mask, cross, k)``:
     each pass ORs the mask shifted one cell each way. scipy's visits every cell through its
     structuring element, 16x slower a pass on a barn's raster (0.27 against 0.017 ms)."""
     out = mask.copy()
@@ -233,7 +233,7 @@ def _dilate(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
 
 
 def _erode(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
-    """``k`` erosions by the cross, as ``ndimage.binary_erosion(mask, cross, k)``: outside the
+    """``k`` >= 1 erosions by the cross, as ``ndimage.binary_erosion(mask, cross, k)``: outside the
     raster counts as empty (scipy's ``border_value=0``), so the edge cells erode too."""
     out = mask.copy()
     for _ in range(k):

@@ -82,7 +82,7 @@ class Residuals:
         # The 2x2 normal matrix's eigenvalues in closed form: its condition number is their ratio
         # (np.linalg.cond's SVD and solve cost more than the rest of a step).
         mean, half = 0.5 * (sxx + syy), float(np.hypot(0.5 * (sxx - syy), sxy))
-        if not mean + half <= max_condition * (mean - half):
+        if not (mean - half > 0.0 and mean + half <= max_condition * (mean - half)):  # singular, or cond too high
             return None
         bx, by = float(gx @ d), float(gy @ d)
         det = sxx * syy - sxy * sxy
