@@ -147,3 +147,54 @@ def test_vertex_windows_hold_the_returns_within_them_round_the_ring(n: int, k: i
             want += sorted(np.flatnonzero((s_pts >= lo) & (s_pts < hi)).tolist(), key=lambda j: (s_pts[j], j))
         got = idx[vid == i].tolist()
         assert sorted(got) == sorted(want)
+
+
+def _bar_and_returns() -> tuple[shapely.Polygon, np.ndarray, np.ndarray]:
+    """A 200 m x 10 m wall, 4000 returns on it (0.1 m noise), and 20 DCE vertices of its outline."""
+    from gcs.mapping.vertices import select_vertices
+
+    bar = shapely.LineString([(0, 0), (200, 0)]).buffer(5.0, quad_segs=16)
+    s = np.linspace(0, bar.exterior.length, 4000, endpoint=False)
+    pts = shapely.get_coordinates(shapely.line_interpolate_point(bar.exterior, s))
+    pts = pts + np.random.default_rng(1).normal(0, 0.1, pts.shape)
+    dense = shapely.get_coordinates(shapely.line_interpolate_point(bar.exterior, np.linspace(0, bar.exterior.length, 400, endpoint=False)))
+    if not shapely.LinearRing(dense).is_ccw:
+        dense = dense[::-1]
+    return bar, pts, dense[select_vertices(dense, 20)]
+
+
+def test_the_polish_pulls_a_wall_whose_ends_balloon_back_onto_its_returns() -> None:
+    from gcs.geometry.biarc import vertex_tangents
+    from gcs.geometry.splinegon import Splinegon
+    from gcs.mapping.fit import polish_splinegon
+
+    bar, pts, v = _bar_and_returns()
+    t = vertex_tangents(v)
+    ends = np.argsort(np.abs(v[:, 0] - 100))[-4:]  # the vertices at the wall's two ends
+    turn = np.array([[np.cos(1.0), np.sin(1.0)], [-np.sin(1.0), np.cos(1.0)]])
+    t[ends] = t[ends] @ turn  # tangents a radian off: the start balloons (IoU 0.36)
+    out = polish_splinegon(Splinegon(v, t), pts)
+    assert out is not None and out.is_simple()
+    poly = out.to_polygon(0.05)
+    assert poly.intersection(bar).area / poly.union(bar).area > 0.98
+
+
+def test_a_polish_that_folds_from_the_local_tangents_starts_again_from_chord_tangents(monkeypatch) -> None:
+    from gcs.geometry.biarc import vertex_tangents
+    from gcs.geometry.splinegon import Splinegon
+    from gcs.mapping import fit
+
+    _, pts, v = _bar_and_returns()
+    starts = []
+    real = fit._polish
+
+    def first_folds(sg, p, s, before):
+        starts.append(sg)
+        return None if len(starts) == 1 else real(sg, p, s, before)
+
+    monkeypatch.setattr(fit, "_polish", first_folds)
+    out = fit.polish_splinegon(Splinegon(v, vertex_tangents(v)), pts)
+    assert len(starts) == 2 and out is not None
+    chord = np.roll(v, -1, axis=0) - np.roll(v, 1, axis=0)
+    np.testing.assert_allclose(starts[1].vertices, v)
+    np.testing.assert_allclose(starts[1].tangents, chord / np.linalg.norm(chord, axis=1, keepdims=True))

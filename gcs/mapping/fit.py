@@ -245,13 +245,34 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     0.963 to 0.991 IoU, an arced wall from 0.949 to 0.992, rounded
     buildings from 0.986 to 0.995, in 0.1-0.3 s each.
     """
-    from scipy.optimize import least_squares
-    from scipy.sparse import coo_matrix
-
     if len(pts) < 3 * len(sg.vertices):  # fewer returns than parameters: nothing to fit to
         return None
     if len(pts) > s.polish_points:  # an even thinning keeps the spread along the boundary
         pts = pts[np.linspace(0, len(pts) - 1, s.polish_points).astype(np.int64)]
+    before = float(np.mean(np.minimum(sg.distance(pts), 3.0)))
+    out = _polish(sg, pts, s, before)
+    if out is not None:
+        return out
+    # Every try from the local fit's tangents folded: once more from the same vertices with chord
+    # tangents (each along its neighbours' chord). On the bundled S-wall (250 m long, 10 m wide,
+    # 20 vertices) the local tangents at its ends balloon the curve 5-8 m off the returns in some
+    # flights, every polish from there folded and the local fit stayed (0.82-0.87 IoU); from chord
+    # tangents the polish reaches 0.97-0.98, as the other flights do from the local tangents.
+    v = np.asarray(sg.vertices, dtype=np.float64)
+    chord = np.roll(v, -1, axis=0) - np.roll(v, 1, axis=0)
+    try:
+        start = Splinegon(v, chord / np.linalg.norm(chord, axis=1, keepdims=True))
+    except ValueError:
+        return None
+    return _polish(start, pts, s, before)
+
+
+def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon | None:
+    """`polish_splinegon` from ``sg`` (its vertices and tangents are the start and the prior's
+    centre): the first simple result, when its mean capped distance to ``pts`` beats ``before``."""
+    from scipy.optimize import least_squares
+    from scipy.sparse import coo_matrix
+
     v0 = np.asarray(sg.vertices, dtype=np.float64)
     t0 = np.asarray(sg.tangents, dtype=np.float64)
     n, m = len(v0), len(pts)
@@ -297,7 +318,6 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
         return np.concatenate([cand.distance(pts), np.concatenate([dv, dp]) * w_prior, turn * w_turn])
 
     scale = np.concatenate([np.ones(2 * n), np.full(n, 0.05)])
-    before = float(np.mean(np.minimum(sg.distance(pts), 3.0)))
     # A fit that folds an edge (a long thin wall's end, mostly) is retried with a shorter budget, which
     # stops nearer the local fit: the best simple result of the tries is kept, or none.
     for evaluations in (s.polish_evaluations, s.polish_evaluations // 2, s.polish_evaluations // 4):
