@@ -253,9 +253,9 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     out = _polish(sg, pts, s, before)
     if out is not None:
         return out
-    # Every try from the local fit's tangents folded: once more from the same vertices with chord
-    # tangents (each along its neighbours' chord). On the bundled S-wall (250 m long, 10 m wide,
-    # 20 vertices) the local tangents at its ends balloon the curve 5-8 m off the returns in some
+    # Nothing from the local fit's tangents (every try folded, or fitted no better): once more from
+    # the same vertices with chord tangents (each along its neighbours' chord). On the bundled
+    # S-wall (250 m long, 10 m wide, 20 vertices) the local tangents at its ends balloon the curve 5-8 m off the returns in some
     # flights, every polish from there folded and the local fit stayed (0.82-0.87 IoU); from chord
     # tangents the polish reaches 0.97-0.98, as the other flights do from the local tangents.
     v = np.asarray(sg.vertices, dtype=np.float64)

@@ -106,17 +106,15 @@ class CurveIndex:
         p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         ok = np.isfinite(p).all(axis=1)
         if ok.all():  # the usual case, without the masked copies (a third of a call on 150 returns)
-            dist, i = self._tree.query(p)
-            n = self._normals[i]
-            q = p - self._points[i]
-            return Residuals(q[:, 0] * n[:, 0] + q[:, 1] * n[:, 1], dist, n)
-        dist = np.full(len(p), np.inf)
-        signed = np.full(len(p), np.nan)
-        normal = np.zeros((len(p), 2))
+            return self._finite(p)
+        out = Residuals(np.full(len(p), np.nan), np.full(len(p), np.inf), np.zeros((len(p), 2)))
         if ok.any():
-            q = p[ok]
-            d, i = self._tree.query(q)
-            n = self._normals[i]
-            dist[ok], normal[ok] = d, n
-            signed[ok] = np.einsum("ij,ij->i", q - self._points[i], n)
-        return Residuals(signed, dist, normal)
+            got = self._finite(p[ok])
+            out.signed[ok], out.dist[ok], out.normal[ok] = got.signed, got.dist, got.normal
+        return out
+
+    def _finite(self, p: F64) -> Residuals:
+        dist, i = self._tree.query(p)
+        n = self._normals[i]
+        q = p - self._points[i]
+        return Residuals(q[:, 0] * n[:, 0] + q[:, 1] * n[:, 1], dist, n)
