@@ -291,8 +291,8 @@ def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], 
     if not ok.any():
         return np.zeros(shape, dtype=np.int64)
     d, length, o = d[ok], length[ok], org[ok]
-    _, ix, iy = _samples(o, d / length[:, None], length - margin, lo, c, shape)
-    return np.bincount(iy * nx + ix, minlength=ny * nx).reshape(shape)
+    _, cell = _samples(o, d / length[:, None], length - margin, lo, c, shape)
+    return np.bincount(cell, minlength=ny * nx).reshape(shape)
 
 
 def _surround(pts: F64, org: F64, sectors: int = 16) -> float:
@@ -324,17 +324,17 @@ def _hidden(pts: F64, org: F64, lo: F64, c: float, occb: NDArray[np.bool_], free
     ok = length > 0
     if not ok.any():
         return hidden
-    ray, ix, iy = _samples(pts[ok], d[ok] / length[ok, None], np.full(int(ok.sum()), reach), lo, c, occb.shape)
+    ray, cell = _samples(pts[ok], d[ok] / length[ok, None], np.full(int(ok.sum()), reach), lo, c, occb.shape)
     if not len(ray):
         return hidden
-    occ, free = occb[iy, ix], freeb[iy, ix]
+    occ, free = occb.ravel()[cell], freeb.ravel()[cell]
     start = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])  # each ray's first sample
     out = _running_count(~occ, start) > 0
     # Free cells right behind a surface are mostly grazing rays' noise (a degree of heading is a
     # metre at 60 m): only free_run_m of them in all (counted since the shadow left the surface's
     # cells, not necessarily in a row) is open space the shadow has come out in.
     stop = (_running_count(out & occ, start) > 0) | (_running_count(out & free, start) * 0.7 * c >= free_run)
-    hidden[iy[~stop], ix[~stop]] = True
+    hidden.ravel()[cell[~stop]] = True
     return hidden
 
 
@@ -346,9 +346,10 @@ def _running_count(flag: NDArray[np.bool_], start: NDArray[np.intp]) -> NDArray[
 
 
 def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
-             shape: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+             shape: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Points every 0.7 cell along the segments o + u t, 0 <= t <= t1, inside the raster, in order
-    along each segment: (segment, column, row)."""
+    along each segment: (run, cell), ``run`` numbering the segments that cross the raster in their
+    order, ``cell`` the flat index (row * columns + column) each point falls in."""
     ny, nx = shape
     empty = np.zeros(0, dtype=np.intp)
     # Only the part of each segment inside the raster matters: from where it enters to where it leaves.
@@ -360,8 +361,7 @@ def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
     span = np.minimum(t1, np.min(np.maximum(e1, e2), axis=1)) - t_in
     keep = span > 0
     if not keep.any():
-        return empty, empty, empty
-    seg = np.flatnonzero(keep)
+        return empty, empty
     u, o, t_in, span = u[keep], o[keep], t_in[keep], span[keep]
     step = 0.7 * c
     counts = np.ceil(span / step).astype(np.int64)
@@ -379,4 +379,6 @@ def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
     fy = y0[ray] + k * dy[ray]
     ix, iy = fx.astype(np.intp), fy.astype(np.intp)  # truncation is floor where fx, fy >= 0
     inb = (fx >= 0) & (ix < nx) & (fy >= 0) & (iy < ny)
-    return seg[ray[inb]], ix[inb], iy[inb]
+    iy *= nx
+    iy += ix
+    return ray[inb], iy[inb]

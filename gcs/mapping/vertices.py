@@ -17,6 +17,7 @@ vertex selection).  A simple ring therefore stays simple.
 from __future__ import annotations
 
 import heapq
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,6 +40,19 @@ def relevance(prev: F64, v: F64, nxt: F64) -> F64:
     with np.errstate(invalid="ignore", divide="ignore"):
         k = beta * l1 * l2 / (l1 + l2)
     return np.where(l1 + l2 > 0, k, 0.0)
+
+
+def _relevance_at(xy: list[list[float]], p: int, v: int, n: int) -> float:
+    """`relevance` of one vertex, in Python floats: numpy's per-call cost on two-element rows was
+    most of an evolution's time (it runs twice per removal)."""
+    px, py = xy[p]
+    vx, vy = xy[v]
+    nx, ny = xy[n]
+    ax, ay, bx, by = vx - px, vy - py, nx - vx, ny - vy
+    l1, l2 = math.hypot(ax, ay), math.hypot(bx, by)
+    if not l1 + l2 > 0:
+        return 0.0
+    return abs(math.atan2(ax * by - ay * bx, ax * bx + ay * by)) * l1 * l2 / (l1 + l2)
 
 
 def _triangle_holds(p: F64, a: F64, b: F64, c: F64) -> bool:
@@ -67,13 +81,16 @@ def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
         raise ValueError(f"keep must be >= 3, got {keep}")
     if m <= keep:
         return np.arange(m, dtype=np.int64)
-    prev = np.roll(np.arange(m), 1)
-    nxt = np.roll(np.arange(m), -1)
+    # The bookkeeping is in Python lists: the loop touches single entries, where numpy's
+    # per-element cost was most of an evolution's time; numpy is kept for the box test over all.
+    prev = [m - 1, *range(m - 1)]
+    nxt = [*range(1, m), 0]
     alive = np.ones(m, dtype=bool)
-    stamp = np.zeros(m, dtype=np.int64)  # lazy deletion: a heap entry is current when its stamp matches
+    stamp = [0] * m  # lazy deletion: a heap entry is current when its stamp matches
     k0 = relevance(pts[prev], pts, pts[nxt])
     heap = [(float(k0[i]), i, 0) for i in range(m)]
     heapq.heapify(heap)
+    xy = pts.tolist()
     blocked: list[int] = []
     count = m
     while count > keep and heap:
@@ -82,25 +99,20 @@ def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
             continue
         p, n = prev[i], nxt[i]
         # The triangle test only needs the vertices near it: those within its bounding box.
-        lo = np.minimum(np.minimum(pts[p], pts[i]), pts[n])
-        hi = np.maximum(np.maximum(pts[p], pts[i]), pts[n])
+        tri = pts[[p, i, n]]
+        lo, hi = tri.min(axis=0), tri.max(axis=0)
         box = alive & np.all((pts >= lo) & (pts <= hi), axis=1)
         box[[p, i, n]] = False
-        if _triangle_holds(pts[box], pts[p], pts[i], pts[n]):
+        if _triangle_holds(pts[box], tri[0], tri[1], tri[2]):
             blocked.append(i)
             continue
         alive[i] = False
         count -= 1
         nxt[p], prev[n] = n, p
-        for j in (p, n):
-            stamp[j] += 1
-            kj = relevance(pts[prev[j]], pts[j], pts[nxt[j]])
-            heapq.heappush(heap, (float(kj), j, int(stamp[j])))
         # A neighbour changed, so vertices blocked by the old triangle may now go.
-        for j in blocked:
+        for j in (p, n, *blocked):
             if alive[j]:
                 stamp[j] += 1
-                kj = relevance(pts[prev[j]], pts[j], pts[nxt[j]])
-                heapq.heappush(heap, (float(kj), j, int(stamp[j])))
+                heapq.heappush(heap, (_relevance_at(xy, prev[j], j, nxt[j]), j, stamp[j]))
         blocked.clear()
     return np.flatnonzero(alive).astype(np.int64)
