@@ -380,33 +380,3 @@ def test_an_offset_past_what_a_bias_can_be_is_refitted_not_slid() -> None:
     gm.fuse(maps, 1.0)
     (g,) = gm.obstacles.values()
     assert gm.counters["group_refits"] == 0 and abs(g.shape.polygon.centroid.x - 106.0) < 0.5
-
-
-def test_groups_decided_together_decide_as_each_would_alone() -> None:
-    # One fusion decides every changed group in shared tree queries (GlobalMap._explained): a group's
-    # decision and shape must not depend on the others. Four groups 300 m apart: offsets of 0, 2 and
-    # 3 m (explained, moved to the mean) and 12 m (past the cap: refitted); a third vehicle in one.
-    cases = [((1, (0.0, 0.0)), (2, (0.0, 0.0))), ((1, (1.0, 0.0)), (2, (-1.0, 0.0))),
-             ((1, (0.0, 1.5)), (2, (0.0, -1.5)), (3, (1.0, 1.0))), ((1, (0.0, 0.0)), (2, (12.0, 0.0)))]
-
-    def maps_of(which: list[int]) -> dict[int, LocalMap]:
-        maps: dict[int, LocalMap] = {}
-        for k in which:
-            for sysid, off in cases[k]:
-                p, c, o = ring_points(300.0 * k, 0.0, 20 + 3 * k, 900 - 50 * sysid, seed=10 * k + sysid)
-                maps.setdefault(sysid, LocalMap(sysid)).add(p + off, c, o + off, 1.0)
-        for lm in maps.values():
-            lm.update(1.0, force=True)
-        return maps
-
-    together = GlobalMap()
-    together.fuse(maps_of([0, 1, 2, 3]), 1.0)
-    assert together.counters["group_refits"] == 1
-    assert len(together.obstacles) == 4
-    for k in range(4):
-        alone = GlobalMap()
-        alone.fuse(maps_of([k]), 1.0)
-        (want,) = alone.obstacles.values()
-        (got,) = [g for g in together.obstacles.values() if abs(g.shape.polygon.centroid.x - 300.0 * k) < 50]
-        assert alone.counters["group_refits"] == (k == 3)
-        np.testing.assert_array_equal(got.shape.vertices, want.shape.vertices)

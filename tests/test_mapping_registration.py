@@ -7,13 +7,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gcs.geometry.splinegon import Splinegon
-from gcs.mapping.registration import (
-    CurveIndex,
-    CurveSet,
-    Residuals,
-    spreads,
-    translations,
-)
+from gcs.mapping.registration import CurveIndex, Residuals
 
 
 def _circle(r: float, cx: float = 0.0, cy: float = 0.0, n: int = 16) -> Splinegon:
@@ -122,44 +116,3 @@ def test_a_translation_step_is_the_least_squares_one_and_refused_when_ill_condit
 def test_no_return_near_the_curve_fixes_nothing_even_when_none_are_required() -> None:
     empty = Residuals(np.zeros(0), np.zeros(0), np.zeros((0, 2)))
     assert empty.translation(1.0, 30.0, min_points=0) is None
-
-
-@settings(max_examples=30, deadline=None)
-@given(st.lists(st.tuples(st.floats(5.0, 60.0), st.floats(-500.0, 500.0), st.floats(-500.0, 500.0)),
-                min_size=1, max_size=5), st.integers(0, 2**32 - 1))
-def test_a_curve_set_gives_each_return_its_own_curves_residual(circles: list[tuple[float, float, float]],
-                                                               seed: int) -> None:
-    # Curves may overlap: a return must still be measured against its own curve only.
-    rng = np.random.default_rng(seed)
-    curves = [_circle(r, cx, cy) for r, cx, cy in circles]
-    which = rng.integers(0, len(curves), 300)
-    pts = rng.uniform(-600.0, 600.0, (300, 2))
-    pts[rng.random(300) < 0.05] = np.nan  # non-finite returns are never near
-    got = CurveSet(curves).residuals(pts, which)
-    for k, curve in enumerate(curves):
-        m = which == k
-        want = CurveIndex(curve).residuals(pts[m])
-        np.testing.assert_array_equal(got.dist[m], want.dist)
-        np.testing.assert_array_equal(got.signed[m], want.signed)
-        np.testing.assert_array_equal(got.normal[m], want.normal)
-
-
-@settings(max_examples=100, deadline=None)
-@given(st.lists(st.integers(0, 40), min_size=1, max_size=6), st.integers(0, 2**32 - 1))
-def test_batched_steps_and_spreads_are_each_jobs_own(sizes: list[int], seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    n = sum(sizes)
-    angle = rng.uniform(-np.pi, np.pi, n)
-    r = Residuals(rng.normal(0.0, 1.0, n), rng.uniform(0.0, 4.0, n), np.column_stack([np.cos(angle), np.sin(angle)]))
-    job = np.repeat(np.arange(len(sizes)), sizes)
-    steps = translations(r, job, len(sizes), 3.0, 30.0, min_points=5)
-    spread = spreads(r, job, len(sizes), 3.0)
-    for k in range(len(sizes)):
-        m = job == k
-        one = Residuals(r.signed[m], r.dist[m], r.normal[m])
-        alone = one.translation(3.0, 30.0, min_points=5)
-        if alone is None:
-            assert np.isnan(steps[k]).all()
-        else:
-            np.testing.assert_allclose(steps[k], alone, rtol=1e-9, atol=1e-12)
-        assert spread[k] == one.spread(3.0)  # np.median's value, to the bit

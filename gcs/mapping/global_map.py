@@ -29,13 +29,7 @@ from scipy.sparse.csgraph import connected_components
 
 from gcs.mapping.fit import FittedShape, fit_pieces
 from gcs.mapping.local_map import LocalMap, MapSettings
-from gcs.mapping.registration import (
-    CurveIndex,
-    CurveSet,
-    Residuals,
-    spreads,
-    translations,
-)
+from gcs.mapping.registration import CurveIndex
 
 __all__ = ["GlobalObstacle", "GlobalMap"]
 
@@ -100,25 +94,21 @@ class GlobalMap:
         new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
         # (shape, observed by, updated, group key, its id when unchanged since the last fusion)
         results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]] = []
-        todo: list[tuple[tuple[Member, ...], list[int]]] = []
         for key, idx in groups.items():
             # A polished fit also serves later unpolished fusions of the same returns.
             ck = (key, True) if (key, True) in self._groups else (key, False)
             cached = self._groups.get(ck) if ck[1] or not polish else None
-            if cached is None:
-                todo.append((key, idx))
+            if cached is not None:
+                new_groups[ck] = cached
+                results.extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
                 continue
-            new_groups[ck] = cached
-            results.extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
-        # Every changed group's "is it one obstacle?" at once (`_explained`): one tree query a step for all.
-        explained = ([None] * len(todo) if polish else
-                     self._explained([[(entries[i][0], entries[i][1]) for i in idx] for _, idx in todo], local_maps))
-        for (key, idx), shape in zip(todo, explained):
             members = [entries[i][1] for i in idx]
             updated = max(m.updated for m in members)
             observed = frozenset().union(*(m.observed_by for m in members))
-            if shape is not None:
-                shapes = [shape]
+            explained = None if polish else self._explained([(entries[i][0], entries[i][1]) for i in idx],
+                                                             local_maps)
+            if explained is not None:
+                shapes = [explained]
             else:
                 shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps, polish)
                 self.counters["group_refits"] += 1
@@ -126,101 +116,67 @@ class GlobalMap:
             new_groups[(key, polish)] = []
         return self._assign_ids(results, new_groups, polish)
 
-    def _explained(self, groups: list[list[tuple[int, Any]]],
-                   local_maps: Mapping[int, LocalMap]) -> list[FittedShape | None]:
-        """For each group of (sysid, local obstacle): its best-observed member's shape when that explains
-        every other member's returns, else None.
+    def _explained(self, members: list[tuple[int, Any]], local_maps: Mapping[int, LocalMap]) -> FittedShape | None:
+        """The best-observed member's shape when it explains every other member's returns, else None.
 
-        Deciding "one obstacle" this way costs about a millisecond instead of
-        a refit's 10-30: two vehicles that saw the same obstacle whole agree,
-        up to the offset between their GPS biases.  That offset is estimated
-        first (`_offsets`: one translation per vehicle, up to
+        Deciding "one obstacle" this way costs about 1.5 ms instead of a
+        refit's 15-30: two vehicles that saw the same obstacle whole agree, up
+        to the offset between their GPS biases.  That offset is estimated
+        first (`_offset`: one translation per vehicle, up to
         ``explain_align_steps`` point-to-plane steps on
         ``explain_align_sample`` of its returns against the best member's
-        curve), and the shape returned is moved by the mean of the vehicles'
-        offsets, so it sits at the average of their biases, as a refit of
+        curve, `CurveIndex`), and the shape returned is moved by the mean of
+        the vehicles' offsets, so it sits at the average of their biases, as a refit of
         their aligned returns would (`_align`).  Where they saw different
         parts, or still disagree by more than ``explain_m``, the group is
-        refitted from its returns.  Every group's returns are checked in the
-        same tree queries (`CurveSet`): a cold fusion decides tens of groups,
-        and one group's query is mostly fixed cost.
+        refitted from its returns.
         """
+        best_sysid, best = max(members, key=lambda m: m[1].points)
+        if len(members) == 1:
+            return best.shape
+        sg = best.shape.splinegon
+        if sg is None:
+            return None
         s = self.settings
-        out: list[FittedShape | None] = [None] * len(groups)
-        curves: list[Any] = []  # the best members' splinegons, one per group still to decide
-        offsets: list[tuple[int, F64]] = []  # (curve, returns) of each vehicle whose offset is needed
-        checks: list[tuple[int, int, F64]] = []  # (curve, its offset's index or -1, returns) of each member
-        pending: list[tuple[int, Any, list[int]]] = []  # (group, its best member, the offsets of its vehicles)
-        for g, members in enumerate(groups):
-            best_sysid, best = max(members, key=lambda m: m[1].points)
-            if len(members) == 1:
-                out[g] = best.shape
-                continue
-            if best.shape.splinegon is None:
-                continue
-            c = len(curves)
-            curves.append(best.shape.splinegon)
-            views: dict[int, list[F64]] = {}
-            for sysid, ob in members:
-                if ob is not best:
-                    views.setdefault(sysid, []).append(
-                        _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
-            mine: list[int] = []
-            for sysid in sorted(views):
-                k = -1
-                if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
-                    k = len(offsets)
-                    offsets.append((c, _spread(np.concatenate(views[sysid]), s.explain_align_sample)))
-                    mine.append(k)
-                # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
-                checks.extend((c, k, pts) for pts in views[sysid])
-            pending.append((g, best, mine))
-        if not pending:
-            return out
-        curve_set = CurveSet(curves)
-        shift = self._offsets(curve_set, offsets)
-        fails = np.zeros(len(curves), dtype=bool)
-        shift = np.vstack([shift, np.zeros((1, 2))])  # row -1: no offset (the best member's vehicle)
-        pts, job = _stack([p for _, _, p in checks])
-        curve_of = np.array([c for c, _, _ in checks], dtype=np.intp)
-        got = curve_set.residuals(pts + shift[np.array([k for _, k, _ in checks], dtype=np.intp)[job]], curve_of[job])
-        inside = np.bincount(job, weights=got.distance(s.align_gate_m) <= s.explain_m, minlength=len(checks))
-        frac = inside / np.maximum(np.bincount(job, minlength=len(checks)), 1)  # a member with no returns: 0
-        fails[curve_of[frac < s.explain_fraction]] = True
-        for c, (g, best, mine) in enumerate(pending):
-            if fails[c] or np.isnan(shift[mine]).any():
-                continue
-            off = -np.mean(np.vstack([np.zeros((1, 2)), shift[mine]]), axis=0)
-            out[g] = best.shape if not off.any() else _translate(best.shape, off)
-        return out
+        curve = CurveIndex(sg)
+        views: dict[int, list[F64]] = {}
+        for sysid, ob in members:
+            if ob is not best:
+                views.setdefault(sysid, []).append(
+                    _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
+        shifts = [np.zeros(2)]  # the best member's vehicle
+        for sysid in sorted(views):
+            shift = np.zeros(2)
+            if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
+                shift = self._offset(curve, _spread(np.concatenate(views[sysid]), s.explain_align_sample))
+                if shift is None:
+                    return None
+                shifts.append(shift)
+            # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
+            for pts in views[sysid]:
+                if not len(pts) or np.mean(curve.residuals(pts + shift).distance(s.align_gate_m) <= s.explain_m) < s.explain_fraction:
+                    return None
+        off = -np.mean(shifts, axis=0)
+        return best.shape if not off.any() else _translate(best.shape, off)
 
-    def _offsets(self, curves: CurveSet, jobs: list[tuple[int, F64]]) -> F64:
-        """For each (curve, one vehicle's returns): the translation that puts the returns on the curve,
-        zero when none helps, NaN when it would exceed ``explain_max_shift_m`` (more likely a slide along
-        the shape than a bias). All jobs step together, each until its step is refused or small."""
+    def _offset(self, curve: CurveIndex, pts: F64) -> F64 | None:
+        """The translation that puts one vehicle's returns ``pts`` on ``curve``: zero when none helps, None
+        when it would exceed ``explain_max_shift_m`` (more likely a slide along the shape than a bias)."""
         s = self.settings
-        n = len(jobs)
-        shift = np.zeros((n, 2))
-        if not n:
-            return shift
-        pts, job = _stack([p for _, p in jobs])
-        cid = np.array([c for c, _ in jobs], dtype=np.intp)[job]
-        first = curves.residuals(pts, cid)
-        moved = Residuals(first.signed.copy(), first.dist.copy(), first.normal.copy())  # updated in place
-        active = np.ones(n, dtype=bool)
+        first = moved = curve.residuals(pts)
+        shift = np.zeros(2)
         for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
-            step = translations(moved, job, n, s.align_gate_m, s.align_max_condition)
-            active &= ~np.isnan(step[:, 0])
-            if not active.any():
+            step = moved.translation(s.align_gate_m, s.align_max_condition)
+            if step is None:
                 break
-            shift[active] += step[active]
-            rows = active[job]
-            got = curves.residuals(pts[rows] + shift[job[rows]], cid[rows])
-            moved.signed[rows], moved.dist[rows], moved.normal[rows] = got.signed, got.dist, got.normal
-            active &= np.hypot(step[:, 0], step[:, 1]) >= 0.05
-        # Kept only if it helps.
-        shift[spreads(moved, job, n, s.align_gate_m) > s.align_gain * spreads(first, job, n, s.align_gate_m)] = 0.0
-        shift[np.hypot(shift[:, 0], shift[:, 1]) > s.explain_max_shift_m] = np.nan
+            shift = shift + step
+            moved = curve.residuals(pts + shift)
+            if np.hypot(*step) < 0.05:
+                break
+        if moved.spread(s.align_gate_m) > s.align_gain * first.spread(s.align_gate_m):  # kept only if it helps
+            return np.zeros(2)
+        if np.hypot(*shift) > s.explain_max_shift_m:
+            return None
         return shift
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
@@ -357,13 +313,6 @@ def _spread(points: F64, n: int) -> F64:
     if len(points) <= n:
         return points
     return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
-
-
-def _stack(arrays: list[F64]) -> tuple[F64, NDArray[np.intp]]:
-    """The arrays one after another, and the index of the array each row came from."""
-    if not arrays:
-        return np.zeros((0, 2)), np.zeros(0, dtype=np.intp)
-    return np.concatenate(arrays), np.repeat(np.arange(len(arrays)), [len(a) for a in arrays])
 
 
 def _translate(shape: FittedShape, off: F64) -> FittedShape:

@@ -91,6 +91,7 @@ def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
     heap = [(float(k0[i]), i, 0) for i in range(m)]
     heapq.heapify(heap)
     xy = pts.tolist()
+    xs, ys = pts[:, 0].copy(), pts[:, 1].copy()
     blocked: list[int] = []
     count = m
     while count > keep and heap:
@@ -99,11 +100,11 @@ def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
             continue
         p, n = prev[i], nxt[i]
         # The triangle test only needs the vertices near it: those within its bounding box.
-        tri = pts[[p, i, n]]
-        lo, hi = tri.min(axis=0), tri.max(axis=0)
-        box = alive & np.all((pts >= lo) & (pts <= hi), axis=1)
+        (ax, ay), (bx, by), (cx, cy) = xy[p], xy[i], xy[n]
+        box = ((xs >= min(ax, bx, cx)) & (xs <= max(ax, bx, cx)) & (ys >= min(ay, by, cy)) & (ys <= max(ay, by, cy))
+               & alive)
         box[[p, i, n]] = False
-        if _triangle_holds(pts[box], tri[0], tri[1], tri[2]):
+        if box.any() and _triangle_holds(pts[box], pts[p], pts[i], pts[n]):
             blocked.append(i)
             continue
         alive[i] = False
