@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import IO
 
 import numpy as np
+import shapely
 
 from .geodesy import fitted as fitted_lonlat
 from .mavlink_ext import mavlink
@@ -24,6 +25,7 @@ from .world import World
 
 M = mavlink
 START_SPACING_M = 5.0
+START_CLEARANCE_M = 1.0  # from obstacles and the area's edge: a vehicle has a size
 TAKEOFF_RUN_M = 500.0
 TURN_ROOM_M = 80.0
 FLY_MARGIN_M = 2000.0  # vehicles may stray this far outside the area before lon/lat gets slow
@@ -95,11 +97,29 @@ class TruthLog:
 
 
 def start_poses(world: World, n: int, caster: RayCaster) -> list[tuple[float, float, float]]:
-    """Vehicles start at home, a few metres apart, facing into the area along a clear run.
+    """Vehicles start near home, a few metres apart, facing into the area along a clear run."""
+    yaw = takeoff_heading(world, n, caster)
+    spots = start_spots(world, n, yaw)
+    if len(spots) < n:
+        raise ValueError(f"world {world.name!r} has room for {_room(world, n, caster)} of the {n} vehicles: "
+                         f"they start {START_SPACING_M:g} m apart, inside the area and {START_CLEARANCE_M:g} m "
+                         "clear of its edge and of the obstacles")
+    return [(x, y, yaw) for x, y in spots]
+
+
+def _room(world: World, n: int, caster: RayCaster) -> int:
+    """How many vehicles fit, when ``n`` do not: the fleet's size sets its heading and grid."""
+    for m in range(n - 1, 0, -1):
+        if len(start_spots(world, m, takeoff_heading(world, m, caster))) == m:
+            return m
+    return 0
+
+
+def takeoff_heading(world: World, n: int, caster: RayCaster) -> float:
+    """The heading nearest the area's centre with TAKEOFF_RUN_M free of obstacles.
 
     A plane's takeoff is a straight climb of a few hundred metres (ArduPlane
-    and PX4 hold the heading until the takeoff altitude), so the start heading
-    is the one nearest the area's centre with TAKEOFF_RUN_M free of obstacles.
+    and PX4 hold the heading until the takeoff altitude).
     """
     c = world.area.centroid
     centre = math.atan2(c.x, c.y)  # heading from home (the origin) to the area's centre
@@ -114,13 +134,54 @@ def start_poses(world: World, n: int, caster: RayCaster) -> list[tuple[float, fl
     dist, _ = caster.cast(origins, np.repeat(headings, len(lateral)), TAKEOFF_RUN_M)
     dist = dist.reshape(-1, len(lateral)).min(axis=1)
     clear = np.nonzero(~np.isfinite(dist))[0]
-    yaw = float(headings[clear[0]] if len(clear) else headings[int(np.argmax(dist))])
-    px, py = math.cos(yaw), -math.sin(yaw)  # to the left of the heading
-    out = []
-    for i in range(n):
-        off = (i - (n - 1) / 2.0) * START_SPACING_M
-        out.append((off * px, off * py, yaw))
-    return out
+    return float(headings[clear[0]] if len(clear) else headings[int(np.argmax(dist))])
+
+
+def start_spots(world: World, n: int, yaw: float) -> list[tuple[float, float]]:
+    """Up to ``n`` free spots of a grid START_SPACING_M apart, its lines across ``yaw``.
+
+    The start line through home comes first, its spots nearest home first,
+    then the lines behind and ahead of it, nearest first: when every spot
+    of the line is free the fleet stands centred on home, side by side, as it
+    always did.  A spot outside the area or within START_CLEARANCE_M of its
+    edge or of an obstacle is skipped, because a vehicle placed there would
+    crash, or start off the map, before anyone sent it a command.
+    """
+    right = np.array([math.cos(yaw), -math.sin(yaw)])
+    ahead = np.array([math.sin(yaw), math.cos(yaw)])
+    corners = shapely.get_coordinates(world.area.exterior)
+    # Spots sit at whole multiples of the spacing from home for an odd
+    # fleet, half-way between them for an even one: centred either way.
+    shift = 0.5 if n % 2 == 0 else 0.0
+    offsets = _grid_offsets(corners @ right, shift)
+    chosen: list[tuple[int, float, np.ndarray]] = []
+    for line, row in enumerate(_grid_offsets(corners @ ahead, 0.0)):
+        spots = [off * right + row * ahead for off in offsets]
+        free = _free_spots(world, np.array(spots).reshape(-1, 2))
+        chosen += [(line, off, xy) for off, xy, ok in zip(offsets, spots, free) if ok]
+        if len(chosen) >= n:
+            break
+    chosen = sorted(chosen[:n], key=lambda c: (c[0], c[1]))  # sysids run along the start line, then the next
+    return [(float(xy[0]), float(xy[1])) for _, _, xy in chosen]
+
+
+def _grid_offsets(extent: np.ndarray, shift: float) -> list[float]:
+    """Grid positions (multiples of START_SPACING_M plus ``shift`` of one) over ``extent``, nearest 0 first."""
+    lo = math.ceil(float(extent.min()) / START_SPACING_M - shift)
+    hi = math.floor(float(extent.max()) / START_SPACING_M - shift)
+    steps = sorted(range(lo, hi + 1), key=lambda k: (abs(k + shift), k))
+    return [(k + shift) * START_SPACING_M for k in steps]
+
+
+def _free_spots(world: World, xy: np.ndarray) -> np.ndarray:
+    if len(xy) == 0:
+        return np.zeros(0, dtype=bool)
+    points = shapely.points(xy)
+    free = shapely.contains_xy(world.area, xy[:, 0], xy[:, 1])
+    free &= ~shapely.dwithin(world.area.boundary, points, START_CLEARANCE_M)
+    if world.obstacles:
+        free &= ~shapely.dwithin(world.obstacle_union, points, START_CLEARANCE_M)
+    return free
 
 
 class Simulation:

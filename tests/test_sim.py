@@ -25,12 +25,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from shapely.geometry import Point
+from shapely.geometry import Point, box
 
 from sitl_stub.mavlink_ext import mavlink as M
 from sitl_stub.sensors import NoiseConfig
-from sitl_stub.sim import START_SPACING_M, SimConfig, Simulation, TruthLog
-from sitl_stub.world import World, load_world
+from sitl_stub.sim import START_CLEARANCE_M, START_SPACING_M, SimConfig, Simulation, TruthLog
+from sitl_stub.world import Obstacle, World, load_world
 
 WORLD = load_world("default")
 EMPTY = World("empty", WORLD.frame, WORLD.home, WORLD.area, ())  # the default area without obstacles
@@ -251,6 +251,47 @@ def test_boot_on_the_ground_disarmed_side_by_side_facing_the_area(autopilot, fra
     gaps = [math.dist(a, b) for a, b in zip(xs, xs[1:])]
     assert gaps == pytest.approx([START_SPACING_M] * 3)
     assert np.mean(xs, axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)  # centred on home
+
+
+def _assert_clear_starts(sim: Simulation) -> list[tuple[float, float]]:
+    """Every vehicle inside the area, clear of its edge and the obstacles, none crashed, none on another."""
+    world = sim.world
+    spots = [(v.state.x, v.state.y) for v in sim.vehicles]
+    for x, y in spots:
+        p = Point(x, y)
+        assert world.area.contains(p) and world.area.boundary.distance(p) > START_CLEARANCE_M
+        for o in world.obstacles:
+            assert o.polygon.distance(p) > START_CLEARANCE_M
+    assert not any(v.state.crashed for v in sim.vehicles)
+    gaps = [math.dist(a, b) for i, a in enumerate(spots) for b in spots[i + 1:]]
+    assert min(gaps, default=START_SPACING_M) >= START_SPACING_M - 1e-9
+    return spots
+
+
+def test_start_spots_next_to_an_obstacle_are_skipped_along_the_start_line():
+    rock = Obstacle(0, "rock", box(4.0, -5.0, 14.0, 5.0))  # 4 m east of home, where the 3rd and 4th would stand
+    world = World("rock", WORLD.frame, WORLD.home, box(-300.0, -50.0, 300.0, 600.0), (rock,))
+    sim, gcs = make_sim(vehicles=4, world=world)
+    gcs.run(0.5)
+    spots = _assert_clear_starts(sim)
+    yaw = sim.vehicles[0].state.yaw
+    for x, y in spots:  # still side by side on the line through home, on its grid
+        assert x * math.sin(yaw) + y * math.cos(yaw) == pytest.approx(0.0, abs=1e-9)
+        assert (x * math.cos(yaw) - y * math.sin(yaw)) / START_SPACING_M % 1.0 == pytest.approx(0.5)
+
+
+def test_a_fleet_wider_than_the_area_fills_the_lines_behind_and_ahead():
+    sim, gcs = make_sim("px4", "plane", vehicles=250)
+    gcs.run(0.1)
+    _assert_clear_starts(sim)
+
+
+def test_an_area_too_small_for_the_fleet_says_how_many_fit():
+    world = World("tiny", WORLD.frame, WORLD.home, box(-2.0, -2.0, 2.0, 2.0), ())
+    with pytest.raises(ValueError, match="room for 1 of the 3 vehicles"):
+        make_sim(vehicles=3, world=world)
+    sim, _ = make_sim(vehicles=1, world=world)
+    assert (sim.vehicles[0].state.x, sim.vehicles[0].state.y) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize("autopilot,frame", PROFILES)
