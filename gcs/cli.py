@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -24,6 +25,7 @@ from .event_loop import run as run_loop
 
 if TYPE_CHECKING:
     from .fleet.mapping import LiveMapper
+from .cli_args import positive, whole
 from .link.address import AddressError, parse_address
 from .link.transport import TransportError
 
@@ -39,10 +41,16 @@ def _connect_arg(text: str) -> str:
 def _add_link_args(p: argparse.ArgumentParser, sysid: bool = True) -> None:
     p.add_argument("--connect", type=_connect_arg, action="append", metavar="URL",
                    help="link to the vehicles (repeatable), e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
-                        "serial:/dev/ttyACM0:57600, udp://:14540")
+                        "serial:/dev/ttyACM0:57600, udp://:14540" + ("" if sysid else
+                                                                      " (default udpin:0.0.0.0:14550)"))
     if sysid:
-        p.add_argument("--sysid", type=int, default=1, help="the vehicle's system id (default 1)")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle (default 10)")
+        p.add_argument("--sysid", type=whole(1, 255, " (0 is broadcast)"), default=1, help="the vehicle's system id (default 1)")
+        p.add_argument("--timeout", type=positive, default=10.0,
+                       help="seconds to wait for the vehicle's heartbeat (default 10)")
+    p.add_argument("--signing-key", default=None, metavar="KEY",
+                   help="MAVLink 2 signing: 64 hex digits, or a passphrase (its SHA-256, as MAVProxy and "
+                        "sitl-stub take it); our frames are signed and the vehicles' must be" +
+                        ("" if sysid else " (every vehicle heard shares the key)"))
     p.add_argument("--tlog", default=None, help="also write every frame to this .tlog")
 
 
@@ -53,12 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     w = sub.add_parser("watch", help="print a live table of the vehicles heard")
     _add_link_args(w, sysid=False)
-    w.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    w.add_argument("--interval", type=float, default=1.0, help="seconds between tables (default 1)")
+    w.add_argument("--duration", type=positive, default=None, help="stop after this many seconds")
+    w.add_argument("--interval", type=positive, default=1.0, help="seconds between tables (default 1)")
     w.add_argument("--map", type=Path, default=None,
                    help="map the obstacles live (EKF per vehicle, range returns -> splinegons) and keep this "
                         "GeoJSON map file up to date; the final map is written on exit")
-    w.add_argument("--map-every", type=float, default=10.0,
+    w.add_argument("--map-every", type=positive, default=10.0,
                    help="seconds between rewrites of the map file (default 10)")
 
     m = sub.add_parser("mission", help="upload, download, clear or show a mission")
@@ -66,7 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     for action, needs_file in (("upload", True), ("download", True), ("clear", False), ("show", None)):
         a = msub.add_parser(action, help=f"{action} a mission")
         _add_link_args(a)
-        a.add_argument("--type", choices=("mission", "fence", "rally"), default="mission")
+        a.add_argument("--type", choices=("mission", "fence", "rally"), default="mission",
+                       help="what to transfer (default mission); a .plan's geoFence or rallyPoints for fence or "
+                            "rally, a .waypoints file's items as they are")
+        a.add_argument("--retries", type=whole(0), default=5,
+                       help="resends per stage before a transfer fails (default 5, the dev guide's; "
+                            "raise it on a lossy long-range link)")
         if needs_file:
             a.add_argument("file", type=Path, help="a .waypoints (QGC WPL 110) or .plan (QGroundControl) file")
         elif needs_file is None:
@@ -88,50 +101,114 @@ def build_parser() -> argparse.ArgumentParser:
 MISSION_TYPES = {"mission": 0, "fence": 1, "rally": 2}
 
 
-def read_mission_file(path: Path, first_seq: int = 0) -> list:
+class FileProblem(Exception):
+    """A mission file that cannot be read or written: the message says which and why, in one line."""
+
+
+def _text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise FileProblem(f"{path}: not a text file (a .waypoints or .plan file is UTF-8 text)") from None
+    except OSError as exc:
+        raise FileProblem(f"{path}: {exc.strerror or exc}") from None
+
+
+def read_mission_file(path: Path, first_seq: int = 0, mission_type: int = 0) -> list:
     """Items as the vehicle numbers them: from 1 where it keeps home in item 0 (ArduPilot), else from 0.
 
     A .waypoints file holds home in its line 0 (Mission Planner and MAVProxy
     write it so): ArduPilot takes it as item 0; for PX4 it is dropped and
     the rest numbered from 0, as QGroundControl does. A .plan has no home
-    item (plannedHomePosition is separate).
+    item (plannedHomePosition is separate). A fence or rally points come
+    from a .plan's geoFence or rallyPoints (`gcs.formats.fence_rally`), or
+    from a .waypoints file's items as they are (MAVProxy saves them so,
+    numbered from 0, without a home line). `FileProblem` says what is wrong.
     """
     from dataclasses import replace
 
-    from .formats import qgc_plan, waypoints
+    from .formats import fence_rally, qgc_plan, waypoints
+    from .formats._common import MissionFileError
 
-    text = path.read_text()
-    if path.suffix.lower() == ".plan":
-        return list(qgc_plan.parse_plan(text, first_seq=first_seq).items)
-    items = list(waypoints.parse_waypoints(text))
-    if first_seq == 0 and items and items[0].seq == 0:
+    text = _text(path)
+    try:
+        if path.suffix.lower() == ".plan":
+            plan = qgc_plan.parse_plan(text, first_seq=first_seq)
+            if mission_type == MISSION_TYPES["fence"]:
+                return fence_rally.fence_items(plan.fence_circles, plan.fence_polygons)
+            if mission_type == MISSION_TYPES["rally"]:
+                return fence_rally.rally_items(plan.rally_points)
+            return list(plan.items)
+        items = list(waypoints.parse_waypoints(text, mission_type))
+    except MissionFileError as exc:
+        raise FileProblem(f"{path}: {exc}") from None
+    if mission_type == MISSION_TYPES["mission"] and first_seq == 0 and items and items[0].seq == 0:
         items = [replace(it, seq=k) for k, it in enumerate(items[1:])]
     return items
 
 
-def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, float]) -> None:
-    """``home``: (lat, lon, alt AMSL); the .plan's plannedHomePosition, the .waypoints' line 0."""
+def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, float], mission_type: int = 0,
+                       *, firmware_type: int | None = None, vehicle_type: int | None = None) -> None:
+    """``home``: (lat, lon, alt AMSL); the .plan's plannedHomePosition, the .waypoints' line 0 (a mission's
+    only). ``firmware_type``/``vehicle_type`` (MAV_AUTOPILOT, MAV_TYPE) go into a .plan as QGC writes them."""
     from dataclasses import replace
 
-    from .formats import qgc_plan, waypoints
+    from .formats import fence_rally, qgc_plan, waypoints
+    from .formats._common import MissionFileError
     from .protocol.dialect import mavlink as M
     from .protocol.mission import MissionItemInt
 
-    if path.suffix.lower() == ".plan":
-        path.write_text(qgc_plan.dump_plan(qgc_plan.QgcPlan(items=tuple(items), planned_home=home)))
-        return
-    first = items[0].seq if items else 1
-    body = [replace(it, seq=k + 1) for k, it in enumerate(items)] if first == 0 else list(items)
-    home_item = MissionItemInt(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 1, 1, 0.0, 0.0, 0.0, 0.0,
-                               int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), float(home[2]))
-    path.write_text(waypoints.dump_waypoints((home_item, *body)))
+    try:
+        if path.suffix.lower() == ".plan":
+            meta = {k: v for k, v in (("firmware_type", firmware_type), ("vehicle_type", vehicle_type)) if v is not None}
+            if mission_type == MISSION_TYPES["fence"]:
+                circles, polygons = fence_rally.fence_from_items(items)
+                plan = qgc_plan.QgcPlan(items=(), planned_home=home, fence_circles=circles, fence_polygons=polygons,
+                                        **meta)
+            elif mission_type == MISSION_TYPES["rally"]:
+                plan = qgc_plan.QgcPlan(items=(), planned_home=home, rally_points=fence_rally.rally_from_items(items),
+                                        **meta)
+            else:  # QGC numbers a plan's items from 1 (doJumpId), whichever way the vehicle does
+                plan = qgc_plan.QgcPlan(items=tuple(replace(it, seq=k + 1) for k, it in enumerate(items)),
+                                        planned_home=home, **meta)
+            text = qgc_plan.dump_plan(plan)
+        elif mission_type != MISSION_TYPES["mission"]:
+            text = waypoints.dump_waypoints(items)
+        else:
+            first = items[0].seq if items else 1
+            body = [replace(it, seq=k + 1) for k, it in enumerate(items)] if first == 0 else list(items)
+            home_item = MissionItemInt(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 1, 1, 0.0, 0.0, 0.0, 0.0,
+                                       int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), float(home[2]))
+            text = waypoints.dump_waypoints((home_item, *body))
+    except MissionFileError as exc:
+        raise FileProblem(f"{path}: {exc}") from None
+    try:
+        path.write_text(text)
+    except OSError as exc:
+        raise FileProblem(f"{path}: {exc.strerror or exc}") from None
+
+
+def _check_writable(path: Path) -> None:
+    """Before a download: a file we could not write would lose the mission fetched."""
+    if path.is_dir():
+        raise FileProblem(f"{path}: is a directory")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise FileProblem(f"{path}: no directory {parent}")
+    import os
+
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise FileProblem(f"{path}: not writable")
 
 
 def format_items(items: Sequence) -> str:
+    from .formats._common import xy_to_file
+
     lines = [f"{'seq':>4} {'frame':>5} {'command':>7} {'p1':>8} {'p2':>8} {'lat':>12} {'lon':>12} {'alt':>8}"]
     for it in items:
+        lat, lon = (xy_to_file(v, it.frame) for v in (it.x, it.y))  # unset (NaN) prints as nan, not INT32_MAX
         lines.append(f"{it.seq:>4} {it.frame:>5} {it.command:>7} {it.param1:>8.2f} {it.param2:>8.2f} "
-                     f"{it.x * 1e-7:>12.7f} {it.y * 1e-7:>12.7f} {it.z:>8.2f}")
+                     f"{lat:>12.7f} {lon:>12.7f} {it.z:>8.2f}")
     return "\n".join(lines)
 
 
@@ -154,18 +231,58 @@ class Progress:
         print(f"{self.what}: {done}/{total} items", end=end, file=sys.stderr, flush=True)
 
 
-async def _mission(args: argparse.Namespace) -> int:
-    from .fleet import Fleet, FleetSettings
-    from .protocol.mission import MissionError
+def _fleet_settings(args: argparse.Namespace, sysids: Sequence[int] = ()) -> object:
+    from .fleet import FleetSettings
+    from .protocol.mission import TransferSettings
 
-    if args.action == "show" and args.file is not None and not args.connect:
-        print(format_items(read_mission_file(args.file)))
+    keys: tuple[tuple[int, bytes], ...] = ()
+    if args.signing_key is not None:
+        key = signing_key(args.signing_key)
+        keys = tuple((sysid, key) for sysid in (sysids or range(1, 256)))
+    extra = {"transfer": TransferSettings(retries=args.retries)} if hasattr(args, "retries") else {}
+    return FleetSettings(connect=tuple(args.connect), tlog=args.tlog, signing_keys=keys,
+                         signing_required=tuple(s for s, _ in keys), **extra)
+
+
+def signing_key(text: str) -> bytes:
+    """64 hex digits are the key itself; anything else is a passphrase, hashed with SHA-256 (MAVProxy's
+    ``signing setup``, and sitl-stub's ``--signing-key``)."""
+    import hashlib
+
+    t = text.strip()
+    if not t:
+        raise FileProblem("--signing-key: empty (give 64 hex digits or a passphrase)")
+    if len(t) == 64:
+        try:
+            return bytes.fromhex(t)
+        except ValueError:
+            pass
+    return hashlib.sha256(t.encode()).digest()
+
+
+def _home_note(v: object, mtype: int) -> str:
+    return " and home as item 0" if v.profile.mission.home_applies(mtype) else ""  # type: ignore[attr-defined]
+
+
+async def _mission(args: argparse.Namespace) -> int:
+    from .fleet import Fleet
+    from .protocol.mission import MissionError, MissionTimeout
+
+    mtype = MISSION_TYPES[args.type]
+    if args.action == "show" and args.file is not None:
+        if args.connect:
+            print(f"gcs mission show: showing {args.file}; --connect is not used with a FILE", file=sys.stderr)
+        print(format_items(read_mission_file(args.file, mission_type=mtype)))
         return 0
     if not args.connect:
         print("gcs mission: --connect URL is needed (e.g. --connect udpin:0.0.0.0:14550)", file=sys.stderr)
         return 2
-    mtype = MISSION_TYPES[args.type]
-    async with Fleet(FleetSettings(connect=tuple(args.connect), tlog=args.tlog)) as fleet:
+    # The file is checked before any link opens: a typo must not wait out a heartbeat first.
+    if args.action == "upload":
+        read_mission_file(args.file, mission_type=mtype)
+    elif args.action == "download":
+        _check_writable(args.file)
+    async with Fleet(_fleet_settings(args, (args.sysid,))) as fleet:
         _say_tlog(fleet)
         try:
             v = await fleet.vehicle(args.sysid, timeout=args.timeout)
@@ -175,9 +292,11 @@ async def _mission(args: argparse.Namespace) -> int:
             return 1
         try:
             if args.action == "upload":
-                items = read_mission_file(args.file, first_seq=v.profile.mission.first_seq(mtype))
+                first = v.profile.mission.first_seq(mtype)
+                items = read_mission_file(args.file, first_seq=first, mission_type=mtype)
                 done = await v.upload_mission(items, mission_type=mtype, progress=Progress("upload"))
-                print(f"uploaded {done.count} items to sysid {v.sysid} ({v.profile.name}), plan id {done.opaque_id}")
+                print(f"uploaded {done.count - first} {args.type} items{_home_note(v, mtype)} to sysid {v.sysid} "
+                      f"({v.profile.name}), plan id {done.opaque_id}")
             elif args.action == "download" or args.action == "show":
                 got = await v.download_mission(mission_type=mtype, progress=Progress("download"))
                 if args.action == "download":
@@ -185,8 +304,9 @@ async def _mission(args: argparse.Namespace) -> int:
                     home = (t.lat, t.lon, t.alt_amsl) if math.isfinite(t.lat) else (0.0, 0.0, 0.0)
                     if got.home is not None:
                         home = (got.home.x * 1e-7, got.home.y * 1e-7, got.home.z)
-                    write_mission_file(args.file, got.items, home)
-                    print(f"downloaded {len(got.items)} items from sysid {v.sysid} to {args.file}")
+                    write_mission_file(args.file, got.items, home, mtype, **_plan_meta(v))
+                    print(f"downloaded {len(got.items)} {args.type} items{_home_note(v, mtype)} from sysid "
+                          f"{v.sysid} to {args.file}")
                 else:
                     print(format_items(got.items))
             else:
@@ -194,16 +314,30 @@ async def _mission(args: argparse.Namespace) -> int:
                 print(f"cleared the {args.type} on sysid {v.sysid}")
         except MissionError as exc:
             print(f"gcs mission {args.action}: {exc}", file=sys.stderr)
+            if isinstance(exc, MissionTimeout) and args.signing_key is None:
+                # Heard but not answering: a vehicle that requires signing drops our unsigned frames.
+                print("gcs mission: if the vehicle requires MAVLink signing, give its key with --signing-key; on a "
+                      "lossy link, raise --retries", file=sys.stderr)
             return 1
     return 0
 
 
+def _plan_meta(v: object) -> dict[str, int]:
+    """The .plan header fields QGC reads back: the vehicle's firmware and airframe kind, from its profile."""
+    name = v.profile.name  # type: ignore[attr-defined]
+    firmware = 12 if name == "px4" else 3 if name.startswith("ardu") else 0
+    kind = 2 if name == "arducopter" else 1
+    return {"firmware_type": firmware, "vehicle_type": kind}
+
+
 async def _watch(args: argparse.Namespace) -> int:
-    from .fleet import Fleet, FleetSettings
+    from .fleet import Fleet
 
     if not args.connect:
         args.connect = ["udpin:0.0.0.0:14550"]
-    async with Fleet(FleetSettings(connect=tuple(args.connect), tlog=args.tlog)) as fleet:
+    if args.map is not None:
+        _check_writable(args.map)  # at the start, not at the first rewrite minutes later
+    async with Fleet(_fleet_settings(args)) as fleet:
         _say_tlog(fleet)
         mapper = None
         if args.map is not None:
@@ -211,20 +345,35 @@ async def _watch(args: argparse.Namespace) -> int:
 
             mapper = LiveMapper.attach(fleet)
         t0 = last_map = time.monotonic()
+        # SIGTERM (a service manager, `timeout`) ends the watch as Ctrl-C does: the final map is still written.
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        try:
+            loop.add_signal_handler(signal.SIGTERM, stop.set)
+        except (NotImplementedError, RuntimeError):  # no signal handlers on this loop (Windows)
+            pass
         try:
             while args.duration is None or time.monotonic() - t0 < args.duration:
-                await asyncio.sleep(args.interval)
+                try:
+                    await asyncio.wait_for(stop.wait(), args.interval)
+                    break
+                except asyncio.TimeoutError:
+                    pass
                 print(watch_table(fleet), flush=True)
                 if mapper is not None and time.monotonic() - last_map >= args.map_every:
                     last_map = time.monotonic()
                     _write_map(mapper, args.map, final=False)  # the session's latest fusion
         finally:
+            try:
+                loop.remove_signal_handler(signal.SIGTERM)
+            except (NotImplementedError, RuntimeError):
+                pass
             if mapper is not None:
                 try:
                     _write_map(mapper, args.map, final=True)
                 finally:
                     mapper.close()
-    return 0
+    return 128 + signal.SIGTERM if stop.is_set() else 0
 
 
 def _say_tlog(fleet: object) -> None:
@@ -291,7 +440,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_loop(_watch(args))
         if args.command == "mission":
             if args.action is None:
-                parser.parse_args(["mission", "--help"])
+                print("gcs mission: give an action: upload, download, clear or show (see gcs mission --help)",
+                      file=sys.stderr)
+                return 2
             return run_loop(_mission(args))
         if args.command == "plan":
             from .cli_plan import run as run_plan
@@ -301,7 +452,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .cli_replay import run as run_replay
 
             return run_replay(args)
-    except (TransportError, AddressError, EventLoopError) as exc:
+    except (TransportError, AddressError, EventLoopError, FileProblem) as exc:
         print(f"gcs: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.cli_args import positive, whole
 from gcs.formats import MissionFileError
 from gcs.formats.qgc_plan import FIRMWARE, VEHICLE, QgcPlan, dump_plan
 from gcs.formats.waypoints import dump_waypoints
@@ -42,26 +43,6 @@ from gcs.planner.mission_items import MissionSettings, home_item, leg_deviation,
 __all__ = ["add_parser", "run"]
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return v
-
-
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``plan`` subcommand to an argparse subparsers object (sets ``func=run``)."""
     p = subparsers.add_parser(
@@ -72,22 +53,22 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "one mission per vehicle (.plan and .waypoints), coverage.geojson and plan.png.",
     )
     p.add_argument("--area", required=True, type=Path, help="GeoJSON FeatureCollection with the role 'area' Polygon (a world file will do)")
-    p.add_argument("--vehicles", required=True, type=_count, help="number of vehicles")
-    p.add_argument("--radius", required=True, type=_positive, help="sensor circle radius R (m)")
-    p.add_argument("--turn-radius", required=True, type=_positive, help="minimum turn radius rho (m)")
+    p.add_argument("--vehicles", required=True, type=whole(1), help="number of vehicles")
+    p.add_argument("--radius", required=True, type=positive, help="sensor circle radius R (m)")
+    p.add_argument("--turn-radius", required=True, type=positive, help="minimum turn radius rho (m)")
     p.add_argument("--out", required=True, type=Path, help="output directory (created if missing)")
-    p.add_argument("--alt", type=_positive, default=50.0, help="flight altitude above home (m, default 50)")
-    p.add_argument("--spacing", type=_positive, default=None,
+    p.add_argument("--alt", type=positive, default=50.0, help="flight altitude above home (m, default 50)")
+    p.add_argument("--spacing", type=positive, default=None,
                    help="arc length between waypoints on turns (m; default: the largest --max-deviation allows)")
-    p.add_argument("--max-deviation", type=_positive, default=2.0,
+    p.add_argument("--max-deviation", type=positive, default=2.0,
                    help="straight legs between waypoints stay within this of the Dubins curve (m, default 2)")
-    p.add_argument("--straight-spacing", type=_positive, default=None, help="also put waypoints along straights every M m")
-    p.add_argument("--acceptance", type=_positive, default=10.0, help="waypoint acceptance radius (m, default 10)")
+    p.add_argument("--straight-spacing", type=positive, default=None, help="also put waypoints along straights every M m")
+    p.add_argument("--acceptance", type=positive, default=10.0, help="waypoint acceptance radius (m, default 10)")
     p.add_argument("--end", choices=("loiter", "rtl"), default="loiter", help="last item: loiter at the end or return to launch")
     p.add_argument("--heading", type=float, default=0.0, help="start heading of every vehicle, compass degrees (default 0, north)")
     p.add_argument("--firmware", choices=("ardupilot", "px4"), default="ardupilot", help="firmwareType written into .plan")
     p.add_argument("--frame", choices=("plane", "copter"), default="plane", help="vehicleType written into .plan")
-    p.add_argument("--cruise-speed", type=_positive, default=15.0, help="cruiseSpeed in .plan (m/s)")
+    p.add_argument("--cruise-speed", type=positive, default=15.0, help="cruiseSpeed in .plan (m/s)")
     p.add_argument("--headings", choices=("dp", "bisector"), default="dp", help="heading choice along tours")
     p.add_argument("--no-figure", action="store_true", help="do not draw plan.png")
     p.set_defaults(func=run)

@@ -13,7 +13,13 @@ from hypothesis import strategies as st
 
 from gcs.formats import MissionFileError
 from gcs.formats._common import NAN_XY
-from gcs.formats.qgc_plan import FenceCircle, FencePolygon, QgcPlan, dump_plan, parse_plan
+from gcs.formats.qgc_plan import (
+    FenceCircle,
+    FencePolygon,
+    QgcPlan,
+    dump_plan,
+    parse_plan,
+)
 from gcs.formats.waypoints import dump_waypoints, parse_waypoints
 from gcs.protocol.mission import MissionItemInt
 
@@ -38,29 +44,28 @@ def key(items: tuple[MissionItemInt, ...]) -> list[tuple]:
     return out
 
 
-f32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
 f32_finite_or_nan = st.floats(width=32, allow_nan=True, allow_infinity=False)
 
 
 @st.composite
-def xy(draw: st.DrawFn, frame: int) -> int:
+def xy(draw: st.DrawFn, frame: int, degrees: int = 180) -> int:
     if draw(st.integers(0, 9)) == 0:
         return NAN_XY
-    if frame in GLOBAL:
-        return draw(st.integers(-1_800_000_000, 1_800_000_000))
+    if frame in GLOBAL:  # a latitude (degrees 90) or a longitude
+        return draw(st.integers(-degrees * 10_000_000, degrees * 10_000_000))
     return draw(st.integers(-(2**31), 2**31 - 2))
 
 
 @st.composite
 def items(draw: st.DrawFn, first: int = 0, plan: bool = False) -> tuple[MissionItemInt, ...]:
     n = draw(st.integers(0, 12))
-    fl = f32_finite_or_nan if plan else f32
+    fl = f32_finite_or_nan  # neither format holds an infinite parameter (check_file_item)
     out = []
     for k in range(n):
         frame = draw(st.sampled_from(GLOBAL + LOCAL + OTHER))
         out.append(MissionItemInt(
             first + k, frame, draw(st.integers(0, 65535)), 0 if plan else draw(st.integers(0, 1)),
-            draw(st.integers(0, 1)), draw(fl), draw(fl), draw(fl), draw(fl), draw(xy(frame)), draw(xy(frame)), draw(fl),
+            draw(st.integers(0, 1)), draw(fl), draw(fl), draw(fl), draw(fl), draw(xy(frame, 90)), draw(xy(frame)), draw(fl),
         ))
     return tuple(out)
 
@@ -243,3 +248,48 @@ def test_float32_text_is_exact() -> None:
 
     for v in np.float32([0.1, 1e-9, 3.4e38, -2.5, 1 / 3, 123456.789]):
         assert np.float32(float(float32_text(float(v), 8))) == v
+
+
+# --------------------------------------------------------------------------- fence and rally items
+
+
+def test_a_files_item_rules_name_the_broken_one() -> None:
+    head = "QGC WPL 110\n"
+    for line, want in (("0\t2\t0\t16\t0\t0\t0\t0\t47\t8\t40\t1", "current must be 0 or 1"),
+                       ("0\t0\t0\t16\t0\t0\t0\t0\t47\t8\t40\t7", "autocontinue must be 0 or 1"),
+                       ("0\t0\t0\t16\tinf\t0\t0\t0\t47\t8\t40\t1", "param1 inf is infinite"),
+                       ("0\t0\t3\t16\t0\t0\t0\t0\t47\t8\t-inf\t1", "param7 -inf is infinite"),
+                       ("0\t0\t3\t16\t0\t0\t0\t0\t91\t8\t40\t1", "latitude 91.0 is outside"),
+                       ("0\t0\t6\t16\t0\t0\t0\t0\t47\t181\t40\t1", "longitude 181.0 is outside")):
+        with pytest.raises(MissionFileError, match=f"line 2: {want}"):
+            parse_waypoints(head + line + "\n")
+    # A local frame's x/y are metres, not degrees; NaN is "unset" anywhere.
+    (it,) = parse_waypoints(head + "0\t0\t1\t16\tnan\t0\t0\t0\t500\t-900\t40\t1\n")
+    assert it.x == 5_000_000 and math.isnan(it.param1)
+
+
+def test_fence_and_rally_items_round_trip_with_their_shapes() -> None:
+    from gcs.formats.fence_rally import (
+        fence_from_items,
+        fence_items,
+        rally_from_items,
+        rally_items,
+    )
+    from gcs.formats.qgc_plan import FenceCircle, FencePolygon
+    from gcs.protocol.dialect import mavlink as M
+
+    polygons = (FencePolygon(((47.0, 8.0), (47.0, 8.1), (47.1, 8.1)), True),
+                FencePolygon(((47.02, 8.02), (47.02, 8.03), (47.03, 8.03), (47.03, 8.02)), False))
+    circles = (FenceCircle((47.05, 8.05), 25.0, False),)
+    items = fence_items(circles, polygons)
+    assert [it.seq for it in items] == list(range(8)) and {it.mission_type for it in items} == {1}
+    assert [it.command for it in items].count(M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION) == 4
+    assert items[0].param1 == 3 and items[3].param1 == 4 and items[7].param1 == 25.0
+    assert fence_from_items(items) == (circles, polygons)
+    with pytest.raises(MissionFileError, match="polygon of 4 vertices"):
+        fence_from_items(items[:6])  # the exclusion cut short
+    points = ((47.0, 8.0, 30.0), (47.5, 8.5, 45.5))
+    rally = rally_items(points)
+    assert {it.mission_type for it in rally} == {2} and rally_from_items(rally) == points
+    with pytest.raises(MissionFileError, match="not a rally point"):
+        rally_from_items(items[:1])

@@ -64,3 +64,110 @@ def test_clear_errors(tmp_path: Path) -> None:
     bad.write_text("QGC WPL 110\n0\t1\t0\tsixteen\n")
     r = gcs("mission", "show", str(bad))
     assert r.returncode != 0 and "line 2" in r.stderr
+
+
+FENCE_PLAN = {
+    "fileType": "Plan", "version": 1, "groundStation": "test",
+    "mission": {"version": 2, "firmwareType": 12, "vehicleType": 1, "plannedHomePosition": [47.3977, 8.5456, 488.0],
+                "items": []},
+    "geoFence": {"version": 2,
+                 "polygons": [{"inclusion": True, "version": 1,
+                               "polygon": [[47.396, 8.543], [47.396, 8.548], [47.400, 8.548], [47.400, 8.543]]},
+                              {"inclusion": False, "version": 1,
+                               "polygon": [[47.397, 8.545], [47.397, 8.546], [47.398, 8.5455]]}],
+                 "circles": [{"inclusion": False, "version": 1, "circle": {"center": [47.3985, 8.544], "radius": 30.0}}]},
+    "rallyPoints": {"version": 2, "points": [[47.3979, 8.5451, 40.0], [47.3990, 8.5470, 55.0]]},
+}
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_fence_and_rally_go_up_and_come_back_as_the_plan_had_them(stub, tmp_path: Path, autopilot: str) -> None:
+    s = stub("--autopilot", autopilot)
+    url = f"udpin:127.0.0.1:{s.port}"
+    plan = tmp_path / "fence.plan"
+    plan.write_text(json.dumps(FENCE_PLAN))
+    for kind, count in (("fence", 8), ("rally", 2)):
+        up = gcs("mission", "upload", "--connect", url, "--type", kind, str(plan))
+        assert up.returncode == 0, up.stderr
+        assert f"uploaded {count} {kind} items to" in up.stdout  # no home item in a fence or rally points
+        back = tmp_path / f"back-{kind}.plan"
+        down = gcs("mission", "download", "--connect", url, "--type", kind, str(back))
+        assert down.returncode == 0, down.stderr
+        got = json.loads(back.read_text())
+        if kind == "fence":
+            assert got["geoFence"]["polygons"] == [
+                {**p, "polygon": [[pytest.approx(c, abs=1e-7) for c in v] for v in p["polygon"]]}
+                for p in FENCE_PLAN["geoFence"]["polygons"]]
+            (c,) = got["geoFence"]["circles"]
+            assert c["inclusion"] is False and c["circle"]["radius"] == 30.0
+            assert got["mission"]["items"] == [] and got["mission"]["firmwareType"] == (12 if autopilot == "px4" else 3)
+        else:
+            assert [[pytest.approx(c, abs=1e-6) for c in p] for p in got["rallyPoints"]["points"]] == \
+                FENCE_PLAN["rallyPoints"]["points"]
+        # The same items in MAVProxy's form: a .waypoints file numbered from 0, no home line.
+        wp = tmp_path / f"back-{kind}.waypoints"
+        assert gcs("mission", "download", "--connect", url, "--type", kind, str(wp)).returncode == 0
+        lines = wp.read_text().splitlines()
+        assert lines[0] == "QGC WPL 110" and len(lines) == 1 + count and lines[1].startswith("0\t")
+        again = gcs("mission", "upload", "--connect", url, "--type", kind, str(wp))
+        assert again.returncode == 0 and f"uploaded {count} {kind} items" in again.stdout, again.stderr
+    # The mission itself was not touched by either.
+    show = gcs("mission", "show", "--connect", url)
+    assert show.returncode == 0 and len(show.stdout.splitlines()) == 1
+
+
+def test_a_bad_mission_file_is_one_line_before_any_link_opens(tmp_path: Path) -> None:
+    cases = {
+        "empty.waypoints": "",
+        "v120.waypoints": "QGC WPL 120\n",
+        "inf.waypoints": "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.1\t8.5\tinf\t1\n",
+        "lat.waypoints": "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t123.0\t8.5\t40\t1\n",
+        "flag.waypoints": "QGC WPL 110\n0\t2\t0\t16\t0\t0\t0\t0\t47.1\t8.5\t40\t1\n",
+        "huge.plan": '{"fileType": "Plan", "version": 1, "mission": {"version": 2, "cruiseSpeed": 1' + "0" * 400 + "}}",
+        "deep.plan": "[" * 100_000,
+    }
+    for name, text in cases.items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "binary.plan").write_bytes(bytes(range(256)))
+    for f in sorted(tmp_path.iterdir()):
+        # udpin on a port nobody sends to: were the file read after the heartbeat wait, this would time out.
+        r = gcs("mission", "upload", "--connect", "udpin:127.0.0.1:9", "--timeout", "30", str(f), timeout=20)
+        assert r.returncode == 2, (f.name, r.stderr)
+        assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"gcs: {f}: "), (f.name, r.stderr)
+        assert "Traceback" not in r.stderr
+    bom = tmp_path / "bom.waypoints"
+    bom.write_text("\ufeffQGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.1\t8.5\t40\t1\n"  # line 0: home
+                   "1\t0\t3\t16\t0\t0\t0\t0\tnan\tnan\t40\t1\n", encoding="utf-8")
+    r = gcs("mission", "show", str(bom))
+    assert r.returncode == 0 and "nan" in r.stdout and "214.748" not in r.stdout, r.stdout + r.stderr
+    r = gcs("mission", "download", "--connect", "udpin:127.0.0.1:9", str(tmp_path / "no" / "such.plan"))
+    assert r.returncode == 2 and "no directory" in r.stderr
+
+
+@pytest.mark.e2e
+def test_signing_key_from_the_command_line(stub) -> None:
+    s = stub("--signing-key", "mysecret")
+    url = f"udpin:127.0.0.1:{s.port}"
+    unsigned = gcs("mission", "show", "--connect", url, "--retries", "1")
+    assert unsigned.returncode == 1 and "--signing-key" in unsigned.stderr
+    signed = gcs("mission", "show", "--connect", url, "--signing-key", "mysecret")
+    assert signed.returncode == 0, signed.stderr
+
+
+@pytest.mark.e2e
+def test_sigterm_ends_a_watch_with_its_final_map(stub, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    s = stub()
+    out = tmp_path / "m.geojson"
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "watch", "--connect", f"udpin:127.0.0.1:{s.port}",
+                             "--map", str(out), "--map-every", "1000"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert json.loads(out.read_text())["type"] == "FeatureCollection"
+    assert "map:" in err and "Traceback" not in err

@@ -16,6 +16,7 @@ __all__ = [
     "xy_from_file",
     "xy_to_file",
     "float32_text",
+    "check_file_item",
 ]
 
 
@@ -106,3 +107,24 @@ def float32_text(value: float, decimals: int) -> str:
     if np.float32(float(text)) == np.float32(value):
         return text
     return np.format_float_positional(np.float32(value), unique=True, trim="-")
+
+
+def check_file_item(current: int, autocontinue: int, params: tuple[float, ...], x: int, y: int, frame: int) -> None:
+    """The rules a file's item must keep beyond what MISSION_ITEM_INT can carry; ValueError names the one broken.
+
+    ``current`` and ``autocontinue`` are flags in both formats (0 or 1: a
+    2 is a typo, not an ArduPilot guided item); a parameter may be NaN
+    ("unset") but never infinite (no command reads it); a global frame's
+    x/y (degE7) must be a latitude and a longitude, or unset.
+    """
+    for name, flag in (("current", current), ("autocontinue", autocontinue)):
+        if flag not in (0, 1):
+            raise ValueError(f"{name} must be 0 or 1, got {flag}")
+    for k, v in enumerate(params, start=1):
+        if math.isinf(v):
+            raise ValueError(f"param{k} {v!r} is infinite (NaN means unset; inf means nothing)")
+    if frame in GLOBAL_FRAMES:
+        if x != NAN_XY and abs(x) > 900_000_000:
+            raise ValueError(f"latitude {x / 1e7!r} is outside -90..90 degrees")
+        if y != NAN_XY and abs(y) > 1_800_000_000:
+            raise ValueError(f"longitude {y / 1e7!r} is outside -180..180 degrees")

@@ -50,7 +50,13 @@ import numpy as np
 
 from gcs.protocol.mission import MISSION, MissionItemInt
 
-from ._common import GLOBAL_FRAMES, MissionFileError, xy_from_file, xy_to_file
+from ._common import (
+    GLOBAL_FRAMES,
+    MissionFileError,
+    check_file_item,
+    xy_from_file,
+    xy_to_file,
+)
 
 __all__ = ["FenceCircle", "FencePolygon", "QgcPlan", "parse_plan", "dump_plan", "FIRMWARE", "VEHICLE"]
 
@@ -109,9 +115,11 @@ class QgcPlan:
 def parse_plan(text: str, *, first_seq: int = 1) -> QgcPlan:
     """A `QgcPlan` from ``.plan`` text; `MissionFileError` with the JSON path on the first broken rule."""
     try:
-        doc = json.loads(text)
+        doc = json.loads(text.removeprefix("\ufeff"))  # a BOM from a Windows editor is not JSON
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"not JSON: {exc.msg} (line {exc.lineno} column {exc.colno})", line=exc.lineno) from None
+    except RecursionError:
+        raise MissionFileError("not a plan: JSON nested too deeply to read") from None
     top = _obj(doc, "$")
     if top.get("fileType") != "Plan":
         raise MissionFileError(f'fileType must be "Plan", got {top.get("fileType")!r}', path="fileType")
@@ -195,6 +203,7 @@ def _item(raw: Any, path: str, seq: int) -> MissionItemInt:
     except ValueError as err:
         raise MissionFileError(str(err), path=f"{path}.params[5]") from None
     try:
+        check_file_item(0, int(auto), tuple(p), x, y, frame)
         return MissionItemInt(seq, frame, command, 0, int(auto), p[0], p[1], p[2], p[3], x, y, p[6], MISSION)
     except ValueError as err:
         raise MissionFileError(str(err), path=path) from None
@@ -249,14 +258,22 @@ def _version(obj: dict[str, Any], key: str, want: int, path: str) -> None:
         raise MissionFileError(f"unsupported version {got!r} (this reader knows {want})", path=full)
 
 
+def _float(v: Any, path: str) -> float:
+    """A JSON number as a float; JSON integers have no bound, floats do."""
+    try:
+        return float(v)
+    except OverflowError:
+        raise MissionFileError(f"{str(v)[:20]}... is too large for a number", path=path) from None
+
+
 def _int(v: Any, path: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer():
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _float(v, path).is_integer():
         raise MissionFileError(f"must be an integer, got {v!r}", path=path)
     return int(v)
 
 
 def _num(v: Any, path: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(_float(v, path)):
         raise MissionFileError(f"must be a finite number, got {v!r}", path=path)
     return float(v)
 
@@ -272,7 +289,7 @@ def _param(v: Any, path: str) -> float:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise MissionFileError(f"must be a number or null, got {v!r}", path=path)
-    return float(v)
+    return _float(v, path)
 
 
 def _position(v: Any, path: str, n: int) -> tuple[float, ...]:

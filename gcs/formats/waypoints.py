@@ -40,7 +40,14 @@ from typing import Final
 
 from gcs.protocol.mission import MISSION, MissionItemInt
 
-from ._common import MissionFileError, float32_text, xy_from_file, xy_scale, xy_to_file
+from ._common import (
+    MissionFileError,
+    check_file_item,
+    float32_text,
+    xy_from_file,
+    xy_scale,
+    xy_to_file,
+)
 
 __all__ = ["HEADER", "parse_waypoints", "dump_waypoints"]
 
@@ -51,9 +58,10 @@ _FIELDS: Final = (
 _INT_FIELDS: Final = frozenset({0, 1, 2, 3, 11})
 
 
-def parse_waypoints(text: str) -> tuple[MissionItemInt, ...]:
-    """Items of a ``QGC WPL 110`` text, in file order (``mission_type`` MISSION)."""
-    lines = text.splitlines()
+def parse_waypoints(text: str, mission_type: int = MISSION) -> tuple[MissionItemInt, ...]:
+    """Items of a ``QGC WPL 110`` text, in file order, of ``mission_type`` (MAVProxy saves fences and
+    rally points in the same format: their items, numbered from 0, with no home line)."""
+    lines = text.removeprefix("\ufeff").splitlines()  # a BOM from a Windows editor is no part of the header
     first = next((k for k, ln in enumerate(lines) if ln.strip()), None)
     if first is None:
         raise MissionFileError(f"empty file (a .waypoints file starts with {HEADER!r})", line=1)
@@ -67,11 +75,11 @@ def parse_waypoints(text: str) -> tuple[MissionItemInt, ...]:
         raw = lines[k].strip()
         if not raw or raw.startswith("#"):
             continue
-        items.append(_parse_line(raw, k + 1, len(items)))
+        items.append(_parse_line(raw, k + 1, len(items), mission_type))
     return tuple(items)
 
 
-def _parse_line(raw: str, lineno: int, expected_seq: int) -> MissionItemInt:
+def _parse_line(raw: str, lineno: int, expected_seq: int, mission_type: int) -> MissionItemInt:
     fields = raw.split()
     if len(fields) != len(_FIELDS):
         raise MissionFileError(
@@ -100,19 +108,23 @@ def _parse_line(raw: str, lineno: int, expected_seq: int) -> MissionItemInt:
     try:
         x = xy_from_file(lat, frame, "lat (field 9)")
         y = xy_from_file(lon, frame, "lon (field 10)")
-        return MissionItemInt(seq, frame, command, current, autocontinue, p1, p2, p3, p4, x, y, alt, MISSION)
+        check_file_item(current, autocontinue, (p1, p2, p3, p4, lat, lon, alt), x, y, frame)
+        return MissionItemInt(seq, frame, command, current, autocontinue, p1, p2, p3, p4, x, y, alt, mission_type)
     except ValueError as err:
         raise MissionFileError(str(err), line=lineno) from None
 
 
 def dump_waypoints(items: Iterable[MissionItemInt]) -> str:
-    """``QGC WPL 110`` text for `items` (numbered 0, 1, 2, ...; mission_type MISSION), tab-separated, LF."""
+    """``QGC WPL 110`` text for `items` (numbered 0, 1, 2, ...; one mission_type), tab-separated, LF."""
     out = [HEADER]
+    kind: int | None = None
     for k, it in enumerate(items):
         if it.seq != k:
             raise MissionFileError(f"item {k} has seq {it.seq}: a .waypoints file numbers its lines 0, 1, 2, ...")
-        if it.mission_type != MISSION:
-            raise MissionFileError(f"item {k} has mission_type {it.mission_type}: a .waypoints file holds a mission only")
+        if kind is not None and it.mission_type != kind:
+            raise MissionFileError(f"item {k} has mission_type {it.mission_type}, item 0 {kind}: a .waypoints "
+                                   "file holds one of mission, fence or rally")
+        kind = it.mission_type
         xy = [_xy_text(v, it.frame) for v in (it.x, it.y)]
         params = [float32_text(p, 8) for p in (it.param1, it.param2, it.param3, it.param4)]
         out.append(

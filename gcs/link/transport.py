@@ -23,6 +23,12 @@ OnData = Callable[[bytes, Peer], None]
 OnPeerGone = Callable[[Peer], None]
 
 
+def _reason(exc: OSError) -> object:
+    """Why a socket call failed: uvloop's own error keeps the OS reason ("Address already in use") in its cause."""
+    cause = exc.__cause__ if isinstance(exc.__cause__, OSError) else None
+    return exc.strerror or (cause.strerror if cause is not None and cause.strerror else None) or exc
+
+
 class TransportError(OSError):
     pass
 
@@ -113,7 +119,7 @@ class UdpTransport(Transport):
                 self._remote = (a.host, a.port)
                 self._t, _ = await loop.create_datagram_endpoint(lambda: _Datagram(self), remote_addr=self._remote)
         except OSError as exc:
-            raise TransportError(f"{a}: {exc.strerror or exc}") from exc
+            raise TransportError(f"{a}: {_reason(exc)}") from exc
 
     def send(self, data: bytes, peer: Peer = None) -> bool:
         if self._t is None:
@@ -158,7 +164,7 @@ class TcpClientTransport(Transport):
         try:
             reader, self._writer = await asyncio.open_connection(a.host, a.port)
         except OSError as exc:
-            raise TransportError(f"{a}: {exc.strerror or exc}") from exc
+            raise TransportError(f"{a}: {_reason(exc)}") from exc
         self._reader = reader
         self.connected.set()
 
@@ -218,7 +224,7 @@ class TcpServerTransport(Transport):
         try:
             self._server = await asyncio.start_server(self._client, a.host, a.port)
         except OSError as exc:
-            raise TransportError(f"{a}: {exc.strerror or exc}") from exc
+            raise TransportError(f"{a}: {_reason(exc)}") from exc
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         cid = next(self._ids)

@@ -1,0 +1,99 @@
+"""A ``.plan``'s geofence and rally points as the items the mission protocol carries, and back.
+
+The dev guide sends a fence and rally points with the mission protocol
+(``mission_type`` FENCE and RALLY), one MISSION_ITEM_INT each:
+
+* a polygon is one item per vertex, MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+  (or _EXCLUSION), ``param1`` the polygon's vertex count, the vertices of
+  one polygon consecutive;
+* a circle is one MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION (or _EXCLUSION) item,
+  ``param1`` its radius in metres;
+* a rally point is one MAV_CMD_NAV_RALLY_POINT item.
+
+Fence items are written in MAV_FRAME_GLOBAL and rally points in
+MAV_FRAME_GLOBAL_RELATIVE_ALT, as QGroundControl sends them; a fence has no
+altitude. Items numbered from 0: neither PX4 nor ArduPilot keeps a home
+item in front of a fence or the rally points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from gcs.protocol.dialect import mavlink as M
+from gcs.protocol.mission import FENCE, RALLY, MissionItemInt
+
+from ._common import NAN_XY, MissionFileError
+from .qgc_plan import FenceCircle, FencePolygon
+
+__all__ = ["fence_items", "rally_items", "fence_from_items", "rally_from_items"]
+
+_VERTEX = {True: M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, False: M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION}
+_CIRCLE = {True: M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, False: M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION}
+
+
+def _e7(deg: float) -> int:
+    return round(deg * 1e7)
+
+
+def _item(seq: int, frame: int, command: int, param1: float, lat: float, lon: float, alt: float,
+          mission_type: int) -> MissionItemInt:
+    return MissionItemInt(seq, frame, command, 0, 1, param1, 0.0, 0.0, 0.0, _e7(lat), _e7(lon), alt, mission_type)
+
+
+def fence_items(circles: Sequence[FenceCircle], polygons: Sequence[FencePolygon]) -> list[MissionItemInt]:
+    """The fence's items: every polygon's vertices, then the circles."""
+    out: list[MissionItemInt] = []
+    for poly in polygons:
+        for lat, lon in poly.vertices:
+            out.append(_item(len(out), M.MAV_FRAME_GLOBAL, _VERTEX[poly.inclusion], float(len(poly.vertices)),
+                             lat, lon, 0.0, FENCE))
+    for c in circles:
+        out.append(_item(len(out), M.MAV_FRAME_GLOBAL, _CIRCLE[c.inclusion], c.radius, *c.center, 0.0, FENCE))
+    return out
+
+
+def rally_items(points: Sequence[tuple[float, float, float]]) -> list[MissionItemInt]:
+    return [_item(k, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, 0.0, lat, lon, alt, RALLY)
+            for k, (lat, lon, alt) in enumerate(points)]
+
+
+def _lat_lon(it: MissionItemInt) -> tuple[float, float]:
+    if it.x == NAN_XY or it.y == NAN_XY:
+        raise MissionFileError(f"item {it.seq} has no position: a fence vertex, circle or rally point needs one")
+    return it.x / 1e7, it.y / 1e7  # a division, as the files' own conversion: 80500000 / 1e7 is 8.05
+
+
+def fence_from_items(items: Sequence[MissionItemInt]) -> tuple[tuple[FenceCircle, ...], tuple[FencePolygon, ...]]:
+    """A downloaded fence as a ``.plan`` holds it; `MissionFileError` for an item a fence cannot hold
+    (a return point, or a polygon whose vertex count disagrees with its items)."""
+    circles: list[FenceCircle] = []
+    polygons: list[FencePolygon] = []
+    k = 0
+    while k < len(items):
+        it = items[k]
+        inclusion = it.command in (M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION)
+        if it.command in _CIRCLE.values():
+            circles.append(FenceCircle(_lat_lon(it), float(it.param1), inclusion))
+            k += 1
+        elif it.command in _VERTEX.values():
+            n = int(it.param1)
+            run = items[k:k + n]
+            if n < 3 or len(run) < n or any(r.command != it.command or int(r.param1) != n for r in run):
+                raise MissionFileError(f"fence item {it.seq} starts a polygon of {it.param1:g} vertices that its "
+                                       "items do not hold")
+            polygons.append(FencePolygon(tuple(_lat_lon(r) for r in run), inclusion))
+            k += n
+        else:
+            raise MissionFileError(f"fence item {it.seq} is command {it.command}: a .plan geofence holds polygons "
+                                   "and circles only (save it as .waypoints to keep every item)")
+    return tuple(circles), tuple(polygons)
+
+
+def rally_from_items(items: Sequence[MissionItemInt]) -> tuple[tuple[float, float, float], ...]:
+    out = []
+    for it in items:
+        if it.command != M.MAV_CMD_NAV_RALLY_POINT:
+            raise MissionFileError(f"rally item {it.seq} is command {it.command}, not a rally point")
+        out.append((*_lat_lon(it), float(it.z)))
+    return tuple(out)
