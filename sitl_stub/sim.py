@@ -16,12 +16,13 @@ from typing import IO
 import numpy as np
 import shapely
 
+from .geodesy import PolynomialLonLat
 from .geodesy import fitted as fitted_lonlat
 from .mavlink_ext import mavlink
 from .profiles import Autopilot, Frame, Profile
 from .sensors import NoiseConfig, ObstacleContact, RangeSensorConfig, RayCaster
 from .vehicle import SimVehicle, VehicleConfig
-from .world import World
+from .world import LocalFrame, World, WorldError
 
 M = mavlink
 START_SPACING_M = 5.0
@@ -184,6 +185,28 @@ def _free_spots(world: World, xy: np.ndarray) -> np.ndarray:
     return free
 
 
+def lonlat_of(world: World) -> PolynomialLonLat:
+    """The telemetry's fast lon/lat over the area and the margin round it; WorldError where none holds."""
+    minx, miny, maxx, maxy = world.area.bounds
+    half = max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M
+    try:
+        return fitted_lonlat(world.frame, half)
+    except ValueError:
+        raise WorldError(f"world {world.name!r}: the area and the {FLY_MARGIN_M / 1000:g} km round it that vehicles "
+                         f"may fly {_chart_trouble(world.frame, half)}, where the simulator's local lon/lat "
+                         "conversion does not hold") from None
+
+
+def _chart_trouble(frame: LocalFrame, half: float) -> str:
+    # Longitude wraps at the antimeridian and races round near a pole; with
+    # the pole inside the square longitude wraps too, so the pole is told first.
+    lon, _ = frame.to_lonlat(np.array([-half, half, -half, half]), np.array([-half, -half, half, half]))
+    pole_m = (90.0 - abs(frame.lat)) * 111_320.0
+    if np.ptp(lon) > 180.0 and pole_m > 2 * half:
+        return "cross the antimeridian (longitude 180)"
+    return f"come too close to the {'north' if frame.lat > 0 else 'south'} pole"
+
+
 class Simulation:
     def __init__(self, world: World, config: SimConfig, truth: TruthLog | None = None) -> None:
         self.world = world
@@ -196,8 +219,7 @@ class Simulation:
         polys = [o.polygon for o in world.obstacles]
         self.caster = RayCaster(polys)
         self.contact = ObstacleContact(polys)
-        minx, miny, maxx, maxy = world.area.bounds
-        lonlat = fitted_lonlat(world.frame, max(abs(minx), abs(miny), abs(maxx), abs(maxy)) + FLY_MARGIN_M)
+        lonlat = lonlat_of(world)
         self.vehicles = [
             SimVehicle(VehicleConfig(sysid=config.first_sysid + i, profile=profile, noise=config.noise, sensor=config.sensor,
                                      streams=config.streams, params=config.params, start=pose, seed=config.seed,

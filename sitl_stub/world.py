@@ -32,6 +32,7 @@ from shapely.geometry.base import BaseGeometry
 
 __all__ = [
     "FeatureError",
+    "HOME_ALT_RANGE_M",
     "LocalFrame",
     "MAX_WORLD_SIZE_M",
     "MIN_POLYGON_AREA_M2",
@@ -54,6 +55,10 @@ MAX_WORLD_SIZE_M = 50_000.0
 
 #: Anything smaller is a degenerate sliver, not an obstacle anyone can map.
 MIN_POLYGON_AREA_M2 = 1.0
+
+#: Home altitudes outside this band are no take-off site on Earth: feet or
+#: millimetres written by mistake, or junk (1e300 m makes the frame infinite).
+HOME_ALT_RANGE_M = (-1000.0, 20_000.0)
 
 #: Coordinates this large cannot be degrees; they are almost surely metres
 #: of a projected CRS (UTM, Swiss LV95, Web Mercator) written by mistake.
@@ -283,6 +288,10 @@ def read_geojson(path: Path, error: type[FeatureError], *, what: str) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise error(f"{path}: not JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except RecursionError:
+        raise error(f"{path}: JSON nested too deeply to be GeoJSON") from None
+    except ValueError as exc:  # an integer of thousands of digits: Python refuses to read it
+        raise error(f"{path}: not JSON we can read: {exc}") from None
 
 
 # --------------------------------------------------------------------------
@@ -404,15 +413,14 @@ def _parse_home(props: dict[str, Any], fail: Fail) -> tuple[float, float, float]
     if "home" not in props:
         raise fail('area has no "home" property ([lon, lat, alt_m], where the vehicles start)')
     home = props["home"]
-    if (
-        not isinstance(home, list)
-        or len(home) != 3
-        or not all(_is_number(v) for v in home)
-        or not all(math.isfinite(v) for v in home)
-    ):
-        raise fail(f'"home" must be [lon, lat, alt_m], three finite numbers, not {home!r}')
-    lon, lat, alt = (float(v) for v in home)
+    values = [_float(v) for v in home] if isinstance(home, list) and all(_is_number(v) for v in home) else []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise fail(f'"home" must be [lon, lat, alt_m], three finite numbers, not {_shown(home)}')
+    lon, lat, alt = values
     _check_lonlat(np.array([[lon, lat]]), "home", fail)
+    low, high = HOME_ALT_RANGE_M
+    if not low <= alt <= high:
+        raise fail(f"home altitude {alt:g} m is out of range [{low:g}, {high:g}] m (metres, not feet or mm?)")
     return lon, lat, alt
 
 
@@ -543,8 +551,8 @@ def _parse_ring(ring: Any, where: str, fail: Fail) -> FloatArray:
             or not _is_number(pos[0])
             or not _is_number(pos[1])
         ):
-            raise fail(f"{where} position {k} must be [lon, lat] numbers, not {pos!r}")
-        xy.append((float(pos[0]), float(pos[1])))
+            raise fail(f"{where} position {k} must be [lon, lat] numbers, not {_shown(pos)}")
+        xy.append((_float(pos[0]), _float(pos[1])))
     arr = np.array(xy, dtype=np.float64).reshape(-1, 2)
     _check_lonlat(arr, where, fail)
     # RFC 7946 rings repeat the first position at the end; shapely closes an
@@ -576,6 +584,20 @@ def _check_lonlat(arr: FloatArray, where: str, fail: Fail) -> None:
 
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _float(v: int | float) -> float:
+    """A JSON number as a float; an integer too large for one is infinite, refused as not finite."""
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf if v > 0 else -math.inf
+
+
+def _shown(v: Any) -> str:
+    """``repr(v)`` cut to a length a one-line message can carry."""
+    text = repr(v)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def diameter(geom: BaseGeometry) -> float:

@@ -30,7 +30,7 @@ from shapely.geometry import Point, box
 from sitl_stub.mavlink_ext import mavlink as M
 from sitl_stub.sensors import NoiseConfig
 from sitl_stub.sim import START_CLEARANCE_M, START_SPACING_M, SimConfig, Simulation, TruthLog
-from sitl_stub.world import Obstacle, World, load_world
+from sitl_stub.world import LocalFrame, Obstacle, World, WorldError, load_world
 
 WORLD = load_world("default")
 EMPTY = World("empty", WORLD.frame, WORLD.home, WORLD.area, ())  # the default area without obstacles
@@ -292,6 +292,15 @@ def test_an_area_too_small_for_the_fleet_says_how_many_fit():
         make_sim(vehicles=3, world=world)
     sim, _ = make_sim(vehicles=1, world=world)
     assert (sim.vehicles[0].state.x, sim.vehicles[0].state.y) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("lon, lat, trouble", [(179.98, 47.0, "antimeridian"), (-179.99, 0.0, "antimeridian"),
+                                                (8.5, 89.95, "north pole"), (8.5, -89.99, "south pole")])
+def test_a_world_where_local_lon_lat_breaks_down_is_a_world_error(lon, lat, trouble):
+    frame = LocalFrame(lon, lat, 0.0)
+    world = World("edge", frame, (lon, lat, 0.0), box(-500.0, -100.0, 500.0, 900.0), ())
+    with pytest.raises(WorldError, match=f"world 'edge': the area and the 2 km round it .*{trouble}"):
+        Simulation(world, SimConfig())
 
 
 @pytest.mark.parametrize("autopilot,frame", PROFILES)

@@ -228,6 +228,17 @@ def test_not_json_says_where(tmp_path: Path) -> None:
         load_world(path)
 
 
+@pytest.mark.parametrize("text, rule", [
+    ("[" * 100_000 + "]" * 100_000, "JSON nested too deeply"),
+    ('{"type": "FeatureCollection", "features": [], "n": ' + "9" * 5000 + "}", "not JSON we can read"),
+])
+def test_json_python_cannot_hold_is_refused(tmp_path: Path, text: str, rule: str) -> None:
+    path = tmp_path / "deep.geojson"
+    path.write_text(text)
+    with pytest.raises(WorldError, match=f"deep.geojson: {rule}"):
+        load_world(path)
+
+
 @pytest.mark.parametrize(
     "data", [[], {"type": "Feature"}, {"features": []}, "FeatureCollection"]
 )
@@ -284,10 +295,16 @@ def test_home_missing() -> None:
 
 
 @pytest.mark.parametrize(
-    "home", [[8.55, 47.4], ["8.55", 47.4, 440], [8.55, 47.4, float("nan")], [8.55, 47.4, True], "here"]
+    "home", [[8.55, 47.4], ["8.55", 47.4, 440], [8.55, 47.4, float("nan")], [8.55, 47.4, True], "here",
+             [8.55, 47.4, 10**400]]
 )
 def test_home_malformed(home: Any) -> None:
     refused(fc(area_feature(home=home)), "feature 0 (name 'field')", '"home" must be [lon, lat, alt_m]')
+
+
+@pytest.mark.parametrize("alt", [1e300, -1e300, 1e6, -5000.0])
+def test_home_altitude_out_of_range(alt: float) -> None:
+    refused(fc(area_feature(home=[HOME[0], HOME[1], alt])), "feature 0", "home altitude", "out of range")
 
 
 def test_home_not_lonlat() -> None:
@@ -343,6 +360,13 @@ def test_coordinates_in_projected_metres() -> None:
 def test_coordinate_not_finite() -> None:
     coords = square(100, 100, 150, 150)
     coords[0][1] = [float("inf"), 47.4]
+    refused(fc(area_feature(), feature("obstacle", poly(coords), name="pond")), "feature 1 (name 'pond')",
+            "ring 0 position 1 is not finite")
+
+
+def test_coordinate_too_large_for_a_float() -> None:
+    coords = square(100, 100, 150, 150)
+    coords[0][1] = [10**400, 47]
     refused(fc(area_feature(), feature("obstacle", poly(coords), name="pond")), "feature 1 (name 'pond')",
             "ring 0 position 1 is not finite")
 
