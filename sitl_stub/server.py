@@ -365,12 +365,45 @@ async def open_endpoints(sim: Simulation, net: NetConfig, clock: Clock) -> list[
     return endpoints
 
 
+@dataclass(frozen=True)
+class Horizon:
+    """Where a run of ``duration`` simulated seconds ends: at the last physics step at or before it
+    and, in real time, not before the wall clock gets there (one step may outlast the whole run)."""
+
+    last_tick: int | None = None
+    end_wall: float | None = None
+
+    @classmethod
+    def of(cls, duration: float | None, sim: Simulation, wall0: float, speedup: float | None) -> Horizon:
+        """``speedup`` None: flat out, where only the steps count."""
+        if duration is None:
+            return cls()
+        last = math.floor(duration / sim.dt + 1e-6)  # a duration of whole steps ends on its last one
+        return cls(last, None if speedup is None else wall0 + max(duration - sim.t, 0.0) / speedup)
+
+    def cap(self, target: int, now: float) -> int:
+        """The steps due by ``now`` (``target``), none past the end; all that are left once it has come."""
+        if self.last_tick is None:
+            return target
+        if self.end_wall is not None and now >= self.end_wall:
+            return self.last_tick
+        return min(target, self.last_tick)
+
+    def reached(self, ticks: int, now: float) -> bool:
+        return self.last_tick is not None and ticks >= self.last_tick and \
+            (self.end_wall is None or now >= self.end_wall)
+
+    def wake(self, wake: float) -> float:
+        return wake if self.end_wall is None else min(wake, self.end_wall)
+
+
 async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration: float | None = None,
               stop: asyncio.Event | None = None, progress: Callable[[Simulation, float], None] | None = None,
               ready: Callable[[list[Endpoint]], None] | None = None) -> RunResult:
     """Run until ``duration`` simulated seconds, or until ``stop`` is set (SIGINT/SIGTERM set it too).
 
-    ``speedup`` 0 (or inf) runs as fast as the machine allows.
+    ``speedup`` 0 (or inf) runs as fast as the machine allows.  The stop wakes the
+    loop at once, even when the next step is minutes of wall clock away.
     """
     loop = asyncio.get_running_loop()
     stop = stop or asyncio.Event()
@@ -388,20 +421,22 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
     rate = 1.0 / sim.dt
     wall0, cpu0 = time.monotonic(), time.process_time()
     t0 = sim.t
+    horizon = Horizon.of(duration, sim, wall0, None if flat_out else speedup)
+    stopped = loop.create_task(stop.wait())
     next_progress = wall0 + 1.0
     try:
         while not stop.is_set():
             now = time.monotonic()
             target = sim.counters.ticks + MAX_TICKS_PER_TURN if flat_out else \
                 int((now - wall0) * speedup * rate) + int(t0 * rate)
+            target = horizon.cap(target, now)
             n = 0
             while sim.counters.ticks < target and n < MAX_TICKS_PER_TURN:
                 for v, msgs in sim.tick():
                     ep_of[v.sysid].queue(v, msgs, now)
                 n += 1
-                if duration is not None and sim.t >= duration - 1e-9:
-                    stop.set()
-                    break
+            if horizon.reached(sim.counters.ticks, now):
+                stop.set()
             deadline = None
             for v in sim.vehicles:
                 d = v.mission.next_deadline()
@@ -425,11 +460,12 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
             if flat_out or n >= MAX_TICKS_PER_TURN:
                 await asyncio.sleep(0)
                 continue
-            wake = wall0 + (sim.counters.ticks + 1 - int(t0 * rate)) / (rate * speedup)
+            wake = horizon.wake(wall0 + (sim.counters.ticks + 1 - int(t0 * rate)) / (rate * speedup))
             if deadline is not None:
                 wake = min(wake, deadline)
-            await asyncio.sleep(max(0.0, wake - time.monotonic()))
+            await asyncio.wait((stopped,), timeout=max(0.0, wake - time.monotonic()))
     finally:
+        stopped.cancel()
         for ep in endpoints:
             ep.flush(time.monotonic() + 3600)  # what is still held back by latency goes out now
             if ep.transport:

@@ -1,0 +1,72 @@
+"""The stub's run loop: a stop wakes it at once, and --duration ends it."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl_stub.server import NetConfig, RunResult, run
+from sitl_stub.sim import SimConfig, Simulation
+from sitl_stub.world import load_world
+
+ROOT = Path(__file__).resolve().parent.parent
+WORLD = load_world("default")
+DISCARD = NetConfig(gcs=("127.0.0.1", 9))  # nobody listens: sends succeed and go nowhere
+
+
+def _run(rate_hz: float, *, speedup: float, duration: float | None = None,
+         stop_after: float | None = None) -> tuple[RunResult, float]:
+    """A run of one vehicle, and how long it took on the wall clock."""
+    sim = Simulation(WORLD, SimConfig(rate_hz=rate_hz))
+
+    async def go() -> RunResult:
+        stop = asyncio.Event()
+        if stop_after is not None:
+            asyncio.get_running_loop().call_later(stop_after, stop.set)
+        return await run(sim, DISCARD, speedup=speedup, duration=duration, stop=stop)
+
+    start = time.monotonic()
+    result = asyncio.run(go())
+    return result, time.monotonic() - start
+
+
+def test_a_stop_wakes_a_run_whose_next_step_is_seconds_away() -> None:
+    result, wall = _run(50.0, speedup=0.002, stop_after=0.1)  # a step every 10 s of wall clock
+    assert wall < 1.5
+    assert result.sim_time_s == pytest.approx(0.0)
+
+
+def test_a_duration_shorter_than_one_step_ends_on_the_wall_clock() -> None:
+    result, wall = _run(0.001, speedup=1.0, duration=0.3)  # one step is 1000 s
+    assert 0.25 < wall < 1.5
+    assert result.sim.counters.ticks == 0
+
+
+@pytest.mark.parametrize("speedup", [0.0, 20.0])
+def test_a_duration_ends_on_the_last_step_at_or_before_it(speedup: float) -> None:
+    whole, _ = _run(50.0, speedup=speedup, duration=0.2)
+    assert whole.sim.counters.ticks == 10 and whole.sim.t == pytest.approx(0.2)
+    part, _ = _run(50.0, speedup=speedup, duration=0.21)
+    assert part.sim.counters.ticks == 10  # never simulated past the duration
+
+
+def test_sigterm_stops_a_slow_stub_at_once() -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--quiet", "--rate", "0.001", "--duration", "600",
+                             "--gcs", "udp:127.0.0.1:9"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and "sitl-stub: world" in proc.stdout.readline()
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+        assert time.monotonic() - sent < 2.0
+        assert "simulated in" in proc.stdout.read()  # the summary still comes
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
