@@ -13,9 +13,12 @@ from typing import Sequence
 
 from .faults import FaultConfig
 from .sensors import NoiseConfig, RangeSensorConfig
-from .server import NetConfig, RunResult, answer_summary, parse_signing_key, parse_udp_address, run
+from .server import NetConfig, RunResult, answer_summary, parse_signing_key, parse_udp_address, run, udp_text
 from .sim import SimConfig, Simulation, TruthLog
 from .world import WorldError, bundled_worlds, load_world
+
+
+DEFAULT_GCS = "udp:127.0.0.1:14550"
 
 
 def _probability(text: str) -> float:
@@ -147,7 +150,7 @@ def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
                     mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0, first_sysid=args.first_sysid)
     faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
                          jitter_ms=args.jitter, corrupt=args.corrupt)
-    gcs = parse_udp_address(args.gcs) if args.gcs else (None if args.base_port is not None else ("127.0.0.1", 14550))
+    gcs = None if args.base_port is not None else parse_udp_address(args.gcs or DEFAULT_GCS, args.bind)
     key = parse_signing_key(args.signing_key) if args.signing_key else None
     net = NetConfig(gcs=gcs, base_port=args.base_port, bind=args.bind, faults=faults, signing_key=key,
                     seed=args.seed)
@@ -184,16 +187,23 @@ def format_summary(d: dict) -> str:
     lines = [f"sitl-stub: {d['sim_time_s']:.1f} s simulated in {d['wall_time_s']:.1f} s "
              f"(x{d['speedup']:.1f}, cpu {d['cpu_time_s']:.1f} s), crashes {d['crashes']}, "
              f"range rays {d['rays']} ({d['hits']} hits)"]
-    for link in d["links"]:
-        bad = link["rx_bad"] + link["rx_bad_signature"] + link["rx_unsigned_rejected"]
-        lines.append(f"  link {link['name']}: sent {link['tx_messages']} msgs, received {link['rx_messages']}, "
-                     f"rejected {bad} (bad {link['rx_bad']}, bad signature {link['rx_bad_signature']}, "
-                     f"unsigned {link['rx_unsigned_rejected']})")
+    lines += [_link_line(link) for link in d["links"]]
     for v in d["vehicles"]:
         state = "CRASHED" if v["crashed"] else ("silent" if v["silent"] else ("armed" if v["armed"] else "disarmed"))
         lines.append(f"  vehicle {v['sysid']}: {v['mode']:<12} {state:<8} flew {v['distance_m']:.0f} m, "
                      f"mission {v['mission_seq']}/{v['mission_items']}{' done' if v['mission_done'] else ''}")
     return "\n".join(lines)
+
+
+def _link_line(link: dict) -> str:
+    if link["send_errors"]:  # what was queued is not what went out: say so, and why
+        sent = (f"queued {link['tx_messages']} msgs but {link['send_errors']} of {link['tx_datagrams']} datagrams "
+                f"failed to send ({link['last_send_error']})")
+    else:
+        sent = f"sent {link['tx_messages']} msgs"
+    bad = link["rx_bad"] + link["rx_bad_signature"] + link["rx_unsigned_rejected"]
+    return (f"  link {link['name']}: {sent}, received {link['rx_messages']}, rejected {bad} (bad {link['rx_bad']}, "
+            f"bad signature {link['rx_bad_signature']}, unsigned {link['rx_unsigned_rejected']})")
 
 
 def cmd_run(argv: Sequence[str]) -> int:
@@ -216,7 +226,7 @@ def cmd_run(argv: Sequence[str]) -> int:
         where = f"vehicle i listens on udp {net.bind}:{net.base_port}+i-1 " \
                 f"(connect e.g. udpout:{net.bind}:{net.base_port})"
     else:
-        where = f"sending to udp:{net.gcs[0]}:{net.gcs[1]} (connect e.g. udpin:{net.gcs[0]}:{net.gcs[1]})"
+        where = f"sending to udp:{udp_text(net.gcs)} (connect e.g. udpin:{udp_text(net.gcs)})"
     banner = (f"sitl-stub: world '{world.name}' ({len(world.obstacles)} obstacles), {sim_cfg.vehicles} "
               f"{sim_cfg.autopilot} {sim_cfg.frame}(s), x{args.speedup or 'max'}; {where}")
 

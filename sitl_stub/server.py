@@ -55,17 +55,41 @@ def parse_signing_key(text: str) -> bytes:
     return hashlib.sha256(t.encode()).digest()
 
 
-def parse_udp_address(text: str) -> tuple[str, int]:
-    """``udp:HOST:PORT`` (also ``udpout:``/``udp://HOST:PORT``) to a socket address."""
-    t = text.strip()
-    for prefix in ("udp://", "udpout://", "udp:", "udpout:"):
-        if t.startswith(prefix):
-            t = t[len(prefix):]
-            break
-    host, sep, port = t.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+def parse_udp_address(text: str, bind: str = "127.0.0.1") -> tuple[str, int]:
+    """``udp:HOST:PORT`` (an IPv6 HOST in brackets) to the address a socket bound to ``bind`` sends to.
+
+    Only that form: mavutil's ``udpin:`` or ``tcp:`` name a way of connecting
+    this one sending socket cannot take.  The host is resolved here, once,
+    because a name that does not resolve would fail every datagram in silence.
+    """
+    scheme, _, rest = text.strip().partition(":")
+    host, _, port = rest.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    if scheme != "udp" or not host or "/" in host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"bad ground-station address {text!r}: expected udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
-    return host, int(port)
+    family = _family(bind)
+    try:
+        info = socket.getaddrinfo(host, int(port), family, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as exc:
+        version = "IPv6" if family == socket.AF_INET6 else "IPv4"
+        raise ValueError(f"ground-station address {text!r}: {host!r} has no {version} address to send to from "
+                         f"--bind {bind} ({getattr(exc, 'strerror', None) or exc})") from None
+    return info[0][4][0], info[0][4][1]
+
+
+def _family(bind: str) -> int:
+    """The address family of the socket that will be bound to ``bind``."""
+    try:
+        return socket.getaddrinfo(bind, 0, type=socket.SOCK_DGRAM)[0][0]
+    except (OSError, UnicodeError) as exc:
+        raise ValueError(f"--bind {bind!r}: not a local address ({getattr(exc, 'strerror', None) or exc})") from None
+
+
+def udp_text(address: tuple[str, int]) -> str:
+    """``HOST:PORT`` as a connection string writes it (an IPv6 host in brackets)."""
+    host, port = address
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 
 @dataclass
@@ -81,7 +105,8 @@ class LinkStats:
     tx_datagrams: int = 0
     tx_bytes: int = 0
     tx_no_peer: int = 0  # messages dropped because nobody has spoken to a listening port yet
-    send_errors: int = 0
+    send_errors: int = 0  # datagrams the OS refused to send
+    last_send_error: str = ""
     handler_errors: int = 0  # a message our vehicle code could not digest (a stub bug: logged once)
 
 
@@ -175,8 +200,10 @@ class Endpoint(asyncio.DatagramProtocol):
                 pass
 
     def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable while nobody listens yet: normal before a GCS starts.
+        # asyncio reports a failed sendto here, not to the sender.  (Port
+        # unreachable never gets here: Linux tells only connected sockets.)
         self.stats.send_errors += 1
+        self.stats.last_send_error = str(exc)
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self._requests:
@@ -351,7 +378,7 @@ async def open_endpoints(sim: Simulation, net: NetConfig, clock: Clock) -> list[
                   for i, v in enumerate(sim.vehicles)]
     else:
         assert net.gcs is not None
-        groups = [(f"udp:{net.gcs[0]}:{net.gcs[1]}", list(sim.vehicles), net.gcs, (net.bind, 0))]
+        groups = [(f"udp:{udp_text(net.gcs)}", list(sim.vehicles), net.gcs, (net.bind, 0))]
     for name, vehicles, remote, local in groups:
         ep = Endpoint(name, vehicles, remote, net.faults, net.seed, net.signing_key, clock)
         try:

@@ -38,6 +38,13 @@ def test_missing_world_and_not_json(tmp_path: Path, capsys) -> None:
 @pytest.mark.parametrize("args, needle", [
     (["--gcs", "14550"], "udp:HOST:PORT"),
     (["--gcs", "udp:localhost:99999"], "udp:HOST:PORT"),
+    (["--gcs", "udpin:127.0.0.1:24550"], "udp:HOST:PORT"),
+    (["--gcs", "tcp:127.0.0.1:24550"], "udp:HOST:PORT"),
+    (["--gcs", "[::1]:24550"], "udp:HOST:PORT"),
+    (["--gcs", "udp://127.0.0.1:24550"], "udp:HOST:PORT"),
+    (["--gcs", "udp:[::1]:24550"], "no IPv4 address"),
+    (["--gcs", "udp:nosuch.invalid:24550"], "'nosuch.invalid' has no IPv4 address"),
+    (["--bind", "nosuch.invalid"], "--bind 'nosuch.invalid': not a local address"),
     (["--kill", "2"], "SYSID@T"),
     (["--loss", "1.5"], "probability"),
     (["--param", "SIM_SPEED"], "NAME=VALUE"),
@@ -52,6 +59,13 @@ def test_bad_options_say_what_is_accepted(args: list[str], needle: str, capsys) 
     assert rc == 2
     out = capsys.readouterr()
     assert needle in out.err + out.out
+
+
+def test_failed_sends_are_reported_not_counted_as_sent(capsys) -> None:
+    # Broadcast without SO_BROADCAST: the address resolves, every sendto is refused (EACCES).
+    assert main(["--gcs", "udp:255.255.255.255:14550", "--speedup", "0", "--duration", "0.2", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "failed to send" in out and "Permission denied" in out and "sent " not in out
 
 
 def test_worlds_lists_the_bundled_worlds(capsys) -> None:

@@ -1,4 +1,4 @@
-"""The stub's run loop: a stop wakes it at once, and --duration ends it."""
+"""The stub's run loop and addresses: a stop wakes it at once, --duration ends it, only usable addresses."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_stub.server import NetConfig, RunResult, run
+from sitl_stub.server import NetConfig, RunResult, parse_udp_address, run
 from sitl_stub.sim import SimConfig, Simulation
 from sitl_stub.world import load_world
 
@@ -70,3 +70,31 @@ def test_sigterm_stops_a_slow_stub_at_once() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.parametrize("text, bind, address", [
+    ("udp:127.0.0.1:14550", "127.0.0.1", ("127.0.0.1", 14550)),
+    ("  udp:localhost:9 ", "127.0.0.1", ("127.0.0.1", 9)),
+    ("udp:[::1]:14550", "::1", ("::1", 14550)),
+])
+def test_the_documented_address_is_resolved_at_start(text: str, bind: str, address: tuple[str, int]) -> None:
+    assert parse_udp_address(text, bind) == address
+
+
+@pytest.mark.parametrize("text, bind, needle", [
+    ("udpin:127.0.0.1:14550", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("udpout:127.0.0.1:14550", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("tcp:127.0.0.1:5760", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("udp://127.0.0.1:14550", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("127.0.0.1:14550", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("udp:127.0.0.1:0", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("udp:127.0.0.1", "127.0.0.1", "expected udp:HOST:PORT"),
+    ("udp:[::1]:14550", "127.0.0.1", "'::1' has no IPv4 address to send to from --bind 127.0.0.1"),
+    ("udp:127.0.0.1:14550", "::1", "'127.0.0.1' has no IPv6 address"),
+    ("udp:nosuch.invalid:14550", "127.0.0.1", "'nosuch.invalid' has no IPv4 address"),
+    ("udp:a..b:14550", "127.0.0.1", "'a..b' has no IPv4 address"),
+])
+def test_an_address_this_socket_cannot_send_to_is_refused(text: str, bind: str, needle: str) -> None:
+    with pytest.raises(ValueError, match=r"ground-station address") as info:
+        parse_udp_address(text, bind)
+    assert needle in str(info.value)
