@@ -7,48 +7,55 @@ import asyncio
 import dataclasses
 import json
 import math
+import os
 import sys
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Callable, Sequence
+from typing import IO, TypeVar
 
 from .faults import FaultConfig
 from .sensors import NoiseConfig, RangeSensorConfig
+from .params import checked_overrides, vehicle_param_specs
 from .server import NetConfig, RunResult, answer_summary, parse_signing_key, parse_udp_address, run, udp_text
 from .sim import SimConfig, Simulation, TruthLog
 from .world import WorldError, bundled_worlds, load_world
 
 
 DEFAULT_GCS = "udp:127.0.0.1:14550"
+N = TypeVar("N", int, float)
 
 
-def _probability(text: str) -> float:
-    try:
-        p = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= p <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a probability in [0, 1]")
-    return p
+def _checked(convert: Callable[[str], N], kind: str, what: str, ok: Callable[[N], bool]) -> Callable[[str], N]:
+    """An argparse type: ``convert`` the text (a ``kind``), refusing what ``ok`` does not take, said as ``what``."""
+
+    def parse(text: str) -> N:
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+        return v
+
+    return parse
 
 
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return v
+def _real(what: str, low: float = 0.0, high: float = math.inf, *, above: bool = False) -> Callable[[str], float]:
+    """A finite number in [low, high], or in (low, high] with ``above``."""
+    return _checked(float, "a number", what,
+                    lambda v: math.isfinite(v) and low <= v <= high and not (above and v == low))
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return v
+def _integer(what: str, low: int, high: int | None = None) -> Callable[[str], int]:
+    return _checked(int, "an integer", what, lambda v: v >= low and (high is None or v <= high))
+
+
+_probability = _real("a probability in [0, 1]", 0.0, 1.0)
+_nonneg = _real("a number >= 0")
+_positive = _real("a number > 0", above=True)
+_positive_int = _integer("an integer >= 1", 1)
+_port = _integer("a UDP port, 1..65535", 1, 65535)
+_RNG_MAX = next(s for s in vehicle_param_specs("plane") if s.name == "RNG_MAX_M")
 
 
 def _kill(text: str) -> tuple[int, float, float | None]:
@@ -57,10 +64,11 @@ def _kill(text: str) -> tuple[int, float, float | None]:
     try:
         if not sep:
             raise ValueError
+        at = float(start)
         end = float(until) if colon else None
-        if end is not None and end <= float(start):
+        if not (math.isfinite(at) and at >= 0) or (end is not None and not (math.isfinite(end) and end > at)):
             raise ValueError
-        return int(sysid), float(start), end
+        return int(sysid), at, end
     except ValueError:
         raise argparse.ArgumentTypeError(f"--kill {text!r}: expected SYSID@T or SYSID@T:UNTIL, e.g. 2@60 "
                                          "(sysid 2 silent from 60 s) or 2@60:90 (back at 90 s)") from None
@@ -74,6 +82,12 @@ def _param(text: str) -> tuple[str, float]:
         return name.strip().upper(), float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=VALUE, e.g. SIM_TURN_RAD=50") from None
+
+
+def _signing_key(text: str) -> bytes:
+    if not text.strip():  # an empty key would mean "no signing", the opposite of what was asked
+        raise argparse.ArgumentTypeError("an empty key: give 64 hex digits or a passphrase")
+    return parse_signing_key(text)
 
 
 def run_parser() -> argparse.ArgumentParser:
@@ -95,17 +109,17 @@ def run_parser() -> argparse.ArgumentParser:
                    help="initial parameter value, e.g. SIM_TURN_RAD=50 (repeatable)")
     t = p.add_argument_group("time")
     t.add_argument("--speedup", type=_nonneg, default=1.0, help="times faster than real time; 0 = flat out")
-    t.add_argument("--rate", type=_nonneg, default=50.0, help="physics step rate, Hz (default 50)")
+    t.add_argument("--rate", type=_positive, default=50.0, help="physics step rate, Hz (default 50)")
     t.add_argument("--duration", type=_nonneg, default=None, help="stop after this many simulated seconds")
-    t.add_argument("--seed", type=int, default=0, help="seed for noise and faults (default 0)")
+    t.add_argument("--seed", type=_integer("an integer >= 0", 0), default=0, help="seed for noise and faults (default 0)")
     n = p.add_argument_group("network")
     where = n.add_mutually_exclusive_group()
     where.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
                        help="all vehicles send to this ground-station address (default udp:127.0.0.1:14550)")
-    where.add_argument("--base-port", type=int, default=None, metavar="P",
+    where.add_argument("--base-port", type=_port, default=None, metavar="P",
                        help="vehicle sysid i listens on UDP port P+i-1 (like PX4 multi-vehicle SITL)")
     n.add_argument("--bind", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
-    n.add_argument("--signing-key", default=None, metavar="KEY",
+    n.add_argument("--signing-key", type=_signing_key, default=None, metavar="KEY",
                    help="MAVLink 2 signing: 64 hex digits, or a passphrase (SHA-256)")
     f = p.add_argument_group("link faults (each direction, deterministic by --seed)")
     f.add_argument("--loss", type=_probability, default=0.0)
@@ -120,9 +134,11 @@ def run_parser() -> argparse.ArgumentParser:
                    help="vehicle SYSID goes silent at simulated time T (until UNTIL if given; repeatable)")
     s = p.add_argument_group("sensors")
     s.add_argument("--beams", type=_positive_int, default=16, help="range sensor beams (default 16)")
-    s.add_argument("--fov", type=_nonneg, default=360.0, help="range sensor field of view, deg (default 360)")
-    s.add_argument("--range", type=_nonneg, default=120.0, help="range sensor max range, m (default 120)")
-    s.add_argument("--scan-hz", type=_nonneg, default=10.0, help="scans per simulated second (default 10)")
+    s.add_argument("--fov", type=_real("an angle in (0, 360]", 0.0, 360.0, above=True), default=360.0,
+                   help="range sensor field of view, deg (default 360)")
+    s.add_argument("--range", type=_real(f"a range in [{_RNG_MAX.lo:g}, {_RNG_MAX.hi:g}] m", _RNG_MAX.lo, _RNG_MAX.hi),
+                   default=_RNG_MAX.default, help="range sensor max range, m (default 120; RNG_MAX_M)")
+    s.add_argument("--scan-hz", type=_positive, default=10.0, help="scans per simulated second (default 10)")
     s.add_argument("--no-noise", action="store_true", help="turn GPS, heading and range noise off")
     s.add_argument("--no-gps-bias", action="store_true",
                    help="keep the white GPS, heading and range noise but no GPS bias (what a map is scored "
@@ -139,20 +155,22 @@ def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
     if args.no_gps_bias:
         noise = noise.without_bias()
     sensor = dataclasses.replace(RangeSensorConfig(), beams=args.beams, fov_deg=args.fov, max_range_m=args.range,
-                                 scan_hz=args.scan_hz or 10.0)
+                                 scan_hz=args.scan_hz)
     streams = {"auto": None, "on": True, "off": False}[args.streams]
-    params = dict(args.param)
+    try:
+        params = checked_overrides(vehicle_param_specs(args.frame), dict(args.param))
+    except ValueError as exc:
+        raise ValueError(f"--param {exc}") from None
     params.setdefault("RNG_MAX_M", args.range)
     sim = SimConfig(vehicles=args.vehicles, frame=args.frame, autopilot=args.autopilot,
-                    rate_hz=args.rate or 50.0, seed=args.seed, noise=noise, sensor=sensor, streams=streams,
+                    rate_hz=args.rate, seed=args.seed, noise=noise, sensor=sensor, streams=streams,
                     params=params, kills=tuple((k[0], k[1]) for k in args.kill),
                     revives=tuple((k[0], k[2]) for k in args.kill if k[2] is not None),
                     mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0, first_sysid=args.first_sysid)
     faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
                          jitter_ms=args.jitter, corrupt=args.corrupt)
     gcs = None if args.base_port is not None else parse_udp_address(args.gcs or DEFAULT_GCS, args.bind)
-    key = parse_signing_key(args.signing_key) if args.signing_key else None
-    net = NetConfig(gcs=gcs, base_port=args.base_port, bind=args.bind, faults=faults, signing_key=key,
+    net = NetConfig(gcs=gcs, base_port=args.base_port, bind=args.bind, faults=faults, signing_key=args.signing_key,
                     seed=args.seed)
     return sim, net
 
@@ -206,29 +224,70 @@ def _link_line(link: dict) -> str:
             f"bad signature {link['rx_bad_signature']}, unsigned {link['rx_unsigned_rejected']})")
 
 
-def cmd_run(argv: Sequence[str]) -> int:
-    parser = run_parser()
-    args = parser.parse_args(argv)
-    if args.first_sysid + args.vehicles - 1 > 255:
-        print(f"sitl-stub: --first-sysid {args.first_sysid} with {args.vehicles} vehicles goes past sysid 255",
-              file=sys.stderr)
-        return 2
+def check_args(args: argparse.Namespace) -> None:
+    """What no option can check alone; a ValueError names the options."""
+    last = args.first_sysid + args.vehicles - 1
+    if last > 255:
+        raise ValueError(f"--first-sysid {args.first_sysid} with {args.vehicles} vehicles goes past sysid 255")
+    if args.base_port is not None and args.base_port + args.vehicles - 1 > 65535:
+        raise ValueError(f"--base-port {args.base_port} with {args.vehicles} vehicles goes past UDP port 65535")
+    for sysid, at, _ in args.kill:
+        if not args.first_sysid <= sysid <= last:
+            raise ValueError(f"--kill {sysid}@{at:g}: no vehicle has sysid {sysid} (sysids {args.first_sysid}..{last})")
+    _check_writable(args.truth_log, "--truth-log")
+    _check_writable(args.summary_json, "--summary-json")
+
+
+def _check_writable(path: Path | None, option: str) -> None:
+    """Refuse at start a file the run could not write: the summary is written after a run of hours."""
+    if path is None:
+        return
+    if path.is_dir():
+        why = "is a directory"
+    elif not path.parent.is_dir():
+        why = f"there is no directory {path.parent}"
+    elif not os.access(path if path.exists() else path.parent, os.W_OK):
+        why = "not writable"
+    else:
+        return
+    raise ValueError(f"{option} {path}: {why}")
+
+
+def _start(args: argparse.Namespace) -> tuple[Simulation, NetConfig, IO[str] | None]:
+    """Everything a run needs, checked before the first step; a ValueError says what is wrong."""
+    check_args(args)
+    world = load_world(args.world)
+    sim_cfg, net = configs_from_args(args)
+    sim = Simulation(world, sim_cfg)
+    if not args.truth_log:
+        return sim, net, None
     try:
-        world = load_world(args.world)
-        sim_cfg, net = configs_from_args(args)
-    except (WorldError, ValueError) as exc:
-        print(f"sitl-stub: {exc}", file=sys.stderr)
-        return 2
-    truth_file = open(args.truth_log, "w", buffering=1 << 16) if args.truth_log else None
-    truth = TruthLog(truth_file, world) if truth_file else None
-    sim = Simulation(world, sim_cfg, truth)
-    if net.base_port is not None:
+        truth_file = open(args.truth_log, "w", buffering=1 << 16)
+    except OSError as exc:
+        raise ValueError(f"--truth-log {args.truth_log}: {exc.strerror or exc}") from None
+    sim.truth = TruthLog(truth_file, world)
+    return sim, net, truth_file
+
+
+def _banner(sim: Simulation, net: NetConfig, speedup: float) -> str:
+    if net.gcs is None:
         where = f"vehicle i listens on udp {net.bind}:{net.base_port}+i-1 " \
                 f"(connect e.g. udpout:{net.bind}:{net.base_port})"
     else:
         where = f"sending to udp:{udp_text(net.gcs)} (connect e.g. udpin:{udp_text(net.gcs)})"
-    banner = (f"sitl-stub: world '{world.name}' ({len(world.obstacles)} obstacles), {sim_cfg.vehicles} "
-              f"{sim_cfg.autopilot} {sim_cfg.frame}(s), x{args.speedup or 'max'}; {where}")
+    cfg, world = sim.config, sim.world
+    return (f"sitl-stub: world '{world.name}' ({len(world.obstacles)} obstacles), {cfg.vehicles} "
+            f"{cfg.autopilot} {cfg.frame}(s), x{speedup or 'max'}; {where}")
+
+
+def cmd_run(argv: Sequence[str]) -> int:
+    args = run_parser().parse_args(argv)
+    try:
+        sim, net, truth_file = _start(args)
+    except ValueError as exc:  # WorldError is one
+        print(f"sitl-stub: {exc}", file=sys.stderr)
+        return 2
+    banner = _banner(sim, net, args.speedup)
 
     def progress(s: Simulation, wall: float) -> None:
         if not args.quiet and int(wall) % 5 == 0:
@@ -246,7 +305,11 @@ def cmd_run(argv: Sequence[str]) -> int:
     summary = summary_dict(result)
     print(format_summary(summary), flush=True)
     if args.summary_json:
-        args.summary_json.write_text(json.dumps(summary, indent=2))
+        try:
+            args.summary_json.write_text(json.dumps(summary, indent=2))
+        except OSError as exc:
+            print(f"sitl-stub: --summary-json {args.summary_json}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
     return 0
 
 
@@ -268,15 +331,20 @@ def cmd_score(argv: Sequence[str]) -> int:
     return 0
 
 
+def cmd_worlds(argv: Sequence[str]) -> int:
+    argparse.ArgumentParser(prog="sitl-stub worlds", description="List the bundled worlds.").parse_args(argv)
+    for name in bundled_worlds():
+        w = load_world(name)
+        print(f"{name}: {len(w.obstacles)} obstacles, area {w.area.area / 1e6:.2f} km^2")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "score":
         return cmd_score(argv[1:])
     if argv and argv[0] == "worlds":
-        for name in bundled_worlds():
-            w = load_world(name)
-            print(f"{name}: {len(w.obstacles)} obstacles, area {w.area.area / 1e6:.2f} km^2")
-        return 0
+        return cmd_worlds(argv[1:])
     if argv and argv[0] == "run":
         argv = argv[1:]
     return cmd_run(argv)

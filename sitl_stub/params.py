@@ -24,6 +24,9 @@ class ParamSpec:
     hi: float
     doc: str
 
+    def accepts(self, value: float) -> bool:
+        return math.isfinite(value) and self.lo <= value <= self.hi
+
 
 def vehicle_param_specs(frame: str) -> tuple[ParamSpec, ...]:
     speed = 15.0 if frame == "plane" else 10.0
@@ -44,6 +47,18 @@ def vehicle_param_specs(frame: str) -> tuple[ParamSpec, ...]:
     )
 
 
+def checked_overrides(specs: tuple[ParamSpec, ...], overrides: dict[str, float]) -> dict[str, float]:
+    """Start values held to what PARAM_SET would accept: a value it refuses in flight is no start value."""
+    by_name = {s.name: s for s in specs}
+    for name, value in overrides.items():
+        spec = by_name.get(name)
+        if spec is None:
+            raise ValueError(f"{name}: no such parameter (parameters: {', '.join(by_name)})")
+        if not spec.accepts(value):
+            raise ValueError(f"{name}={value:g} is out of range [{spec.lo:g}, {spec.hi:g}] ({spec.doc})")
+    return {name: float(value) for name, value in overrides.items()}
+
+
 class ParamTable:
     """Values by name, in a fixed index order, with change notification."""
 
@@ -52,8 +67,7 @@ class ParamTable:
         self._specs = {s.name: s for s in specs}
         self._order = [s.name for s in specs]
         self._values = {s.name: float(s.default) for s in specs}
-        for name, value in (overrides or {}).items():
-            self._values[name] = float(value)
+        self._values.update(checked_overrides(specs, overrides or {}))
         self._on_change = on_change
 
     def __getitem__(self, name: str) -> float:
@@ -64,7 +78,7 @@ class ParamTable:
 
     def set(self, name: str, value: float) -> bool:
         spec = self._specs.get(name)
-        if spec is None or not math.isfinite(value) or not spec.lo <= value <= spec.hi:
+        if spec is None or not spec.accepts(value):
             return False
         if self._values[name] != value:
             self._values[name] = float(value)

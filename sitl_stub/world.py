@@ -586,7 +586,7 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _float(v: int | float) -> float:
+def _float(v: float) -> float:
     """A JSON number as a float; an integer too large for one is infinite, refused as not finite."""
     try:
         return float(v)

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from sitl_stub.cli import main
-from sitl_stub.world import load_world
+from sitl_stub.world import LocalFrame, load_world
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -46,10 +46,30 @@ def test_missing_world_and_not_json(tmp_path: Path, capsys) -> None:
     (["--gcs", "udp:nosuch.invalid:24550"], "'nosuch.invalid' has no IPv4 address"),
     (["--bind", "nosuch.invalid"], "--bind 'nosuch.invalid': not a local address"),
     (["--kill", "2"], "SYSID@T"),
+    (["--kill", "1@nan"], "SYSID@T"),
+    (["--kill", "1@5:3"], "SYSID@T"),
+    (["--kill", "5@1"], "no vehicle has sysid 5 (sysids 1..1)"),
     (["--loss", "1.5"], "probability"),
     (["--param", "SIM_SPEED"], "NAME=VALUE"),
+    (["--param", "SIM_SPEED=-5"], "SIM_SPEED=-5 is out of range [1, 60]"),
+    (["--param", "SIM_SPEED=nan"], "SIM_SPEED=nan is out of range"),
+    (["--param", "RNG_MAX_M=1e308"], "RNG_MAX_M=1e+308 is out of range [1, 1000]"),
+    (["--param", "NOPE=3"], "NOPE: no such parameter"),
+    (["--range", "0"], "not a range in [1, 1000] m"),
     (["--vehicles", "0"], ">= 1"),
     (["--frame", "blimp"], "invalid choice"),
+    (["--base-port", "70000"], "a UDP port, 1..65535"),
+    (["--base-port", "-5"], "a UDP port, 1..65535"),
+    (["--base-port", "65535", "--vehicles", "3"], "goes past UDP port 65535"),
+    (["--seed", "-1"], "--seed: '-1' is not an integer >= 0"),
+    (["--signing-key", ""], "an empty key"),
+    (["--signing-key", "  "], "an empty key"),
+    (["--scan-hz", "0"], "--scan-hz: '0' is not a number > 0"),
+    (["--rate", "0"], "--rate: '0' is not a number > 0"),
+    (["--fov", "0"], "not an angle in (0, 360]"),
+    (["--truth-log", "/missing/dir/t.jsonl"], "--truth-log /missing/dir/t.jsonl: there is no directory /missing/dir"),
+    (["--summary-json", "/missing/dir/s.json"], "--summary-json /missing/dir/s.json: there is no directory"),
+    (["--summary-json", "."], "--summary-json .: is a directory"),
 ])
 def test_bad_options_say_what_is_accepted(args: list[str], needle: str, capsys) -> None:
     try:
@@ -59,6 +79,33 @@ def test_bad_options_say_what_is_accepted(args: list[str], needle: str, capsys) 
     assert rc == 2
     out = capsys.readouterr()
     assert needle in out.err + out.out
+    said = [line for line in out.err.splitlines() if line.startswith("sitl-stub")]
+    assert len(said) == 1 and "Traceback" not in out.err and not out.out  # one line, and nothing ran
+
+
+def _world_file(tmp_path: Path, name: str, home: tuple[float, float, float], half_m: float) -> Path:
+    """A square area of 2 * half_m about home, and nothing else."""
+    frame = LocalFrame(*home)
+    lon, lat = frame.to_lonlat([-half_m, half_m, half_m, -half_m, -half_m], [-half_m, -half_m, half_m, half_m, -half_m])
+    ring = [[float(a), float(b)] for a, b in zip(lon, lat)]
+    path = tmp_path / f"{name}.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"role": "area", "home": list(home)},
+         "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
+    return path
+
+
+@pytest.mark.parametrize("home, half_m, vehicles, needle", [
+    ((8.5, 47.4, 400.0), 2.0, 3, "world 'w' has room for 1 of the 3 vehicles"),
+    ((179.98, 47.0, 0.0), 500.0, 1, "cross the antimeridian"),
+    ((8.5, 89.95, 0.0), 500.0, 1, "too close to the north pole"),
+])
+def test_a_world_the_fleet_cannot_start_in_is_one_line(tmp_path: Path, capsys, home, half_m, vehicles,
+                                                       needle) -> None:
+    path = _world_file(tmp_path, "w", home, half_m)
+    assert main(["--world", str(path), "--vehicles", str(vehicles), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
 
 
 def test_failed_sends_are_reported_not_counted_as_sent(capsys) -> None:
@@ -73,6 +120,22 @@ def test_worlds_lists_the_bundled_worlds(capsys) -> None:
     out = capsys.readouterr().out
     for name in ("default", "convex", "concave", "thin"):
         assert name in out
+
+
+def test_worlds_help_is_help(capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["worlds", "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: sitl-stub worlds") and "default:" not in out
+
+
+def test_score_refuses_json_nested_too_deeply(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "map.geojson"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    assert main(["score", "default", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "map.geojson: JSON nested too deeply" in err and err.count("\n") == 1
 
 
 def test_score_the_truth_against_itself(tmp_path: Path) -> None:

@@ -865,3 +865,16 @@ def test_plane_sim_speed_outside_the_default_envelope_is_accepted_and_flown():
     gcs.takeoff(20.0)
     gcs.run(10.0)
     assert v.state.airspeed == pytest.approx(30.0)
+
+
+@pytest.mark.parametrize("params, needle", [({"RNG_MAX_M": 1e308}, r"RNG_MAX_M=1e\+308 is out of range \[1, 1000\]"),
+                                            ({"SIM_SPEED": NAN}, "SIM_SPEED=nan is out of range"),
+                                            ({"NOPE": 3.0}, "NOPE: no such parameter")])
+def test_start_values_are_held_to_what_param_set_accepts(params, needle):
+    with pytest.raises(ValueError, match=needle):
+        make_sim(params=params)
+
+
+def test_a_start_value_in_range_is_the_parameter():
+    sim, gcs = make_sim("px4", "plane", world=EMPTY, params={"SIM_SPEED": 30.0, "RNG_MAX_M": 1000.0})
+    assert gcs.vehicle().params["SIM_SPEED"] == 30.0 and gcs.vehicle().model.params.airspeed == 30.0
