@@ -100,7 +100,8 @@ def run_parser() -> argparse.ArgumentParser:
     w.add_argument("--vehicles", type=_positive_int, default=1, help="number of vehicles, sysid 1..N (default 1)")
     w.add_argument("--first-sysid", type=_positive_int, default=1,
                    help="sysid of the first vehicle (default 1): run several stubs with distinct sysids")
-    w.add_argument("--frame", choices=("plane", "copter"), default="plane")
+    w.add_argument("--frame", choices=("plane", "copter"), default="plane",
+                   help="fixed wing (constant airspeed, bank-limited turns) or multicopter (default plane)")
     w.add_argument("--autopilot", choices=("ardupilot", "px4"), default="px4",
                    help="whose habits to copy (default px4)")
     w.add_argument("--streams", choices=("auto", "on", "off"), default="auto",
@@ -108,7 +109,8 @@ def run_parser() -> argparse.ArgumentParser:
     w.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="initial parameter value, e.g. SIM_TURN_RAD=50 (repeatable)")
     t = p.add_argument_group("time")
-    t.add_argument("--speedup", type=_nonneg, default=1.0, help="times faster than real time; 0 = flat out")
+    t.add_argument("--speedup", type=_nonneg, default=1.0, metavar="K",
+                   help="K times faster than real time, 0 = as fast as the machine goes (default 1)")
     t.add_argument("--rate", type=_positive, default=50.0, help="physics step rate, Hz (default 50)")
     t.add_argument("--duration", type=_nonneg, default=None, help="stop after this many simulated seconds")
     t.add_argument("--seed", type=_integer("an integer >= 0", 0), default=0, help="seed for noise and faults (default 0)")
@@ -122,12 +124,14 @@ def run_parser() -> argparse.ArgumentParser:
     n.add_argument("--signing-key", type=_signing_key, default=None, metavar="KEY",
                    help="MAVLink 2 signing: 64 hex digits, or a passphrase (SHA-256)")
     f = p.add_argument_group("link faults (each direction, deterministic by --seed)")
-    f.add_argument("--loss", type=_probability, default=0.0)
-    f.add_argument("--dup", type=_probability, default=0.0)
-    f.add_argument("--reorder", type=_probability, default=0.0)
-    f.add_argument("--corrupt", type=_probability, default=0.0)
-    f.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS", help="wall-clock milliseconds")
-    f.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS")
+    for name, fate in (("loss", "is dropped"), ("dup", "is sent twice"), ("reorder", "is swapped with the next one"),
+                       ("corrupt", "has 1-3 bytes flipped, so its CRC fails")):
+        f.add_argument(f"--{name}", type=_probability, default=0.0, metavar="P",
+                       help=f"probability a frame {fate} (default 0)")
+    f.add_argument("--latency", type=_nonneg, default=0.0, metavar="MS",
+                   help="delay of every frame, wall-clock ms (default 0)")
+    f.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS",
+                   help="the delay varies by up to +-MS around --latency, order kept (default 0)")
     f.add_argument("--mission-retry-ms", type=_nonneg, default=250.0, metavar="MS",
                    help="vehicle re-requests a mission item after this long (default 250, the dev guide's)")
     f.add_argument("--kill", type=_kill, action="append", default=[], metavar="SYSID@T[:UNTIL]",

@@ -115,6 +115,18 @@ def test_failed_sends_are_reported_not_counted_as_sent(capsys) -> None:
     assert "failed to send" in out and "Permission denied" in out and "sent " not in out
 
 
+def test_every_option_says_what_it_does_and_its_default() -> None:
+    from sitl_stub.cli import run_parser
+
+    for action in run_parser()._actions:
+        assert action.help, action.option_strings
+    text = " ".join(run_parser().format_help().split())
+    for option in ("--loss P", "--dup P", "--reorder P", "--corrupt P", "--latency MS", "--jitter MS"):
+        start = text.index(option + " ")
+        assert "(default 0)" in text[start:start + 120], option
+    assert "(default plane)" in text and "0 = as fast as the machine goes (default 1)" in text
+
+
 def test_worlds_lists_the_bundled_worlds(capsys) -> None:
     assert main(["worlds"]) == 0
     out = capsys.readouterr().out
