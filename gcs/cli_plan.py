@@ -53,7 +53,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "one mission per vehicle (.plan and .waypoints), coverage.geojson and plan.png.",
     )
     p.add_argument("--area", required=True, type=Path, help="GeoJSON FeatureCollection with the role 'area' Polygon (a world file will do)")
-    p.add_argument("--vehicles", required=True, type=whole(1), help="number of vehicles")
+    p.add_argument("--vehicles", required=True, type=whole(1, 255, " (one MAVLink system id each)"),
+                   help="number of vehicles (1-255)")
     p.add_argument("--radius", required=True, type=positive, help="sensor circle radius R (m)")
     p.add_argument("--turn-radius", required=True, type=positive, help="minimum turn radius rho (m)")
     p.add_argument("--out", required=True, type=Path, help="output directory (created if missing)")

@@ -14,7 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gcs.estimation.frames import LocalFrame
-from gcs.planner.area import AreaError, check_radius, parse_area
+from gcs.geometry.coverage import hex_cover, kershner_counts
+from gcs.planner.area import MAX_CIRCLES, MAX_LATTICE_CELLS, AreaError, check_radius, circle_counts, parse_area
 
 ROOT = Path(__file__).resolve().parent.parent
 WORLD = json.loads((ROOT / "sitl_stub" / "worlds" / "default.geojson").read_text())
@@ -86,6 +87,48 @@ def test_area_smaller_than_one_circle() -> None:
         parse_area(d, radius=20.0)
     with pytest.raises(AreaError, match="radius must be > 0"):
         check_radius(parse_area(d), 0.0)
+
+
+def test_circle_counts_match_the_covering() -> None:
+    a = parse_area(area_only())
+    for r in (40.0, 10.0):
+        circles, cells = circle_counts(a, r)
+        assert abs(circles - len(hex_cover(a.polygon, r))) < 0.03 * circles
+        minx, miny, maxx, maxy = a.polygon.bounds
+        m, n_even, n_odd = kershner_counts(maxx - minx, maxy - miny, r)
+        assert m * max(n_even, n_odd) <= cells < 1.2 * m * max(n_even, n_odd)
+
+
+def test_too_many_circles_refused_with_the_smallest_radius_that_fits() -> None:
+    a = parse_area(area_only())
+    check_radius(a, 5.0)  # about 13,500 circles: a plan
+    for r in (0.01, 1e-300):  # 3.3e9 circles (26 GiB of lattice before); a radius whose count overflows
+        with pytest.raises(AreaError, match=f"more than the {MAX_CIRCLES:,}") as exc:
+            check_radius(a, r, label="a.geojson")
+        msg = str(exc.value)
+        assert msg.startswith("a.geojson: at R = ") and "sensor circles" in msg
+        fits = float(msg.rsplit("the smallest radius that fits is ", 1)[1].removesuffix(" m"))
+        check_radius(a, fits)  # the radius offered fits ...
+        with pytest.raises(AreaError):
+            check_radius(a, fits * 0.995)  # ... and is the smallest (to 3 digits)
+    said = str(pytest.raises(AreaError, check_radius, a, 0.01).value).split(" sensor circles")[0].rsplit(" ", 1)[1]
+    assert int(said.replace(",", "")) == round(circle_counts(a, 0.01)[0]) > 3e9
+
+
+def test_a_thin_area_across_its_box_is_refused_by_its_lattice() -> None:
+    # 35 km along the diagonal, 10 m wide: few circles, but the covering would build a hexagon per cell of the box.
+    f = LocalFrame(8.0, 47.0, 0.0)
+    s = 35_000.0
+    x, y = zip(*[(0, 0), (10, 0), (s, s - 10), (s, s), (s - 10, s), (0, 10), (0, 0)])
+    lon, lat = f.to_lonlat(np.array(x, float), np.array(y, float))
+    a = parse_area(_with({"type": "Polygon", "coordinates": [[[float(p), float(q)] for p, q in zip(lon, lat)]]},
+                         {"role": "area", "home": [8.0, 47.0, 0.0]}))
+    assert circle_counts(a, 13.0)[0] < MAX_CIRCLES
+    with pytest.raises(AreaError, match=f"lattice of about 2,7.* cells .* more than {MAX_LATTICE_CELLS:,}") as exc:
+        check_radius(a, 13.0)
+    fits = float(str(exc.value).rsplit(" ", 2)[1])
+    check_radius(a, fits)
+    assert circle_counts(a, fits)[1] <= MAX_LATTICE_CELLS
 
 
 def test_home_outside_area_allowed_and_holes_kept() -> None:

@@ -88,6 +88,9 @@ def test_world_file_accepted(tmp_path: Path) -> None:
         ('{"type": "FeatureCollection", "features": []}', [], "role"),
         ("AREA", ["--radius", "5000"], "smaller than one sensor circle"),
         ("AREA", ["--spacing", "500"], "strays"),
+        # 3.3e9 circles: refused before the covering allocates 26 GiB of lattice.
+        ("AREA", ["--radius", "0.01"], "sensor circles, more than the 20,000 one plan may hold: "
+                                       "the smallest radius that fits is"),
     ],
 )
 def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str],
@@ -105,6 +108,7 @@ def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.Captu
     assert args.func(args) == 2
     err = capsys.readouterr().err
     assert err.startswith("gcs plan: error:") and words in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()  # refused before anything is written
 
 
 def test_argparse_refuses_nonsense() -> None:
@@ -112,3 +116,15 @@ def test_argparse_refuses_nonsense() -> None:
         parse(["--area", "a", "--vehicles", "0", "--radius", "1", "--turn-radius", "1", "--out", "o"])
     with pytest.raises(SystemExit):
         parse(["--area", "a", "--vehicles", "2", "--radius", "-1", "--turn-radius", "1", "--out", "o"])
+
+
+@pytest.mark.parametrize("option, value", [
+    ("--vehicles", "256"),  # one MAVLink system id each; 10**9 once tiled 24 GB of start poses
+    ("--radius", "nan"), ("--turn-radius", "inf"), ("--alt", "-5"), ("--spacing", "nan"),
+    ("--max-deviation", "0"), ("--straight-spacing", "-1"), ("--acceptance", "nan"), ("--cruise-speed", "-3"),
+])
+def test_argparse_refuses_numbers_out_of_range(option: str, value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = {"--area": "a", "--vehicles": "2", "--radius": "1", "--turn-radius": "1", "--out": "o", option: value}
+    with pytest.raises(SystemExit) as exc:
+        parse([x for kv in argv.items() for x in kv])
+    assert exc.value.code == 2 and f"argument {option}: must be" in capsys.readouterr().err

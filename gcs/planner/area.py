@@ -27,11 +27,25 @@ from shapely.geometry import Polygon
 
 from gcs.estimation.frames import LocalFrame
 
-__all__ = ["AreaError", "SearchArea", "parse_area", "check_radius", "MAX_AREA_SIZE_M"]
+__all__ = [
+    "AreaError", "SearchArea", "parse_area", "check_radius", "circle_counts",
+    "MAX_AREA_SIZE_M", "MAX_CIRCLES", "MAX_LATTICE_CELLS",
+]
 
 #: Beyond this the flat local frame (and a one-battery swarm) stops making sense;
 #: a bigger "area" is nearly always projected metres read as degrees.
 MAX_AREA_SIZE_M: Final = 50_000.0
+
+#: Planning time grows about as n^1.5 in the circle count n and memory with n (37,000 circles of the
+#: default world: 90 s and 0.8 GB); a plan past this is minutes of work and gigabytes, and a radius
+#: that small is nearly always a typo or centimetres for metres.
+MAX_CIRCLES: Final = 20_000
+#: The covering first builds one hexagon (about 1 kB) per lattice cell of the area's bounding box,
+#: so a long thin area lying across its box runs out of memory long before it has too many circles.
+MAX_LATTICE_CELLS: Final = 1_000_000
+
+_SQRT3: Final = math.sqrt(3.0)
+_HEX_CELL: Final = 1.5 * _SQRT3  # one Kershner cell (a hexagon of circumradius R) is this times R^2
 
 
 class AreaError(ValueError):
@@ -108,7 +122,13 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
 
 
 def check_radius(area: SearchArea, radius: float, *, label: str = "area") -> None:
-    """Refuse an area smaller than one sensor circle (pi R^2): one circle at home would cover it, nothing to plan."""
+    """Refuse a sensor radius the area cannot be planned with.
+
+    An area smaller than one circle (pi R^2) has nothing to plan (one circle
+    at home covers it); one needing more than `MAX_CIRCLES` circles, or more
+    than `MAX_LATTICE_CELLS` lattice cells over its bounding box, is refused
+    before the covering allocates them, with the smallest radius that fits.
+    """
     if not (radius > 0.0 and math.isfinite(radius)):
         raise AreaError(f"sensor radius must be > 0 m, got {radius!r}")
     circle = math.pi * radius * radius
@@ -117,6 +137,62 @@ def check_radius(area: SearchArea, radius: float, *, label: str = "area") -> Non
             f"{label}: area is {area.area_m2:.0f} m2, smaller than one sensor circle "
             f"(pi R^2 = {circle:.0f} m2 for R = {radius:g} m): nothing to plan"
         )
+    circles, cells = circle_counts(area, radius)
+    if circles <= MAX_CIRCLES and cells <= MAX_LATTICE_CELLS:
+        return
+    fits = _round_up(_smallest_radius(area))
+    if circles > MAX_CIRCLES:
+        what = f"needs {_count(circles)} sensor circles, more than the {MAX_CIRCLES:,} one plan may hold"
+    else:
+        minx, miny, maxx, maxy = area.polygon.bounds
+        what = (f"needs a lattice of {_count(cells)} cells over its {(maxx - minx) / 1000:.1f} x "
+                f"{(maxy - miny) / 1000:.1f} km bounding box, more than {MAX_LATTICE_CELLS:,}")
+    raise AreaError(f"{label}: at R = {radius:g} m the area {what}: the smallest radius that fits is {fits:g} m")
+
+
+def circle_counts(area: SearchArea, radius: float) -> tuple[float, float]:
+    """(circles, cells): about how many circles of ``radius`` cover the area, and an upper bound on the
+    lattice cells the covering builds over its bounding box (`gcs.geometry.coverage.hex_cover`).
+
+    Counted without building anything, so an absurd radius costs nothing.
+    The circles are the lattice points within R of the area (every kept
+    cell's centre is), by Steiner's formula for the area grown by R:
+    (A + P R + pi R^2) / (1.5 sqrt(3) R^2).  The cells are at most
+    (W / (1.5 R) + 2) columns of (H / (sqrt(3) R) + 2) rows.  Divisions, not
+    squares of the radius: R^2 of a tiny R would round to 0.
+    """
+    poly = area.polygon
+    minx, miny, maxx, maxy = poly.bounds
+    circles = (area.area_m2 / radius / radius + poly.length / radius + math.pi) / _HEX_CELL
+    cells = ((maxx - minx) / (1.5 * radius) + 2.0) * ((maxy - miny) / (_SQRT3 * radius) + 2.0)
+    return circles, cells
+
+
+def _smallest_radius(area: SearchArea) -> float:
+    """The radius at which `circle_counts` meets the caps: both counts are quadratics in 1/R, solved for R."""
+    a, p = area.area_m2, float(area.polygon.length)
+    minx, miny, maxx, maxy = area.polygon.bounds
+    w, h = maxx - minx, maxy - miny
+    # N k R^2 = A + P R + pi R^2
+    qa = MAX_CIRCLES * _HEX_CELL - math.pi
+    r_circles = (p + math.sqrt(p * p + 4.0 * qa * a)) / (2.0 * qa)
+    # M k R^2 = (W + 3 R)(H + 2 sqrt(3) R)
+    qa = MAX_LATTICE_CELLS * _HEX_CELL - 6.0 * _SQRT3
+    qb = 2.0 * _SQRT3 * w + 3.0 * h
+    r_cells = (qb + math.sqrt(qb * qb + 4.0 * qa * w * h)) / (2.0 * qa)
+    return max(r_circles, r_cells)
+
+
+def _round_up(r: float) -> float:
+    """``r`` rounded up to 3 significant digits (a radius to type that fits, never one that just misses)."""
+    scale = 10.0 ** (math.floor(math.log10(r)) - 2)
+    return math.ceil(r * (1.0 + 1e-12) / scale) * scale
+
+
+def _count(n: float) -> str:
+    if not math.isfinite(n):  # a radius so small that the count overflows a float
+        return "more than 1e308"
+    return "about " + (f"{n:,.0f}" if n < 1e15 else f"{n:.1e}")
 
 
 def _home(props: dict[str, Any], fail: Any) -> tuple[float, float, float]:
