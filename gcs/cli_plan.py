@@ -145,6 +145,10 @@ def _read_area(path: Path, radius: float) -> SearchArea:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise _InputError(f"{path}: not JSON: {err.msg} at line {err.lineno} column {err.colno}") from None
+    except RecursionError:  # the C decoder recurses once per nesting level
+        raise _InputError(f"{path}: JSON nested too deeply to read (no area file nests more than a few levels)") from None
+    except ValueError as err:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        raise _InputError(f"{path}: JSON not readable: {err}") from None
     area = parse_area(data, source=path.name)
     check_radius(area, radius, label=path.name)
     return area

@@ -89,6 +89,38 @@ def test_area_smaller_than_one_circle() -> None:
         check_radius(parse_area(d), 0.0)
 
 
+def _deep(depth: int) -> list:
+    v: list = [1.0]
+    for _ in range(depth):
+        v = [v]
+    return v
+
+
+@pytest.mark.parametrize(
+    "data, words",
+    [
+        # json reads 1e400 as inf, but 10**400 written without a point as an int no float holds.
+        (_with({"type": "Polygon", "coordinates": [[[10**400, 47.39], *SQ[1:]]]}), "position 0 must be [lon, lat]"),
+        (_with(props={"role": "area", "home": [8.55, 10**400, 1.0]}), '"home" must be'),
+        (_with(props={"role": "area", "home": [8.55, 47.4, -(10**309)]}), '"home" must be'),
+    ],
+)
+def test_integers_too_large_for_a_float_name_the_rule(data: object, words: str) -> None:
+    with pytest.raises(AreaError) as exc:
+        parse_area(data, source="a.geojson")
+    msg = str(exc.value)
+    assert words in msg and len(msg) < 200  # the 400 digits are cut short
+
+
+def test_deeply_nested_values_are_quoted_short() -> None:
+    for data in (_with(props={"role": "area", "home": _deep(5000)}),
+                 _with({"type": "Polygon", "coordinates": [[_deep(5000), *SQ[1:]]]}),
+                 {"type": _deep(5000)}):
+        with pytest.raises(AreaError) as exc:
+            parse_area(data, source="a.geojson")
+        assert "[[[" in str(exc.value) and len(str(exc.value)) < 200
+
+
 def test_circle_counts_match_the_covering() -> None:
     a = parse_area(area_only())
     for r in (40.0, 10.0):

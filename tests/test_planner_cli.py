@@ -91,6 +91,9 @@ def test_world_file_accepted(tmp_path: Path) -> None:
         # 3.3e9 circles: refused before the covering allocates 26 GiB of lattice.
         ("AREA", ["--radius", "0.01"], "sensor circles, more than the 20,000 one plan may hold: "
                                        "the smallest radius that fits is"),
+        ("BIGINT", [], "ring 0 position 0 must be [lon, lat], two finite numbers"),
+        ("[" * 100_000 + "]" * 100_000, [], "nested too deeply"),
+        ('{"type": "FeatureCollection", "features": [' + "1" * 5000 + "]}", [], "not readable"),
     ],
 )
 def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str],
@@ -98,6 +101,10 @@ def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.Captu
     path = tmp_path / "in.geojson"
     if content == "AREA":
         path = area_file
+    elif content == "BIGINT":
+        data = json.loads(area_file.read_text())
+        data["features"][0]["geometry"]["coordinates"][0][0][0] = 10**400
+        path.write_text(json.dumps(data))
     elif content is not None:
         path.write_text(content)
     base = {"--vehicles": "2", "--radius": "40", "--turn-radius": "30"}

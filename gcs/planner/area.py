@@ -18,6 +18,7 @@ rule.  This is gcs's own reader: gcs must not import ``sitl_stub``.
 from __future__ import annotations
 
 import math
+import reprlib
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -46,6 +47,11 @@ MAX_LATTICE_CELLS: Final = 1_000_000
 
 _SQRT3: Final = math.sqrt(3.0)
 _HEX_CELL: Final = 1.5 * _SQRT3  # one Kershner cell (a hexagon of circumradius R) is this times R^2
+
+#: Values quoted in messages are cut short: a file may hold a huge or deeply nested one.
+_SHORT = reprlib.Repr()  # keyword arguments only from Python 3.12
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxlong, _SHORT.maxstring, _SHORT.maxother = 3, 4, 24, 40, 40
+_show = _SHORT.repr
 
 
 class AreaError(ValueError):
@@ -80,8 +86,8 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
     the input in messages (a file name).
     """
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
-        got = data.get("type") if isinstance(data, dict) else type(data).__name__
-        raise AreaError(f"{source}: must be a GeoJSON FeatureCollection holding the role 'area' feature, got {got!r}")
+        got = _show(data.get("type")) if isinstance(data, dict) else repr(type(data).__name__)
+        raise AreaError(f"{source}: must be a GeoJSON FeatureCollection holding the role 'area' feature, got {got}")
     features = data.get("features")
     if not isinstance(features, list):
         raise AreaError(f'{source}: "features" must be a list')
@@ -195,6 +201,16 @@ def _count(n: float) -> str:
     return "about " + (f"{n:,.0f}" if n < 1e15 else f"{n:.1e}")
 
 
+def _finite(v: Any) -> bool:
+    """A JSON number a float holds: json reads 1e400 as inf, but 10**400 written without a point as an int."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
 def _home(props: dict[str, Any], fail: Any) -> tuple[float, float, float]:
     if "home" not in props:
         raise fail('area has no "home" property ([lon, lat, alt_m], where the vehicles start)')
@@ -202,9 +218,9 @@ def _home(props: dict[str, Any], fail: Any) -> tuple[float, float, float]:
     if (
         not isinstance(h, list)
         or len(h) != 3
-        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in h)
+        or not all(_finite(v) for v in h)
     ):
-        raise fail(f'"home" must be [lon, lat, alt_m], three finite numbers, not {h!r}')
+        raise fail(f'"home" must be [lon, lat, alt_m], three finite numbers, not {_show(h)}')
     lon, lat, alt = (float(v) for v in h)
     if abs(lon) > 180.0 or abs(lat) > 90.0:
         raise fail(f'"home" [{lon}, {lat}] is not lon/lat in degrees (GeoJSON order is lon, lat)')
@@ -215,7 +231,7 @@ def _polygon(geom: Any, fail: Any) -> Polygon:
     if not isinstance(geom, dict):
         raise fail("area has no geometry (it must be a Polygon)")
     if geom.get("type") != "Polygon":
-        raise fail(f"area must be a Polygon, got {geom.get('type')!r}")
+        raise fail(f"area must be a Polygon, got {_show(geom.get('type'))}")
     coords = geom.get("coordinates")
     if not isinstance(coords, list) or not coords:
         raise fail("Polygon coordinates must be a non-empty list of linear rings")
@@ -228,11 +244,11 @@ def _polygon(geom: Any, fail: Any) -> Polygon:
             if (
                 not isinstance(p, list)
                 or len(p) < 2
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in p[:2])
+                or not all(_finite(v) for v in p[:2])
             ):
-                raise fail(f"ring {k} position {j} must be [lon, lat] numbers, not {p!r}")
+                raise fail(f"ring {k} position {j} must be [lon, lat], two finite numbers, not {_show(p)}")
             if abs(p[0]) > 180.0 or abs(p[1]) > 90.0:
-                raise fail(f"ring {k} position {j} {p[:2]} is not lon/lat in degrees")
+                raise fail(f"ring {k} position {j} {_show(p[:2])} is not lon/lat in degrees")
             pts.append((float(p[0]), float(p[1])))
         if len(set(pts)) < 3:
             raise fail(f"ring {k} has fewer than 3 distinct positions")
