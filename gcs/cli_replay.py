@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from gcs.cli_args import positive, whole
 from gcs.estimation.frames import LocalFrame
 from gcs.link.tlog import decode_tlog
 from gcs.mapping.fit import FitSettings
@@ -40,7 +42,14 @@ def _home(text: str) -> tuple[float, float, float]:
         parts = []
     if len(parts) not in (2, 3):
         raise argparse.ArgumentTypeError(f"--home wants LON,LAT or LON,LAT,ALT in degrees and metres, got {text!r}")
-    return (parts[0], parts[1], parts[2] if len(parts) == 3 else 0.0)
+    lon, lat, alt = parts[0], parts[1], parts[2] if len(parts) == 3 else 0.0
+    # Checked here, not left to LocalFrame: its ValueError would come out of the replay as a traceback.
+    if not (math.isfinite(lon) and abs(lon) <= 180.0 and math.isfinite(lat) and abs(lat) <= 90.0):
+        raise argparse.ArgumentTypeError(
+            f"LON,LAT must be within -180..180, -90..90 degrees (longitude first), got {text!r}")
+    if not math.isfinite(alt):
+        raise argparse.ArgumentTypeError(f"ALT must be a finite number of metres, got {text!r}")
+    return lon, lat, alt
 
 
 def add_parser(sub: Any) -> None:
@@ -49,8 +58,9 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--out", type=Path, required=True, help="directory for map.geojson and replay.json")
     r.add_argument("--home", type=_home, default=None,
                    help="local frame origin LON,LAT[,ALT] (default: the first HOME_POSITION or fix heard)")
-    r.add_argument("--vertices", type=int, default=20, help="splinegon vertices per obstacle (16-64, default 20)")
-    r.add_argument("--update-every", type=float, default=10.0,
+    r.add_argument("--vertices", type=whole(16, 64, " (splinegon vertices per obstacle)"), default=20,
+                   help="splinegon vertices per obstacle (16-64, default 20)")
+    r.add_argument("--update-every", type=positive, default=10.0,
                    help="refit a vehicle's local map after this many seconds without a waypoint (default 10)")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
 

@@ -64,6 +64,25 @@ def test_replay_refuses_a_missing_tlog_and_a_bad_home(tmp_path: Path, capsys: py
     assert "LON,LAT" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, words", [
+    (["--home", "500,47"], "LON,LAT must be within -180..180, -90..90"),
+    (["--home", "8.5,-91"], "LON,LAT must be within"),
+    (["--home", "nan,47"], "LON,LAT must be within"),
+    (["--home", "8.5,47,inf"], "ALT must be a finite number"),
+    (["--update-every", "nan"], "argument --update-every: must be a finite number > 0"),
+    (["--update-every", "-1"], "argument --update-every: must be a finite number > 0"),
+    (["--update-every", "0"], "argument --update-every: must be a finite number > 0"),
+    (["--vertices", "-5"], "argument --vertices: must be 16-64"),
+    (["--vertices", "65"], "argument --vertices: must be 16-64"),
+])
+def test_replay_options_out_of_range_are_refused_by_argparse(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], words: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        gcs_main(["replay", str(tmp_path / "x.tlog"), "--out", str(tmp_path), *argv])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and words in err and "Traceback" not in err
+
+
 @pytest.mark.e2e
 def test_watch_keeps_a_live_map_file(stub, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     s = stub("--world", "convex", "--speedup", "5", vehicles=2)
