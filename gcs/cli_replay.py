@@ -13,6 +13,11 @@ Each vehicle's local map is refitted when the vehicle reports a reached
 waypoint (MISSION_ITEM_REACHED), or after ``--update-every`` seconds of
 its time without one (a loitering or a manually flown vehicle still gets
 a map); the global map is fused at the end.  Progress goes to stderr.
+
+Bad input ends with exit status 2 and one line saying what is wrong, and
+nothing written: a file from which no MAVLink frame decodes (not a tlog),
+or an ``--out`` that is not and cannot be made a writable directory,
+which is checked before the replay.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -120,22 +126,68 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     return ReplayResult(session, summary)
 
 
+class _Refused(Exception):
+    """Bad input or an unusable output: one line on stderr, exit status 2."""
+
+
 def run(args: argparse.Namespace) -> int:
-    if not args.tlog.is_file():
-        print(f"gcs replay: {args.tlog}: no such file", file=sys.stderr)
+    try:
+        return _run(args)
+    except _Refused as exc:
+        print(f"gcs replay: {exc}", file=sys.stderr)
         return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    if not args.tlog.exists():
+        raise _Refused(f"{args.tlog}: no such file")
+    if not args.tlog.is_file():
+        raise _Refused(f"{args.tlog}: not a file (a .tlog)")
+    # Before the replay, which can take minutes: a bad --out found only at the end loses all that work.
+    _check_out(args.out)
     try:
         settings = MapSettings(fit=FitSettings(vertices=args.vertices))
     except ValueError as exc:
-        print(f"gcs replay: {exc}", file=sys.stderr)
-        return 2
-    result = replay_tlog(args.tlog, home=args.home, settings=settings, update_every_s=args.update_every,
-                         progress=not args.quiet)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "map.geojson").write_text(json.dumps(result.map_geojson()))
-    (args.out / "replay.json").write_text(json.dumps(result.summary, indent=2))
+        raise _Refused(str(exc)) from None
+    try:
+        result = replay_tlog(args.tlog, home=args.home, settings=settings, update_every_s=args.update_every,
+                             progress=not args.quiet)
+    except OSError as exc:
+        raise _Refused(f"{args.tlog}: cannot read: {exc.strerror or exc}") from None
     s = result.summary
+    if s["messages"] == 0:
+        # Random bytes, an empty file, a .plan: an empty map from them would pass for a flight that saw nothing.
+        raise _Refused(f"{args.tlog}: no MAVLink frames in its {s['bytes']} bytes: not a .tlog?")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _Refused(f"--out {args.out}: cannot create the directory: {exc.strerror or exc}") from None
+    _write(args.out / "map.geojson", json.dumps(result.map_geojson()))
+    _write(args.out / "replay.json", json.dumps(result.summary, indent=2))
     print(f"gcs replay: {s['messages']} messages from {len(s['vehicles'])} vehicle(s), {s['hits']} obstacle "
           f"returns -> {s['obstacles_mapped']} obstacle(s) in {args.out / 'map.geojson'} "
           f"({s['wall_time_s']:.1f} s)")
     return 0
+
+
+def _check_out(out: Path) -> None:
+    """Refuse an ``--out`` that is not, and cannot be made, a writable directory (nothing is created yet)."""
+    base = out
+    while not (base.exists() or base.is_symlink()) and base.parent != base:
+        base = base.parent  # where mkdir -p would start
+    if not base.is_dir():
+        what = "a dangling link" if base.is_symlink() and not base.exists() else "not a directory"
+        raise _Refused(f"--out {out}: {what}" if base == out else f"--out {out}: {base} is {what}")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise _Refused(f"--out {out}: {base} is not writable")
+
+
+def _write(path: Path, text: str) -> None:
+    """Write through a temporary file: a failed write leaves the previous map whole, not cut off."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _Refused(f"cannot write {path}: {exc.strerror or exc}") from None

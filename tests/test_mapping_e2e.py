@@ -8,6 +8,7 @@ from nothing but the recorded MAVLink telemetry.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,8 @@ import pytest
 from gcs.cli import main as gcs_main
 from gcs.cli_replay import replay_tlog
 from gcs.fleet.mapping import LiveMapper
+from gcs.link.tlog import TlogWriter
+from gcs.protocol.dialect import mavlink as M
 from sitl_stub.score import score_map
 from sitl_stub.world import load_world
 from tests.mapping_flight import fly_world
@@ -62,6 +65,63 @@ def test_replay_refuses_a_missing_tlog_and_a_bad_home(tmp_path: Path, capsys: py
     with pytest.raises(SystemExit):
         gcs_main(["replay", str(tmp_path / "x.tlog"), "--out", str(tmp_path), "--home", "north"])
     assert "LON,LAT" in capsys.readouterr().err
+
+
+def _quiet_flight(path: Path, n: int = 50) -> Path:
+    """A real tlog of one vehicle flying, with no range sensor: heartbeats and fixes only."""
+    enc = M.MAVLink(None, 3, 1)
+    t0 = time.time()
+    with TlogWriter(path) as w:
+        for i in range(n):
+            for msg in (M.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3),
+                        M.MAVLink_global_position_int_message(i * 100, 474000000 + 10 * i, 85500000, 490000,
+                                                              50000, 100, 0, 0, 0)):
+                w.write(msg.pack(enc), t0 + i * 0.1)
+                enc.seq = (enc.seq + 1) & 0xFF
+    return path
+
+
+def test_a_tlog_without_range_data_still_gives_an_empty_map(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    assert gcs_main(["replay", str(tlog), "--out", str(tmp_path / "new" / "out"), "--quiet"]) == 0
+    assert "100 messages from 1 vehicle(s), 0 obstacle returns -> 0 obstacle(s)" in capsys.readouterr().out
+    fc = json.loads((tmp_path / "new" / "out" / "map.geojson").read_text())
+    assert fc["type"] == "FeatureCollection" and fc["features"] == []
+    assert json.loads((tmp_path / "new" / "out" / "replay.json").read_text())["vehicles"] == [3]
+
+
+@pytest.mark.parametrize("content", [b"", bytes(range(256)) * 20, b'{"fileType": "Plan", "mission": {}}'])
+def test_a_file_without_any_mavlink_frame_is_refused_and_nothing_written(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes) -> None:
+    bad = tmp_path / "x.tlog"
+    bad.write_bytes(content)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "map.geojson").write_text("the previous map")
+    assert gcs_main(["replay", str(bad), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"gcs replay: {bad}: no MAVLink frames in its {len(content)} bytes: not a .tlog?\n"
+    assert sorted(p.name for p in out.iterdir()) == ["map.geojson"]
+    assert (out / "map.geojson").read_text() == "the previous map"
+    assert gcs_main(["replay", str(bad), "--out", str(tmp_path / "fresh"), "--quiet"]) == 2
+    assert not (tmp_path / "fresh").exists()
+
+
+def test_an_out_that_cannot_be_a_directory_is_refused_before_the_replay(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    monkeypatch.setattr("gcs.cli_replay.replay_tlog", lambda *a, **k: pytest.fail("replayed before --out was checked"))
+    a_file = tmp_path / "passwd"
+    a_file.write_text("root:x:0:0")
+    (tmp_path / "dangling").symlink_to(tmp_path / "gone")
+    for out, words in ((a_file, f"--out {a_file}: not a directory"),
+                       (a_file / "sub" / "dir", f"--out {a_file / 'sub' / 'dir'}: {a_file} is not a directory"),
+                       (tmp_path / "dangling", "a dangling link")):
+        assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("gcs replay: ") and words in err and err.count("\n") == 1
+    assert a_file.read_text() == "root:x:0:0"
 
 
 @pytest.mark.parametrize("argv, words", [
