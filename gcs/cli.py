@@ -25,7 +25,7 @@ from .event_loop import run as run_loop
 
 if TYPE_CHECKING:
     from .fleet.mapping import LiveMapper
-from .cli_args import positive, whole
+from .cli_args import non_negative, positive, whole
 from .link.address import AddressError, parse_address
 from .link.transport import TransportError
 
@@ -61,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     w = sub.add_parser("watch", help="print a live table of the vehicles heard")
     _add_link_args(w, sysid=False)
-    w.add_argument("--duration", type=positive, default=None, help="stop after this many seconds")
+    w.add_argument("--duration", type=non_negative, default=None, help="stop after this many seconds")
     w.add_argument("--interval", type=positive, default=1.0, help="seconds between tables (default 1)")
     w.add_argument("--map", type=Path, default=None,
                    help="map the obstacles live (EKF per vehicle, range returns -> splinegons) and keep this "

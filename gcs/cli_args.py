@@ -6,18 +6,27 @@ import argparse
 import math
 from collections.abc import Callable
 
-__all__ = ["positive", "whole"]
+__all__ = ["non_negative", "positive", "whole"]
 
 
-def positive(text: str) -> float:
-    """A finite number > 0 (a NaN or negative duration, radius or speed has no meaning)."""
+def _finite(text: str, low: float, strict: bool) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    if not (math.isfinite(v) and (v > low if strict else v >= low)):
+        raise argparse.ArgumentTypeError(f"must be a finite number {'>' if strict else '>='} {low:g}, got {text}")
     return v
+
+
+def positive(text: str) -> float:
+    """A finite number > 0 (a NaN or negative duration, radius or speed has no meaning)."""
+    return _finite(text, 0.0, strict=True)
+
+
+def non_negative(text: str) -> float:
+    """A finite number >= 0 (``--duration 0``: connect, report, stop)."""
+    return _finite(text, 0.0, strict=False)
 
 
 def whole(low: int, high: int | None = None, what: str = "") -> Callable[[str], int]:
