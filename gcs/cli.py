@@ -85,13 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
         elif needs_file is None:
             a.add_argument("file", type=Path, nargs="?", help="show a file instead of the vehicle's mission")
 
-    try:
-        from .cli_plan import add_parser as add_plan
-    except ImportError:  # the planner is optional until it lands
-        add_plan = None
-    if add_plan is not None:
-        add_plan(sub)
+    from .cli_plan_args import add_parser as add_plan
     from .cli_replay import add_parser as add_replay
+
+    add_plan(sub)
 
     add_replay(sub)
     return p

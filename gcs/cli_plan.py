@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.cli_args import positive, whole
+from gcs.cli_plan_args import add_parser
 from gcs.formats import MissionFileError
 from gcs.formats.qgc_plan import FIRMWARE, VEHICLE, QgcPlan, dump_plan
 from gcs.formats.waypoints import dump_waypoints
@@ -38,42 +38,14 @@ from gcs.geometry.coverage import hex_cover
 from gcs.geometry.dubins import compass_to_math, sample_all
 from gcs.planner.allocation import Allocation, AllocationSettings, allocate
 from gcs.planner.area import AreaError, SearchArea, check_radius, parse_area
-from gcs.planner.mission_items import MissionSettings, home_item, leg_deviation, mission_items
+from gcs.planner.mission_items import (
+    MissionSettings,
+    home_item,
+    leg_deviation,
+    mission_items,
+)
 
 __all__ = ["add_parser", "run"]
-
-
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``plan`` subcommand to an argparse subparsers object (sets ``func=run``)."""
-    p = subparsers.add_parser(
-        "plan",
-        help="plan a coverage search: circles, allocation, Dubins tours, missions",
-        description="Cover the area with the thinnest hexagonal covering of sensor circles, split them among "
-        "the vehicles into shares of equal flying cost, join each share with Dubins curves and write "
-        "one mission per vehicle (.plan and .waypoints), coverage.geojson and plan.png.",
-    )
-    p.add_argument("--area", required=True, type=Path, help="GeoJSON FeatureCollection with the role 'area' Polygon (a world file will do)")
-    p.add_argument("--vehicles", required=True, type=whole(1, 255, " (one MAVLink system id each)"),
-                   help="number of vehicles (1-255)")
-    p.add_argument("--radius", required=True, type=positive, help="sensor circle radius R (m)")
-    p.add_argument("--turn-radius", required=True, type=positive, help="minimum turn radius rho (m)")
-    p.add_argument("--out", required=True, type=Path, help="output directory (created if missing)")
-    p.add_argument("--alt", type=positive, default=50.0, help="flight altitude above home (m, default 50)")
-    p.add_argument("--spacing", type=positive, default=None,
-                   help="arc length between waypoints on turns (m; default: the largest --max-deviation allows)")
-    p.add_argument("--max-deviation", type=positive, default=2.0,
-                   help="straight legs between waypoints stay within this of the Dubins curve (m, default 2)")
-    p.add_argument("--straight-spacing", type=positive, default=None, help="also put waypoints along straights every M m")
-    p.add_argument("--acceptance", type=positive, default=10.0, help="waypoint acceptance radius (m, default 10)")
-    p.add_argument("--end", choices=("loiter", "rtl"), default="loiter", help="last item: loiter at the end or return to launch")
-    p.add_argument("--heading", type=float, default=0.0, help="start heading of every vehicle, compass degrees (default 0, north)")
-    p.add_argument("--firmware", choices=("ardupilot", "px4"), default="ardupilot", help="firmwareType written into .plan")
-    p.add_argument("--frame", choices=("plane", "copter"), default="plane", help="vehicleType written into .plan")
-    p.add_argument("--cruise-speed", type=positive, default=15.0, help="cruiseSpeed in .plan (m/s)")
-    p.add_argument("--headings", choices=("dp", "bisector"), default="dp", help="heading choice along tours")
-    p.add_argument("--no-figure", action="store_true", help="do not draw plan.png")
-    p.set_defaults(func=run)
-    return p
 
 
 class _InputError(Exception):

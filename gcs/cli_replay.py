@@ -29,14 +29,15 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.cli_args import positive, whole
-from gcs.estimation.frames import LocalFrame
-from gcs.link.tlog import decode_tlog
-from gcs.mapping.fit import FitSettings
-from gcs.mapping.local_map import MapSettings
-from gcs.mapping.session import MappingSession, SessionSettings
+
+# The mapping stack (scipy, shapely, filterpy) is imported by the replay itself, not with the parser:
+# every `gcs` command builds the parser, and these took most of a second of its start.
+if TYPE_CHECKING:
+    from gcs.mapping.local_map import MapSettings
+    from gcs.mapping.session import MappingSession
 
 __all__ = ["add_parser", "run", "replay_tlog", "ReplayResult"]
 
@@ -85,11 +86,17 @@ class ReplayResult:
 
 
 def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
-                settings: MapSettings = MapSettings(), update_every_s: float = 10.0,
+                settings: MapSettings | None = None, update_every_s: float = 10.0,
                 progress: bool = False) -> ReplayResult:
-    """Stream a tlog through a `MappingSession` (the I/O shell round the pure layers)."""
+    """Stream a tlog through a `MappingSession` (the I/O shell round the pure layers); ``settings``
+    default to `MapSettings()`."""
+    from gcs.estimation.frames import LocalFrame
+    from gcs.link.tlog import decode_tlog
+    from gcs.mapping.local_map import MapSettings
+    from gcs.mapping.session import MappingSession, SessionSettings
+
     session = MappingSession(LocalFrame(*home) if home is not None else None,
-                             SessionSettings(map=settings, update_every_s=update_every_s))
+                             SessionSettings(map=settings or MapSettings(), update_every_s=update_every_s))
     t0 = time.perf_counter()
     last_report = t0
     size = path.stat().st_size
@@ -145,6 +152,9 @@ def _run(args: argparse.Namespace) -> int:
         raise _Refused(f"{args.tlog}: not a file (a .tlog)")
     # Before the replay, which can take minutes: a bad --out found only at the end loses all that work.
     _check_out(args.out)
+    from gcs.mapping.fit import FitSettings
+    from gcs.mapping.local_map import MapSettings
+
     try:
         settings = MapSettings(fit=FitSettings(vertices=args.vertices))
     except ValueError as exc:
