@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 from .cli_args import non_negative, positive, whole
 from .link.address import AddressError, parse_address
 from .link.transport import TransportError
+from .protocol.mission import FENCE, MISSION, RALLY
 
 
 def _connect_arg(text: str) -> str:
@@ -47,7 +48,9 @@ def _add_link_args(p: argparse.ArgumentParser, sysid: bool = True) -> None:
         p.add_argument("--sysid", type=whole(1, 255, " (0 is broadcast)"), default=1, help="the vehicle's system id (default 1)")
         p.add_argument("--timeout", type=positive, default=10.0,
                        help="seconds to wait for the vehicle's heartbeat (default 10)")
-    p.add_argument("--signing-key", default=None, metavar="KEY",
+    else:  # `gcs watch` waits for nobody; the option it once took (and ignored) still parses
+        p.add_argument("--timeout", type=positive, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--signing-key", type=signing_key, default=None, metavar="KEY",
                    help="MAVLink 2 signing: 64 hex digits, or a passphrase (its SHA-256, as MAVProxy and "
                         "sitl-stub take it); our frames are signed and the vehicles' must be" +
                         ("" if sysid else " (every vehicle heard shares the key)"))
@@ -95,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # -- mission files --------------------------------------------------------------
-MISSION_TYPES = {"mission": 0, "fence": 1, "rally": 2}
+MISSION_TYPES = {"mission": MISSION, "fence": FENCE, "rally": RALLY}
 
 
 class FileProblem(Exception):
@@ -130,16 +133,18 @@ def read_mission_file(path: Path, first_seq: int = 0, mission_type: int = 0) -> 
     text = _text(path)
     try:
         if path.suffix.lower() == ".plan":
-            plan = qgc_plan.parse_plan(text, first_seq=first_seq)
-            if mission_type == MISSION_TYPES["fence"]:
-                return fence_rally.fence_items(plan.fence_circles, plan.fence_polygons)
-            if mission_type == MISSION_TYPES["rally"]:
+            # A fence or rally points come from their own parts: the plan's survey need not be readable.
+            plan = qgc_plan.parse_plan(text, first_seq=first_seq, items=mission_type == MISSION)
+            if mission_type == FENCE:
+                return fence_rally.fence_items(plan.fence_circles, plan.fence_polygons, plan.breach_return)
+            if mission_type == RALLY:
                 return fence_rally.rally_items(plan.rally_points)
             return list(plan.items)
         items = list(waypoints.parse_waypoints(text, mission_type))
+        fence_rally.check_items(items, mission_type)
     except MissionFileError as exc:
         raise FileProblem(f"{path}: {exc}") from None
-    if mission_type == MISSION_TYPES["mission"] and first_seq == 0 and items and items[0].seq == 0:
+    if mission_type == MISSION and first_seq == 0 and items and items[0].seq == 0:
         items = [replace(it, seq=k) for k, it in enumerate(items[1:])]
     return items
 
@@ -147,7 +152,12 @@ def read_mission_file(path: Path, first_seq: int = 0, mission_type: int = 0) -> 
 def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, float], mission_type: int = 0,
                        *, firmware_type: int | None = None, vehicle_type: int | None = None) -> None:
     """``home``: (lat, lon, alt AMSL); the .plan's plannedHomePosition, the .waypoints' line 0 (a mission's
-    only). ``firmware_type``/``vehicle_type`` (MAV_AUTOPILOT, MAV_TYPE) go into a .plan as QGC writes them."""
+    only). ``firmware_type``/``vehicle_type`` (MAV_AUTOPILOT, MAV_TYPE) go into a .plan as QGC writes them.
+
+    Into an existing .plan only the part transferred is written: a fence downloaded into a site's plan
+    keeps its mission and rally points (and a mission its fence). An existing .plan this reader cannot
+    read whole is not overwritten: what it holds would be lost.
+    """
     from dataclasses import replace
 
     from .formats import fence_rally, qgc_plan, waypoints
@@ -158,18 +168,22 @@ def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, fl
     try:
         if path.suffix.lower() == ".plan":
             meta = {k: v for k, v in (("firmware_type", firmware_type), ("vehicle_type", vehicle_type)) if v is not None}
-            if mission_type == MISSION_TYPES["fence"]:
-                circles, polygons = fence_rally.fence_from_items(items)
-                plan = qgc_plan.QgcPlan(items=(), planned_home=home, fence_circles=circles, fence_polygons=polygons,
-                                        **meta)
-            elif mission_type == MISSION_TYPES["rally"]:
-                plan = qgc_plan.QgcPlan(items=(), planned_home=home, rally_points=fence_rally.rally_from_items(items),
-                                        **meta)
+            plan = qgc_plan.QgcPlan(items=(), planned_home=home, **meta)
+            if path.exists():
+                try:
+                    plan = replace(qgc_plan.parse_plan(_text(path)), planned_home=home, **meta)
+                except MissionFileError as exc:
+                    raise MissionFileError(f"exists and cannot be read whole ({exc}), so it is not overwritten: "
+                                           "give a new file name") from None
+            if mission_type == FENCE:
+                circles, polygons, breach = fence_rally.fence_from_items(items)
+                plan = replace(plan, fence_circles=circles, fence_polygons=polygons, breach_return=breach)
+            elif mission_type == RALLY:
+                plan = replace(plan, rally_points=fence_rally.rally_from_items(items))
             else:  # QGC numbers a plan's items from 1 (doJumpId), whichever way the vehicle does
-                plan = qgc_plan.QgcPlan(items=tuple(replace(it, seq=k + 1) for k, it in enumerate(items)),
-                                        planned_home=home, **meta)
+                plan = replace(plan, items=tuple(replace(it, seq=k + 1) for k, it in enumerate(items)))
             text = qgc_plan.dump_plan(plan)
-        elif mission_type != MISSION_TYPES["mission"]:
+        elif mission_type != MISSION:
             text = waypoints.dump_waypoints(items)
         else:
             first = items[0].seq if items else 1
@@ -186,16 +200,21 @@ def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, fl
 
 
 def _check_writable(path: Path) -> None:
-    """Before a download: a file we could not write would lose the mission fetched."""
-    if path.is_dir():
-        raise FileProblem(f"{path}: is a directory")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise FileProblem(f"{path}: no directory {parent}")
+    """Before a download: a file we could not write would lose the mission fetched. (The file itself is
+    written, not a temporary beside it: a writable file in a read-only directory will do.)"""
     import os
 
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise FileProblem(f"{path}: not writable")
+    if path.is_dir():
+        raise FileProblem(f"{path}: is a directory")
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            raise FileProblem(f"{path}: not writable")
+        return
+    parent = path.parent
+    if not parent.is_dir():
+        raise FileProblem(f"{path}: no directory {parent}")
+    if not os.access(parent, os.W_OK):
+        raise FileProblem(f"{path}: directory {parent} is not writable")
 
 
 def format_items(items: Sequence) -> str:
@@ -234,8 +253,7 @@ def _fleet_settings(args: argparse.Namespace, sysids: Sequence[int] = ()) -> obj
 
     keys: tuple[tuple[int, bytes], ...] = ()
     if args.signing_key is not None:
-        key = signing_key(args.signing_key)
-        keys = tuple((sysid, key) for sysid in (sysids or range(1, 256)))
+        keys = tuple((sysid, args.signing_key) for sysid in (sysids or range(1, 256)))
     extra = {"transfer": TransferSettings(retries=args.retries)} if hasattr(args, "retries") else {}
     return FleetSettings(connect=tuple(args.connect), tlog=args.tlog, signing_keys=keys,
                          signing_required=tuple(s for s, _ in keys), **extra)
@@ -243,12 +261,13 @@ def _fleet_settings(args: argparse.Namespace, sysids: Sequence[int] = ()) -> obj
 
 def signing_key(text: str) -> bytes:
     """64 hex digits are the key itself; anything else is a passphrase, hashed with SHA-256 (MAVProxy's
-    ``signing setup``, and sitl-stub's ``--signing-key``)."""
+    ``signing setup``, and sitl-stub's ``--signing-key``, which sitl_stub writes for itself: it never
+    imports gcs)."""
     import hashlib
 
     t = text.strip()
     if not t:
-        raise FileProblem("--signing-key: empty (give 64 hex digits or a passphrase)")
+        raise argparse.ArgumentTypeError("empty: give 64 hex digits or a passphrase")
     if len(t) == 64:
         try:
             return bytes.fromhex(t)
@@ -257,8 +276,11 @@ def signing_key(text: str) -> bytes:
     return hashlib.sha256(t.encode()).digest()
 
 
-def _home_note(v: object, mtype: int) -> str:
-    return " and home as item 0" if v.profile.mission.home_applies(mtype) else ""  # type: ignore[attr-defined]
+def _counted(v: object, mtype: int, kind: str, count: int) -> str:
+    """"12 mission items and home as item 0": what was transferred, ArduPilot's home item named apart."""
+    home = v.profile.mission.home_applies(mtype) and count > 0  # type: ignore[attr-defined]
+    n = count - 1 if home else count
+    return f"{n} {kind} item{'s' if n != 1 else ''}{' and home as item 0' if home else ''}"
 
 
 async def _mission(args: argparse.Namespace) -> int:
@@ -284,15 +306,16 @@ async def _mission(args: argparse.Namespace) -> int:
         try:
             v = await fleet.vehicle(args.sysid, timeout=args.timeout)
         except asyncio.TimeoutError:
+            hint = " (with --signing-key, a vehicle signing with another key is not heard)" if args.signing_key else ""
             print(f"gcs mission: no heartbeat from sysid {args.sysid} on {', '.join(args.connect)} "
-                  f"within {args.timeout:g} s", file=sys.stderr)
+                  f"within {args.timeout:g} s{hint}", file=sys.stderr)
             return 1
         try:
             if args.action == "upload":
                 first = v.profile.mission.first_seq(mtype)
                 items = read_mission_file(args.file, first_seq=first, mission_type=mtype)
                 done = await v.upload_mission(items, mission_type=mtype, progress=Progress("upload"))
-                print(f"uploaded {done.count - first} {args.type} items{_home_note(v, mtype)} to sysid {v.sysid} "
+                print(f"uploaded {_counted(v, mtype, args.type, done.count)} to sysid {v.sysid} "
                       f"({v.profile.name}), plan id {done.opaque_id}")
             elif args.action == "download" or args.action == "show":
                 got = await v.download_mission(mission_type=mtype, progress=Progress("download"))
@@ -301,9 +324,10 @@ async def _mission(args: argparse.Namespace) -> int:
                     home = (t.lat, t.lon, t.alt_amsl) if math.isfinite(t.lat) else (0.0, 0.0, 0.0)
                     if got.home is not None:
                         home = (got.home.x * 1e-7, got.home.y * 1e-7, got.home.z)
-                    write_mission_file(args.file, got.items, home, mtype, **_plan_meta(v))
-                    print(f"downloaded {len(got.items)} {args.type} items{_home_note(v, mtype)} from sysid "
-                          f"{v.sysid} to {args.file}")
+                    write_mission_file(args.file, got.items, home, mtype, firmware_type=v.autopilot,
+                                       vehicle_type=v.mav_type)
+                    n = len(got.items) + (got.home is not None)
+                    print(f"downloaded {_counted(v, mtype, args.type, n)} from sysid {v.sysid} to {args.file}")
                 else:
                     print(format_items(got.items))
             else:
@@ -319,21 +343,31 @@ async def _mission(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plan_meta(v: object) -> dict[str, int]:
-    """The .plan header fields QGC reads back: the vehicle's firmware and airframe kind, from its profile."""
-    name = v.profile.name  # type: ignore[attr-defined]
-    firmware = 12 if name == "px4" else 3 if name.startswith("ardu") else 0
-    kind = 2 if name == "arducopter" else 1
-    return {"firmware_type": firmware, "vehicle_type": kind}
-
-
 async def _watch(args: argparse.Namespace) -> int:
-    from .fleet import Fleet
-
     if not args.connect:
         args.connect = ["udpin:0.0.0.0:14550"]
     if args.map is not None:
         _check_writable(args.map)  # at the start, not at the first rewrite minutes later
+    # SIGTERM (a service manager, `timeout`) ends the watch as Ctrl-C does: the final map is still
+    # written. The handler stays until the fleet has closed, so a second SIGTERM cannot cut that short.
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    try:
+        loop.add_signal_handler(signal.SIGTERM, stop.set)
+    except (NotImplementedError, RuntimeError):  # no signal handlers on this loop (Windows)
+        pass
+    try:
+        return await _watch_fleet(args, stop)
+    finally:
+        try:
+            loop.remove_signal_handler(signal.SIGTERM)
+        except (NotImplementedError, RuntimeError):
+            pass
+
+
+async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
+    from .fleet import Fleet
+
     async with Fleet(_fleet_settings(args)) as fleet:
         _say_tlog(fleet)
         mapper = None
@@ -342,13 +376,6 @@ async def _watch(args: argparse.Namespace) -> int:
 
             mapper = LiveMapper.attach(fleet)
         t0 = last_map = time.monotonic()
-        # SIGTERM (a service manager, `timeout`) ends the watch as Ctrl-C does: the final map is still written.
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        try:
-            loop.add_signal_handler(signal.SIGTERM, stop.set)
-        except (NotImplementedError, RuntimeError):  # no signal handlers on this loop (Windows)
-            pass
         try:
             while args.duration is None or time.monotonic() - t0 < args.duration:
                 try:
@@ -361,10 +388,6 @@ async def _watch(args: argparse.Namespace) -> int:
                     last_map = time.monotonic()
                     _write_map(mapper, args.map, final=False)  # the session's latest fusion
         finally:
-            try:
-                loop.remove_signal_handler(signal.SIGTERM)
-            except (NotImplementedError, RuntimeError):
-                pass
             if mapper is not None:
                 try:
                     _write_map(mapper, args.map, final=True)

@@ -281,15 +281,49 @@ def test_fence_and_rally_items_round_trip_with_their_shapes() -> None:
     polygons = (FencePolygon(((47.0, 8.0), (47.0, 8.1), (47.1, 8.1)), True),
                 FencePolygon(((47.02, 8.02), (47.02, 8.03), (47.03, 8.03), (47.03, 8.02)), False))
     circles = (FenceCircle((47.05, 8.05), 25.0, False),)
-    items = fence_items(circles, polygons)
-    assert [it.seq for it in items] == list(range(8)) and {it.mission_type for it in items} == {1}
+    breach = (47.01, 8.01, 60.0)
+    items = fence_items(circles, polygons, breach)
+    assert [it.seq for it in items] == list(range(9)) and {it.mission_type for it in items} == {1}
     assert [it.command for it in items].count(M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION) == 4
     assert items[0].param1 == 3 and items[3].param1 == 4 and items[7].param1 == 25.0
-    assert fence_from_items(items) == (circles, polygons)
+    assert items[8].command == M.MAV_CMD_NAV_FENCE_RETURN_POINT and items[8].frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    assert fence_from_items(items) == (circles, polygons, breach)
+    assert fence_from_items(items[:8]) == (circles, polygons, None)
     with pytest.raises(MissionFileError, match="polygon of 4 vertices"):
         fence_from_items(items[:6])  # the exclusion cut short
+    from dataclasses import replace
+
+    with pytest.raises(MissionFileError, match="no vertex count or radius"):
+        fence_from_items([replace(items[0], param1=float("nan"))])
+    with pytest.raises(MissionFileError, match="not relative to home"):
+        fence_from_items([replace(items[8], frame=M.MAV_FRAME_GLOBAL)])
     points = ((47.0, 8.0, 30.0), (47.5, 8.5, 45.5))
     rally = rally_items(points)
     assert {it.mission_type for it in rally} == {2} and rally_from_items(rally) == points
     with pytest.raises(MissionFileError, match="not a rally point"):
         rally_from_items(items[:1])
+    with pytest.raises(MissionFileError, match="rally point 0 is in frame 0"):
+        rally_from_items([replace(rally[0], frame=M.MAV_FRAME_GLOBAL)])  # AMSL: a .plan would misread it
+
+
+def test_a_plans_fence_is_read_past_a_survey_and_keeps_its_return_point() -> None:
+    from gcs.formats.qgc_plan import dump_plan, parse_plan
+
+    doc = {"fileType": "Plan", "version": 1,
+           "mission": {"version": 2, "plannedHomePosition": [47.0, 8.0, 400.0],
+                       "items": [{"type": "ComplexItem", "complexItemType": "survey"}]},
+           "geoFence": {"version": 2, "breachReturn": [47.01, 8.01, 50.0], "circles": [],
+                        "polygons": [{"inclusion": True, "version": 1, "polygon": [[47, 8], [47, 8.1], [47.1, 8.1]]}]}}
+    with pytest.raises(MissionFileError, match="ComplexItem"):
+        parse_plan(json.dumps(doc))
+    plan = parse_plan(json.dumps(doc), items=False)
+    assert plan.breach_return == (47.01, 8.01, 50.0) and len(plan.fence_polygons) == 1
+    assert parse_plan(dump_plan(plan)).breach_return == plan.breach_return
+    with pytest.raises(MissionFileError, match="not a plan"):
+        parse_plan('{"fileType": "Plan", "version": 1' + "9" * 5000 + "}")
+
+
+def test_a_non_positional_commands_params_are_not_taken_for_a_position() -> None:
+    # Mission Planner writes frame 3 for every line: a gimbal command's flags (92) in PARAM5 are no latitude.
+    (it,) = parse_waypoints("QGC WPL 110\n0\t0\t3\t1000\t10\t0\t0\t0\t92\t0\t0\t1\n")
+    assert it.command == 1000 and it.x == 920_000_000

@@ -70,7 +70,7 @@ FENCE_PLAN = {
     "fileType": "Plan", "version": 1, "groundStation": "test",
     "mission": {"version": 2, "firmwareType": 12, "vehicleType": 1, "plannedHomePosition": [47.3977, 8.5456, 488.0],
                 "items": []},
-    "geoFence": {"version": 2,
+    "geoFence": {"version": 2, "breachReturn": [47.3981, 8.5449, 60.0],
                  "polygons": [{"inclusion": True, "version": 1,
                                "polygon": [[47.396, 8.543], [47.396, 8.548], [47.400, 8.548], [47.400, 8.543]]},
                               {"inclusion": False, "version": 1,
@@ -87,7 +87,7 @@ def test_fence_and_rally_go_up_and_come_back_as_the_plan_had_them(stub, tmp_path
     url = f"udpin:127.0.0.1:{s.port}"
     plan = tmp_path / "fence.plan"
     plan.write_text(json.dumps(FENCE_PLAN))
-    for kind, count in (("fence", 8), ("rally", 2)):
+    for kind, count in (("fence", 9), ("rally", 2)):
         up = gcs("mission", "upload", "--connect", url, "--type", kind, str(plan))
         assert up.returncode == 0, up.stderr
         assert f"uploaded {count} {kind} items to" in up.stdout  # no home item in a fence or rally points
@@ -101,6 +101,7 @@ def test_fence_and_rally_go_up_and_come_back_as_the_plan_had_them(stub, tmp_path
                 for p in FENCE_PLAN["geoFence"]["polygons"]]
             (c,) = got["geoFence"]["circles"]
             assert c["inclusion"] is False and c["circle"]["radius"] == 30.0
+            assert got["geoFence"]["breachReturn"] == [pytest.approx(v, abs=1e-6) for v in (47.3981, 8.5449, 60.0)]
             assert got["mission"]["items"] == [] and got["mission"]["firmwareType"] == (12 if autopilot == "px4" else 3)
         else:
             assert [[pytest.approx(c, abs=1e-6) for c in p] for p in got["rallyPoints"]["points"]] == \
@@ -115,6 +116,21 @@ def test_fence_and_rally_go_up_and_come_back_as_the_plan_had_them(stub, tmp_path
     # The mission itself was not touched by either.
     show = gcs("mission", "show", "--connect", url)
     assert show.returncode == 0 and len(show.stdout.splitlines()) == 1
+    # A fence downloaded into a site's plan replaces its fence only: the plan's mission and rally stay.
+    site = tmp_path / "site.plan"
+    site.write_text(json.dumps({**FENCE_PLAN, "geoFence": {"version": 2, "circles": [], "polygons": []},
+                                "mission": {**FENCE_PLAN["mission"], "items": [
+                                    {"type": "SimpleItem", "autoContinue": True, "command": 16, "doJumpId": 1,
+                                     "frame": 3, "params": [0, 0, 0, None, 47.3979, 8.5452, 50]}]}}))
+    assert gcs("mission", "download", "--connect", url, "--type", "fence", str(site)).returncode == 0
+    merged = json.loads(site.read_text())
+    assert len(merged["geoFence"]["polygons"]) == 2 and len(merged["mission"]["items"]) == 1
+    assert len(merged["rallyPoints"]["points"]) == 2
+    # A mission's waypoints are no fence: refused before any link opens.
+    mission = tmp_path / "mission.waypoints"
+    mission.write_text("QGC WPL 110\n0\t0\t3\t16\t0\t0\t0\t0\t47.3979\t8.5452\t50\t1\n")
+    wrong = gcs("mission", "upload", "--connect", url, "--type", "fence", str(mission))
+    assert wrong.returncode == 2 and "which a fence does not hold" in wrong.stderr
 
 
 def test_a_bad_mission_file_is_one_line_before_any_link_opens(tmp_path: Path) -> None:

@@ -238,3 +238,31 @@ def test_tcp_sends_past_the_high_water_mark_are_dropped_and_counted() -> None:
     assert srv.send(frame, None)  # broadcast: the stalled client is skipped, the other served
     assert fine.buffered == len(frame) and srv.send_dropped == 1
     assert not srv.send(frame, 1) and srv.send_dropped == 2
+
+
+def test_a_broadcast_is_signed_with_the_key_of_the_vehicle_on_each_peer() -> None:
+    # A vehicle that requires signing drops an unsigned heartbeat (and its GCS failsafe trips).
+    async def main() -> None:
+        gcs = Router()
+        link = await gcs.open("udpin:127.0.0.1:0")
+        port = link.transport.local_address[1]
+        keyed, plain = Router(), Router()
+        keyed.settings = type(keyed.settings)(sysid=7, compid=1)
+        plain.settings = type(plain.settings)(sysid=8, compid=1)
+        gcs.signing.keys[7] = bytes(32 * [0x33])
+        gcs.signing.keys[9] = bytes(32 * [0x44])  # two keys in the fleet: each peer gets its own vehicle's
+        frames: dict[int, list[bytes]] = {7: [], 8: []}
+        hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+        for r in (keyed, plain):
+            out = await r.open(f"udpout:127.0.0.1:{port}")
+            r.subscribe(lambda m, link, s=r.settings.sysid: frames[s].append(bytes(m.get_msgbuf())))
+            out.send_frame(out.encode(hb, None), None)
+        await _until(lambda: {7, 8} <= set(gcs.routes), 3, "both vehicles heard")
+        assert gcs.broadcast(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)) == 2
+        await _until(lambda: frames[7] and frames[8], 3, "the broadcast at both")
+        assert frames[7][0][2] & 0x01 and len(frames[7][0]) == 10 + 9 + 2 + 13  # header, payload, CRC, signature
+        assert not frames[8][0][2] & 0x01  # no key for this one: unsigned
+        for r in (gcs, keyed, plain):
+            await r.close()
+
+    asyncio.run(main())

@@ -77,6 +77,9 @@ class Vehicle:
         self.sysid = sysid
         self.compid = compid
         self.profile = profile
+        # The heartbeat's MAV_AUTOPILOT and MAV_TYPE at discovery (a .plan's firmwareType and vehicleType).
+        self.autopilot = 0
+        self.mav_type = 0
         self.lost = False
         self._v: dict[str, object] = {"sysid": sysid, "t": 0.0}
         self._subscribers: list[asyncio.Queue[VehicleEvent]] = []

@@ -109,13 +109,22 @@ def float32_text(value: float, decimals: int) -> str:
     return np.format_float_positional(np.float32(value), unique=True, trim="-")
 
 
-def check_file_item(current: int, autocontinue: int, params: tuple[float, ...], x: int, y: int, frame: int) -> None:
+# Commands whose PARAM5/6 are a latitude and longitude: the NAV range (MAV_CMD_NAV_LAST is 95),
+# DO_SET_HOME, DO_LAND_START, DO_REPOSITION, DO_SET_ROI_LOCATION, DO_SET_ROI, the fence and rally
+# items. Other commands in a global frame use PARAM5/6 for other things (Mission Planner writes
+# frame 3 for every line: a DO_GIMBAL_MANAGER_PITCHYAW's flags of 92 are no latitude).
+POSITIONAL_COMMANDS: Final = frozenset(range(16, 96)) | {179, 189, 192, 195, 201, 5000, 5001, 5002, 5003, 5004, 5100}
+
+
+def check_file_item(current: int, autocontinue: int, params: tuple[float, ...], x: int, y: int, frame: int,
+                    command: int) -> None:
     """The rules a file's item must keep beyond what MISSION_ITEM_INT can carry; ValueError names the one broken.
 
     ``current`` and ``autocontinue`` are flags in both formats (0 or 1: a
     2 is a typo, not an ArduPilot guided item); a parameter may be NaN
-    ("unset") but never infinite (no command reads it); a global frame's
-    x/y (degE7) must be a latitude and a longitude, or unset.
+    ("unset") but never infinite (no command reads it); a positional
+    command's x/y in a global frame (degE7) must be a latitude and a
+    longitude, or unset.
     """
     for name, flag in (("current", current), ("autocontinue", autocontinue)):
         if flag not in (0, 1):
@@ -123,7 +132,7 @@ def check_file_item(current: int, autocontinue: int, params: tuple[float, ...], 
     for k, v in enumerate(params, start=1):
         if math.isinf(v):
             raise ValueError(f"param{k} {v!r} is infinite (NaN means unset; inf means nothing)")
-    if frame in GLOBAL_FRAMES:
+    if frame in GLOBAL_FRAMES and command in POSITIONAL_COMMANDS:
         if x != NAN_XY and abs(x) > 900_000_000:
             raise ValueError(f"latitude {x / 1e7!r} is outside -90..90 degrees")
         if y != NAN_XY and abs(y) > 1_800_000_000:

@@ -8,16 +8,20 @@ The dev guide sends a fence and rally points with the mission protocol
   one polygon consecutive;
 * a circle is one MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION (or _EXCLUSION) item,
   ``param1`` its radius in metres;
+* the breach return point (QGC's ``breachReturn``, where ArduPilot's
+  FENCE_ACTION RTL flies) is one MAV_CMD_NAV_FENCE_RETURN_POINT item, last;
 * a rally point is one MAV_CMD_NAV_RALLY_POINT item.
 
-Fence items are written in MAV_FRAME_GLOBAL and rally points in
-MAV_FRAME_GLOBAL_RELATIVE_ALT, as QGroundControl sends them; a fence has no
-altitude. Items numbered from 0: neither PX4 nor ArduPilot keeps a home
-item in front of a fence or the rally points.
+Polygons and circles are written in MAV_FRAME_GLOBAL (they have no
+altitude), the return point and rally points in
+MAV_FRAME_GLOBAL_RELATIVE_ALT, as QGroundControl sends them. Items numbered
+from 0: neither PX4 nor ArduPilot keeps a home item in front of a fence or
+the rally points.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from gcs.protocol.dialect import mavlink as M
@@ -26,10 +30,12 @@ from gcs.protocol.mission import FENCE, RALLY, MissionItemInt
 from ._common import NAN_XY, MissionFileError
 from .qgc_plan import FenceCircle, FencePolygon
 
-__all__ = ["fence_items", "rally_items", "fence_from_items", "rally_from_items"]
+__all__ = ["check_items", "fence_from_items", "fence_items", "rally_from_items", "rally_items"]
 
 _VERTEX = {True: M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, False: M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION}
 _CIRCLE = {True: M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, False: M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION}
+_RETURN = M.MAV_CMD_NAV_FENCE_RETURN_POINT
+_RELATIVE = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
 def _e7(deg: float) -> int:
@@ -41,8 +47,9 @@ def _item(seq: int, frame: int, command: int, param1: float, lat: float, lon: fl
     return MissionItemInt(seq, frame, command, 0, 1, param1, 0.0, 0.0, 0.0, _e7(lat), _e7(lon), alt, mission_type)
 
 
-def fence_items(circles: Sequence[FenceCircle], polygons: Sequence[FencePolygon]) -> list[MissionItemInt]:
-    """The fence's items: every polygon's vertices, then the circles."""
+def fence_items(circles: Sequence[FenceCircle], polygons: Sequence[FencePolygon],
+                breach_return: tuple[float, float, float] | None = None) -> list[MissionItemInt]:
+    """The fence's items: every polygon's vertices, then the circles, then the return point."""
     out: list[MissionItemInt] = []
     for poly in polygons:
         for lat, lon in poly.vertices:
@@ -50,6 +57,8 @@ def fence_items(circles: Sequence[FenceCircle], polygons: Sequence[FencePolygon]
                              lat, lon, 0.0, FENCE))
     for c in circles:
         out.append(_item(len(out), M.MAV_FRAME_GLOBAL, _CIRCLE[c.inclusion], c.radius, *c.center, 0.0, FENCE))
+    if breach_return is not None:
+        out.append(_item(len(out), M.MAV_FRAME_GLOBAL_RELATIVE_ALT, _RETURN, 0.0, *breach_return, FENCE))
     return out
 
 
@@ -64,14 +73,19 @@ def _lat_lon(it: MissionItemInt) -> tuple[float, float]:
     return it.x / 1e7, it.y / 1e7  # a division, as the files' own conversion: 80500000 / 1e7 is 8.05
 
 
-def fence_from_items(items: Sequence[MissionItemInt]) -> tuple[tuple[FenceCircle, ...], tuple[FencePolygon, ...]]:
-    """A downloaded fence as a ``.plan`` holds it; `MissionFileError` for an item a fence cannot hold
-    (a return point, or a polygon whose vertex count disagrees with its items)."""
+def fence_from_items(items: Sequence[MissionItemInt]) -> tuple[
+        tuple[FenceCircle, ...], tuple[FencePolygon, ...], tuple[float, float, float] | None]:
+    """A downloaded fence as a ``.plan`` holds it: circles, polygons, return point (or None).
+    `MissionFileError` for what a fence cannot hold (another command, a polygon whose vertex count
+    disagrees with its items, a second return point, or one in a frame that is not relative)."""
     circles: list[FenceCircle] = []
     polygons: list[FencePolygon] = []
+    breach: tuple[float, float, float] | None = None
     k = 0
     while k < len(items):
         it = items[k]
+        if not math.isfinite(it.param1):
+            raise MissionFileError(f"fence item {it.seq} has param1 {it.param1}: no vertex count or radius")
         inclusion = it.command in (M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION)
         if it.command in _CIRCLE.values():
             circles.append(FenceCircle(_lat_lon(it), float(it.param1), inclusion))
@@ -79,15 +93,26 @@ def fence_from_items(items: Sequence[MissionItemInt]) -> tuple[tuple[FenceCircle
         elif it.command in _VERTEX.values():
             n = int(it.param1)
             run = items[k:k + n]
-            if n < 3 or len(run) < n or any(r.command != it.command or int(r.param1) != n for r in run):
+            if n < 3 or len(run) < n or any(r.command != it.command or r.param1 != it.param1 for r in run):
                 raise MissionFileError(f"fence item {it.seq} starts a polygon of {it.param1:g} vertices that its "
                                        "items do not hold")
             polygons.append(FencePolygon(tuple(_lat_lon(r) for r in run), inclusion))
             k += n
+        elif it.command == _RETURN and breach is None:
+            breach = (*_lat_lon(it), _relative_alt(it, "fence return point"))
+            k += 1
         else:
-            raise MissionFileError(f"fence item {it.seq} is command {it.command}: a .plan geofence holds polygons "
-                                   "and circles only (save it as .waypoints to keep every item)")
-    return tuple(circles), tuple(polygons)
+            raise MissionFileError(f"fence item {it.seq} is command {it.command}: a fence holds polygon vertices, "
+                                   "circles and one return point")
+    return tuple(circles), tuple(polygons), breach
+
+
+def _relative_alt(it: MissionItemInt, what: str) -> float:
+    """A .plan holds these altitudes above home; a vehicle's AMSL one would be read wrong, so it is refused."""
+    if it.frame not in _RELATIVE:
+        raise MissionFileError(f"{what} {it.seq} is in frame {it.frame}, not relative to home: a .plan holds "
+                               "altitudes above home (save it as .waypoints to keep its frame)")
+    return float(it.z)
 
 
 def rally_from_items(items: Sequence[MissionItemInt]) -> tuple[tuple[float, float, float], ...]:
@@ -95,5 +120,18 @@ def rally_from_items(items: Sequence[MissionItemInt]) -> tuple[tuple[float, floa
     for it in items:
         if it.command != M.MAV_CMD_NAV_RALLY_POINT:
             raise MissionFileError(f"rally item {it.seq} is command {it.command}, not a rally point")
-        out.append((*_lat_lon(it), float(it.z)))
+        out.append((*_lat_lon(it), _relative_alt(it, "rally point")))
     return tuple(out)
+
+
+def check_items(items: Sequence[MissionItemInt], mission_type: int) -> None:
+    """A fence's or rally points' items hold only their own commands (a mission's waypoints sent as a
+    fence would be refused by the vehicle, or worse, taken); `MissionFileError` names the first other."""
+    allowed = {FENCE: {*_VERTEX.values(), *_CIRCLE.values(), _RETURN}, RALLY: {M.MAV_CMD_NAV_RALLY_POINT}}.get(mission_type)
+    if allowed is None:
+        return
+    for it in items:
+        if it.command not in allowed:
+            kind = "fence" if mission_type == FENCE else "rally"
+            raise MissionFileError(f"item {it.seq} is command {it.command}, which a {kind} does not hold "
+                                   f"(is this a mission file? --type mission)")

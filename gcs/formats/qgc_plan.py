@@ -107,19 +107,28 @@ class QgcPlan:
     fence_circles: tuple[FenceCircle, ...] = field(default=())
     fence_polygons: tuple[FencePolygon, ...] = field(default=())
     rally_points: tuple[tuple[float, float, float], ...] = field(default=())
+    #: The fence's breach return point (lat, lon, alt m above home): where ArduPilot's FENCE_ACTION
+    #: RTL goes; QGC's geoFence ``breachReturn``.
+    breach_return: tuple[float, float, float] | None = None
 
 
 # --------------------------------------------------------------------------- parse
 
 
-def parse_plan(text: str, *, first_seq: int = 1) -> QgcPlan:
-    """A `QgcPlan` from ``.plan`` text; `MissionFileError` with the JSON path on the first broken rule."""
+def parse_plan(text: str, *, first_seq: int = 1, items: bool = True) -> QgcPlan:
+    """A `QgcPlan` from ``.plan`` text; `MissionFileError` with the JSON path on the first broken rule.
+
+    ``items`` False leaves the mission's items unread (an empty tuple): a fence or the rally points
+    are taken from a plan whose survey (a ComplexItem) this reader refuses.
+    """
     try:
         doc = json.loads(text.removeprefix("\ufeff"))  # a BOM from a Windows editor is not JSON
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"not JSON: {exc.msg} (line {exc.lineno} column {exc.colno})", line=exc.lineno) from None
     except RecursionError:
         raise MissionFileError("not a plan: JSON nested too deeply to read") from None
+    except ValueError as exc:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        raise MissionFileError(f"not a plan: {str(exc)[:80]}") from None
     top = _obj(doc, "$")
     if top.get("fileType") != "Plan":
         raise MissionFileError(f'fileType must be "Plan", got {top.get("fileType")!r}', path="fileType")
@@ -137,11 +146,15 @@ def parse_plan(text: str, *, first_seq: int = 1) -> QgcPlan:
     raw_items = _key(mission, "items", "mission")
     if not isinstance(raw_items, list):
         raise MissionFileError("must be a list of items", path="mission.items")
-    items = tuple(_item(it, f"mission.items[{k}]", first_seq + k) for k, it in enumerate(raw_items))
+    got = tuple(_item(it, f"mission.items[{k}]", first_seq + k) for k, it in enumerate(raw_items)) if items else ()
     circles: tuple[FenceCircle, ...] = ()
     polygons: tuple[FencePolygon, ...] = ()
+    breach: tuple[float, float, float] | None = None
     if "geoFence" in top:
-        circles, polygons = _fence(_obj(top["geoFence"], "geoFence"))
+        gf = _obj(top["geoFence"], "geoFence")
+        circles, polygons = _fence(gf)
+        if gf.get("breachReturn") is not None:
+            breach = _position(gf["breachReturn"], "geoFence.breachReturn", 3)  # type: ignore[assignment]
     rally: tuple[tuple[float, float, float], ...] = ()
     if "rallyPoints" in top:
         rp = _obj(top["rallyPoints"], "rallyPoints")
@@ -151,7 +164,7 @@ def parse_plan(text: str, *, first_seq: int = 1) -> QgcPlan:
             raise MissionFileError("must be a list of [lat, lon, alt]", path="rallyPoints.points")
         rally = tuple(_position(p, f"rallyPoints.points[{k}]", 3) for k, p in enumerate(pts))  # type: ignore[misc]
     return QgcPlan(
-        items=items,
+        items=got,
         planned_home=home,  # type: ignore[arg-type]
         firmware_type=firmware,
         vehicle_type=vehicle,
@@ -161,6 +174,7 @@ def parse_plan(text: str, *, first_seq: int = 1) -> QgcPlan:
         fence_circles=circles,
         fence_polygons=polygons,
         rally_points=rally,
+        breach_return=breach,
     )
 
 
@@ -203,7 +217,7 @@ def _item(raw: Any, path: str, seq: int) -> MissionItemInt:
     except ValueError as err:
         raise MissionFileError(str(err), path=f"{path}.params[5]") from None
     try:
-        check_file_item(0, int(auto), tuple(p), x, y, frame)
+        check_file_item(0, int(auto), tuple(p), x, y, frame, command)
         return MissionItemInt(seq, frame, command, 0, int(auto), p[0], p[1], p[2], p[3], x, y, p[6], MISSION)
     except ValueError as err:
         raise MissionFileError(str(err), path=path) from None
@@ -342,6 +356,7 @@ def dump_plan(plan: QgcPlan) -> str:
                 for p in plan.fence_polygons
             ],
             "version": 2,
+            **({"breachReturn": list(plan.breach_return)} if plan.breach_return is not None else {}),
         },
         "groundStation": plan.ground_station,
         "mission": {

@@ -91,12 +91,12 @@ def _parse_line(raw: str, lineno: int, expected_seq: int, mission_type: int) -> 
             try:
                 vals.append(int(text))
             except ValueError:
-                raise MissionFileError(f"field {i + 1} ({name}) {text!r} is not an integer", line=lineno) from None
+                raise MissionFileError(f"field {i + 1} ({name}) {_shown(text)} is not an integer", line=lineno) from None
         else:
             try:
                 vals.append(float(text))
             except ValueError:
-                raise MissionFileError(f"field {i + 1} ({name}) {text!r} is not a number", line=lineno) from None
+                raise MissionFileError(f"field {i + 1} ({name}) {_shown(text)} is not a number", line=lineno) from None
     seq, current, frame, command = (int(v) for v in vals[:4])
     p1, p2, p3, p4, lat, lon, alt = (float(v) for v in vals[4:11])
     autocontinue = int(vals[11])
@@ -108,7 +108,7 @@ def _parse_line(raw: str, lineno: int, expected_seq: int, mission_type: int) -> 
     try:
         x = xy_from_file(lat, frame, "lat (field 9)")
         y = xy_from_file(lon, frame, "lon (field 10)")
-        check_file_item(current, autocontinue, (p1, p2, p3, p4, lat, lon, alt), x, y, frame)
+        check_file_item(current, autocontinue, (p1, p2, p3, p4, lat, lon, alt), x, y, frame, command)
         return MissionItemInt(seq, frame, command, current, autocontinue, p1, p2, p3, p4, x, y, alt, mission_type)
     except ValueError as err:
         raise MissionFileError(str(err), line=lineno) from None
@@ -134,6 +134,11 @@ def dump_waypoints(items: Iterable[MissionItemInt]) -> str:
             )
         )
     return "\n".join(out) + "\n"
+
+
+def _shown(text: str) -> str:
+    """A field quoted in an error, cut short: a 5000-digit field must not make a 5 KB line."""
+    return repr(text) if len(text) <= 40 else repr(text[:40]) + f"... ({len(text)} characters)"
 
 
 def _xy_text(value: int, frame: int) -> str:

@@ -236,16 +236,37 @@ class Router:
         return link.send_frame(link.encode(msg, self.signing.keys.get(sysid)), peer)
 
     def broadcast(self, msg: mavlink.MAVLink_message) -> int:
-        """To everyone on every link: each udpin peer heard so far, the remote of the others."""
+        """To everyone on every link: each udpin peer heard so far, the remote of the others.
+
+        Signed with the key of the vehicle heard on that peer (a vehicle that requires signing drops
+        an unsigned heartbeat, and its GCS failsafe would trip), or with the fleet's one key when all
+        vehicles share it; unsigned to a peer no keyed vehicle was heard on. One frame per key and
+        link: a frame per peer would spend a sequence number per peer, which every vehicle would
+        count as loss.
+        """
         n = 0
         for link in self.links:
-            frame = link.encode(msg, None)
-            if link.address.kind in ("udpin", "tcpin"):
-                for peer in link.live_peers():
+            peers = link.live_peers() if link.address.kind in ("udpin", "tcpin") else [None]
+            by_key: dict[bytes | None, list[Peer]] = {}
+            for peer in peers:
+                by_key.setdefault(self._broadcast_key(link, peer), []).append(peer)
+            for key, group in by_key.items():
+                frame = link.encode(msg, key)
+                for peer in group:
                     n += link.send_frame(frame, peer)
-            else:
-                n += link.send_frame(frame, None)
         return n
+
+    def _broadcast_key(self, link: Link, peer: Peer) -> bytes | None:
+        keys = self.signing.keys
+        if not keys:
+            return None
+        shared = set(keys.values())
+        if len(shared) == 1:
+            return next(iter(shared))
+        for sysid, (l, p) in self.routes.items():
+            if l is link and p == peer and sysid in keys:
+                return keys[sysid]
+        return None
 
     async def close(self) -> None:
         for link in self.links:
