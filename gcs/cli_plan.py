@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    area = _read_area(args.area, args.radius)
+    area = _read_area(args.area, args.radius, args.max_circles)
     if not math.isfinite(args.heading):
         raise _InputError(f"--heading must be finite, got {args.heading}")
     msettings = MissionSettings(
@@ -106,7 +106,7 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_area(path: Path, radius: float) -> SearchArea:
+def _read_area(path: Path, radius: float, max_circles: int) -> SearchArea:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -122,7 +122,7 @@ def _read_area(path: Path, radius: float) -> SearchArea:
     except ValueError as err:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
         raise _InputError(f"{path}: JSON not readable: {err}") from None
     area = parse_area(data, source=path.name)
-    check_radius(area, radius, label=path.name)
+    check_radius(area, radius, label=path.name, max_circles=max_circles)
     return area
 
 

@@ -89,8 +89,9 @@ def test_world_file_accepted(tmp_path: Path) -> None:
         ("AREA", ["--radius", "5000"], "smaller than one sensor circle"),
         ("AREA", ["--spacing", "500"], "strays"),
         # 3.3e9 circles: refused before the covering allocates 26 GiB of lattice.
-        ("AREA", ["--radius", "0.01"], "sensor circles, more than the 20,000 one plan may hold: "
-                                       "the smallest radius that fits is"),
+        ("AREA", ["--radius", "0.01"], "sensor circles, more than the 20,000 one plan may hold "
+                                       "(--max-circles): the smallest radius that fits is"),
+        ("AREA", ["--radius", "20", "--max-circles", "100"], "more than the 100 one plan may hold"),
         ("BIGINT", [], "ring 0 position 0 must be [lon, lat], two finite numbers"),
         ("[" * 100_000 + "]" * 100_000, [], "nested too deeply"),
         ('{"type": "FeatureCollection", "features": [' + "1" * 5000 + "]}", [], "not readable"),

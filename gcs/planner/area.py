@@ -127,13 +127,15 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
     return area
 
 
-def check_radius(area: SearchArea, radius: float, *, label: str = "area") -> None:
+def check_radius(area: SearchArea, radius: float, *, label: str = "area", max_circles: int = MAX_CIRCLES) -> None:
     """Refuse a sensor radius the area cannot be planned with.
 
     An area smaller than one circle (pi R^2) has nothing to plan (one circle
-    at home covers it); one needing more than `MAX_CIRCLES` circles, or more
-    than `MAX_LATTICE_CELLS` lattice cells over its bounding box, is refused
-    before the covering allocates them, with the smallest radius that fits.
+    at home covers it); one needing more than ``max_circles`` circles
+    (default `MAX_CIRCLES`: about 20 s of planning here; a larger search can
+    raise it), or more than `MAX_LATTICE_CELLS` lattice cells over its
+    bounding box, is refused before the covering allocates them, with the
+    smallest radius that fits.
     """
     if not (radius > 0.0 and math.isfinite(radius)):
         raise AreaError(f"sensor radius must be > 0 m, got {radius!r}")
@@ -144,11 +146,12 @@ def check_radius(area: SearchArea, radius: float, *, label: str = "area") -> Non
             f"(pi R^2 = {circle:.0f} m2 for R = {radius:g} m): nothing to plan"
         )
     circles, cells = circle_counts(area, radius)
-    if circles <= MAX_CIRCLES and cells <= MAX_LATTICE_CELLS:
+    if circles <= max_circles and cells <= MAX_LATTICE_CELLS:
         return
-    fits = _round_up(_smallest_radius(area))
-    if circles > MAX_CIRCLES:
-        what = f"needs {_count(circles)} sensor circles, more than the {MAX_CIRCLES:,} one plan may hold"
+    fits = _round_up(_smallest_radius(area, max_circles))
+    if circles > max_circles:
+        what = (f"needs {_count(circles)} sensor circles, more than the {max_circles:,} one plan may hold "
+                "(--max-circles)")
     else:
         minx, miny, maxx, maxy = area.polygon.bounds
         what = (f"needs a lattice of {_count(cells)} cells over its {(maxx - minx) / 1000:.1f} x "
@@ -174,13 +177,13 @@ def circle_counts(area: SearchArea, radius: float) -> tuple[float, float]:
     return circles, cells
 
 
-def _smallest_radius(area: SearchArea) -> float:
+def _smallest_radius(area: SearchArea, max_circles: int = MAX_CIRCLES) -> float:
     """The radius at which `circle_counts` meets the caps: both counts are quadratics in 1/R, solved for R."""
     a, p = area.area_m2, float(area.polygon.length)
     minx, miny, maxx, maxy = area.polygon.bounds
     w, h = maxx - minx, maxy - miny
     # N k R^2 = A + P R + pi R^2
-    qa = MAX_CIRCLES * _HEX_CELL - math.pi
+    qa = max_circles * _HEX_CELL - math.pi
     r_circles = (p + math.sqrt(p * p + 4.0 * qa * a)) / (2.0 * qa)
     # M k R^2 = (W + 3 R)(H + 2 sqrt(3) R)
     qa = MAX_LATTICE_CELLS * _HEX_CELL - 6.0 * _SQRT3
