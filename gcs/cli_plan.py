@@ -37,7 +37,13 @@ from gcs.formats.waypoints import dump_waypoints
 from gcs.geometry.coverage import hex_cover
 from gcs.geometry.dubins import compass_to_math, sample_all
 from gcs.planner.allocation import Allocation, AllocationSettings, allocate
-from gcs.planner.area import AreaError, SearchArea, check_radius, parse_area
+from gcs.planner.area import (
+    MAX_CIRCLES,
+    AreaError,
+    SearchArea,
+    check_radius,
+    parse_area,
+)
 from gcs.planner.mission_items import (
     MissionSettings,
     home_item,
@@ -63,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    area = _read_area(args.area, args.radius, args.max_circles)
+    area = _read_area(args.area, args.radius, args.max_circles or MAX_CIRCLES)
     if not math.isfinite(args.heading):
         raise _InputError(f"--heading must be finite, got {args.heading}")
     msettings = MissionSettings(

@@ -45,7 +45,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--cruise-speed", type=positive, default=15.0, help="cruiseSpeed in .plan (m/s)")
     p.add_argument("--headings", choices=("dp", "bisector"), default="dp", help="heading choice along tours")
     p.add_argument("--no-figure", action="store_true", help="do not draw plan.png")
-    p.add_argument("--max-circles", type=whole(1), default=20_000,
+    p.add_argument("--max-circles", type=whole(1), default=None,  # None: gcs.planner.area.MAX_CIRCLES
                    help="refuse a plan needing more sensor circles than this (default 20000, about 20 s of "
                         "planning on two cores; memory grows with it)")
     p.set_defaults(func=_run_plan)

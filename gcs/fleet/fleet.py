@@ -175,8 +175,7 @@ class Fleet:
 
     def _discovered(self, sysid: int, hb: M.MAVLink_message, now: float) -> None:
         profile = profile_for(hb.autopilot, hb.type)
-        v = Vehicle(self, sysid, hb.get_srcComponent(), profile)
-        v.autopilot, v.mav_type = int(hb.autopilot), int(hb.type)
+        v = Vehicle(self, sysid, hb.get_srcComponent(), profile, int(hb.autopilot), int(hb.type))
         self.vehicles[sysid] = v
         v._event("discovered", now, profile=profile.name)
         if not profile.streams_by_default and self.settings.request_streams:

@@ -72,14 +72,15 @@ class CommandRefused(Exception):
 
 
 class Vehicle:
-    def __init__(self, fleet: "Fleet", sysid: int, compid: int = 1, profile: AutopilotProfile = UNKNOWN) -> None:
+    def __init__(self, fleet: "Fleet", sysid: int, compid: int = 1, profile: AutopilotProfile = UNKNOWN,
+                 autopilot: int = 0, mav_type: int = 0) -> None:
         self.fleet = fleet
         self.sysid = sysid
         self.compid = compid
         self.profile = profile
         # The heartbeat's MAV_AUTOPILOT and MAV_TYPE at discovery (a .plan's firmwareType and vehicleType).
-        self.autopilot = 0
-        self.mav_type = 0
+        self.autopilot = autopilot
+        self.mav_type = mav_type
         self.lost = False
         self._v: dict[str, object] = {"sysid": sysid, "t": 0.0}
         self._subscribers: list[asyncio.Queue[VehicleEvent]] = []

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from gcs.protocol.dialect import mavlink as M
 from gcs.protocol.mission import FENCE, RALLY, MissionItemInt
 
-from ._common import NAN_XY, MissionFileError
+from ._common import MissionFileError, xy_from_file, xy_to_file
 from .qgc_plan import FenceCircle, FencePolygon
 
 __all__ = ["check_items", "fence_from_items", "fence_items", "rally_from_items", "rally_items"]
@@ -38,13 +38,13 @@ _RETURN = M.MAV_CMD_NAV_FENCE_RETURN_POINT
 _RELATIVE = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
-def _e7(deg: float) -> int:
-    return round(deg * 1e7)
-
-
 def _item(seq: int, frame: int, command: int, param1: float, lat: float, lon: float, alt: float,
           mission_type: int) -> MissionItemInt:
-    return MissionItemInt(seq, frame, command, 0, 1, param1, 0.0, 0.0, 0.0, _e7(lat), _e7(lon), alt, mission_type)
+    try:  # the files' own degrees -> degE7 conversion, with its range check
+        x, y = xy_from_file(lat, frame, "latitude"), xy_from_file(lon, frame, "longitude")
+    except ValueError as err:
+        raise MissionFileError(f"item {seq}: {err}") from None
+    return MissionItemInt(seq, frame, command, 0, 1, param1, 0.0, 0.0, 0.0, x, y, alt, mission_type)
 
 
 def fence_items(circles: Sequence[FenceCircle], polygons: Sequence[FencePolygon],
@@ -68,9 +68,10 @@ def rally_items(points: Sequence[tuple[float, float, float]]) -> list[MissionIte
 
 
 def _lat_lon(it: MissionItemInt) -> tuple[float, float]:
-    if it.x == NAN_XY or it.y == NAN_XY:
+    lat, lon = xy_to_file(it.x, it.frame), xy_to_file(it.y, it.frame)
+    if math.isnan(lat) or math.isnan(lon):
         raise MissionFileError(f"item {it.seq} has no position: a fence vertex, circle or rally point needs one")
-    return it.x / 1e7, it.y / 1e7  # a division, as the files' own conversion: 80500000 / 1e7 is 8.05
+    return lat, lon
 
 
 def fence_from_items(items: Sequence[MissionItemInt]) -> tuple[

@@ -244,28 +244,26 @@ class Router:
         link: a frame per peer would spend a sequence number per peer, which every vehicle would
         count as loss.
         """
+        shared = set(self.signing.keys.values())
+        fleet_key = next(iter(shared)) if len(shared) == 1 else None
         n = 0
         for link in self.links:
             peers = link.live_peers() if link.address.kind in ("udpin", "tcpin") else [None]
             by_key: dict[bytes | None, list[Peer]] = {}
             for peer in peers:
-                by_key.setdefault(self._broadcast_key(link, peer), []).append(peer)
+                key = fleet_key if fleet_key is not None else self._key_heard_on(link, peer)
+                by_key.setdefault(key, []).append(peer)
             for key, group in by_key.items():
                 frame = link.encode(msg, key)
                 for peer in group:
                     n += link.send_frame(frame, peer)
         return n
 
-    def _broadcast_key(self, link: Link, peer: Peer) -> bytes | None:
-        keys = self.signing.keys
-        if not keys:
-            return None
-        shared = set(keys.values())
-        if len(shared) == 1:
-            return next(iter(shared))
+    def _key_heard_on(self, link: Link, peer: Peer) -> bytes | None:
+        """The key of a keyed vehicle last heard on this link and peer, if any."""
         for sysid, (l, p) in self.routes.items():
-            if l is link and p == peer and sysid in keys:
-                return keys[sysid]
+            if l is link and p == peer and sysid in self.signing.keys:
+                return self.signing.keys[sysid]
         return None
 
     async def close(self) -> None:
