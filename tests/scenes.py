@@ -82,3 +82,21 @@ def scan_world(world: World | str, *, offset: float = 30.0, speed: float = 20.0,
         out.append((np.column_stack([px[hit], py[hit]]), c[hit], np.repeat(est, beams, 0).reshape(n, beams, 2)[hit],
                     np.repeat(tt, beams).reshape(n, beams)[hit], idx[hit], np.full(int(hit.sum()), k + 1)))
     return Scan(*(np.concatenate([o[i] for o in out]) for i in range(6)))
+
+
+def barn_and_silo(seed: int = 0) -> tuple[np.ndarray, np.ndarray, shapely.Polygon, shapely.Polygon]:
+    """Returns of a 70 x 45 m barn and a 25 m silo 12 m east of it, each seen from its own far sides
+    only (the barn from the west, north and south, the silo round 240 degrees of its east): together
+    seen from all round, but no ray ever crossed the gap between them.  (points, origins, barn, silo)."""
+    rng = np.random.default_rng(seed)
+    xs = np.arange(-69.5, 0.0, 0.5)
+    ys = np.arange(0.5, 45.0, 0.5)
+    a = np.radians(np.arange(-120.0, 120.0, 1.0))
+    u = np.column_stack([np.cos(a), np.sin(a)])
+    centre = np.array([37.0, 22.5])
+    pts = np.vstack([np.column_stack([xs, np.full_like(xs, 45.0)]), np.column_stack([xs, np.zeros_like(xs)]),
+                     np.column_stack([np.full_like(ys, -70.0), ys]), centre + 25.0 * u])
+    org = np.vstack([np.column_stack([xs, np.full_like(xs, 65.0)]), np.column_stack([xs, np.full_like(xs, -20.0)]),
+                     np.column_stack([np.full_like(ys, -90.0), ys]), centre + 45.0 * u])
+    return (pts + rng.normal(0.0, 0.05, pts.shape), org, shapely.box(-70.0, 0.0, 0.0, 45.0),
+            shapely.Point(*centre).buffer(25.0, quad_segs=64))

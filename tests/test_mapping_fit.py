@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from gcs.mapping.fit import FitSettings, fit_pieces, refine_vertices
 from gcs.mapping.outline import outline
 from sitl_stub.world import load_world
-from tests.scenes import scan_world
+from tests.scenes import barn_and_silo, scan_world
 
 
 def iou(a: shapely.Geometry, b: shapely.Geometry) -> float:
@@ -75,6 +75,18 @@ def test_two_clouds_are_two_pieces_and_strays_join_neither() -> None:
     assert set(out.labels[:600]) == {out.labels[0]} and set(out.labels[600:1200]) == {out.labels[600]}
     assert out.labels[0] != out.labels[600]
     assert (out.labels[-2:] == -1).all()
+
+
+def test_two_obstacles_seen_from_their_far_sides_are_two_pieces_however_the_pair_was_seen() -> None:
+    # Judged as one, the pair was seen from all round, and the fill 15 m round its returns bridged
+    # the unseen 12 m gap: one piece over both (IoU 0.40 and 0.31).
+    pts, org, barn, silo = barn_and_silo()
+    pieces = fit_pieces(pts, org)
+    assert len(pieces) == 2
+    by_area = sorted(pieces, key=lambda f: -f.polygon.area)
+    assert iou(by_area[0].polygon, barn) > 0.95
+    assert iou(by_area[1].polygon, silo) > 0.75  # its west cap was never seen
+    assert not by_area[0].polygon.intersects(by_area[1].polygon)
 
 
 def test_refined_vertices_move_onto_the_middle_of_the_noise() -> None:

@@ -13,7 +13,7 @@ from gcs.mapping.global_map import GlobalMap
 from gcs.mapping.local_map import LocalMap, MapSettings
 from sitl_stub.score import score_map
 from sitl_stub.world import load_world
-from tests.scenes import scan_world
+from tests.scenes import barn_and_silo, scan_world
 
 EYE = np.eye(2) * 0.04
 
@@ -118,6 +118,36 @@ def test_global_fusion_joins_halves_seen_by_two_vehicles_and_is_incremental() ->
     mb.add(returns(2, 0.0, 2 * np.pi, 3))
     changed = mb.fuse(3.0, final=True)
     assert changed == [g.id]  # the same obstacle, refitted, keeps its id
+
+
+def test_one_vehicles_obstacles_that_touch_stay_as_its_local_map_holds_them() -> None:
+    # Its two fits touch (their unseen fills meet in the gap), so they are one group; a refit of
+    # their union decided across nothing and joined them.
+    pts, org, _, _ = barn_and_silo()
+    lm = LocalMap(1)
+    lm.add(pts, np.repeat(EYE[None], len(pts), axis=0), org, 1.0)
+    lm.update(1.0, force=True)
+    local = lm.obstacles()
+    assert len(local) == 2 and local[0].shape.polygon.distance(local[1].shape.polygon) < 3.0
+    gm = GlobalMap()
+    gm.fuse({1: lm}, 1.0)
+    assert sorted(round(g.shape.polygon.area) for g in gm.obstacles.values()) == \
+        sorted(round(o.shape.polygon.area) for o in local)
+    assert gm.counters["group_refits"] == 0
+
+
+def test_a_sliver_track_beside_a_vehicles_obstacle_is_refitted_into_it() -> None:
+    # A few returns its association left on a track of their own are a fragment, not an obstacle.
+    p, c, o = ring_points(0, 0, 20, 1500, 0.0, 2 * np.pi, 1)
+    lm = LocalMap(1)
+    lm.add(p, c, o, 1.0)
+    q, qc, qo = ring_points(0, 0, 23.5, 60, 0.2, 0.6, 2)
+    lm.add(q, qc, qo, 1.0)
+    lm.update(1.0, force=True)
+    assert [o.points for o in lm.obstacles()] == [1500, 60]  # 3.5 m out: too far to gate to the ring
+    gm = GlobalMap()
+    gm.fuse({1: lm}, 1.0)
+    assert len(gm.obstacles) == 1 and gm.counters["group_refits"] == 1
 
 
 def test_the_map_file_is_what_the_scorer_reads_and_finds_every_obstacle() -> None:

@@ -103,6 +103,17 @@ class GlobalMap:
                 results.extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
                 continue
             members = [entries[i][1] for i in idx]
+            if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and _apart(members):
+                # One vehicle's obstacles only: there is nothing across vehicles to decide, and its local
+                # map holds them apart (its association merges what grew together).  Refitted as one,
+                # the barn and the silo 12 m apart, seen by one search pass from the north, became one:
+                # their shadows, both unseen, meet south of the gap.
+                sysid = entries[idx[0]][0]
+                for m in members:
+                    shapes = self._refit([(sysid, m.id)], local_maps, True) if polish else [m.shape]
+                    results.extend((s, m.observed_by, m.updated, key, None) for s in shapes)
+                new_groups[(key, polish)] = []
+                continue
             updated = max(m.updated for m in members)
             observed = frozenset().union(*(m.observed_by for m in members))
             explained = None if polish else self._explained([(entries[i][0], entries[i][1]) for i in idx],
@@ -306,6 +317,20 @@ class GlobalMap:
                                  "properties": {**props, "vertices": len(g.shape.vertices), "arcs": [],
                                                 "area_m2": round(g.shape.polygon.area, 3)}})
         return {"type": "FeatureCollection", "features": features}
+
+
+def _apart(members: list[Any], share: float = 0.25, overlap: float = 0.3) -> bool:
+    """Whether one vehicle's obstacles in a group are several: each has at least ``share`` of the
+    largest one's returns (a sliver next to a big obstacle is a fragment its association missed),
+    and no two overlap by more than ``overlap`` of the smaller (two tracks of one obstacle)."""
+    most = max(m.points for m in members)
+    if any(m.points < share * most for m in members):
+        return False
+    for i, a in enumerate(members):
+        for b in members[i + 1:]:
+            if _overlap(a.shape.polygon, b.shape.polygon) > overlap * min(a.shape.polygon.area, b.shape.polygon.area):
+                return False
+    return True
 
 
 def _spread(points: F64, n: int) -> F64:

@@ -28,6 +28,9 @@ So the outline is built on a small raster round the points:
   `round_m` round the returns (an orbit less than about 60 % flown counts
   as one-sided); 15 m round a one-sided view was a crescent with its ends grown
   sideways, while the rest of the obstacle lies in the rays' shadow.
+  Returns that fall apart into clusters (two obstacles in a group refit of
+  the global map) are judged cluster by cluster, each one's fill kept on
+  its own side (`_unseen`).
   Free space does not carve the closed region: with a noisy bearing, the
   recorded path of a grazing ray crosses a thin wall it never entered (a
   1 degree error is a metre at 60 m), and carving with it cut the bundled
@@ -52,6 +55,8 @@ from scipy.spatial import cKDTree
 __all__ = ["OutlineSettings", "Outline", "outline"]
 
 F64 = NDArray[np.float64]
+
+MIN_CLUSTER_SHARE = 0.25  # of an outline's returns, for a cluster of them to be judged on its own (`_unseen`)
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,16 +145,9 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
 
     occb = occ > 0
     freeb = _dilate(free > occ, 1) & ~occb
-    closed = _erode(_fill_holes(_dilate(occb, k_close)), k_close)
-    if _surround(pts[solid], org[solid]) < s.surround:
-        # What the seen surface hides from the sensors that saw it, and the cells round the returns
-        # (a face seen edge-on hides little along its own rays).  Not for views from all round:
-        # their seen boundary closes by itself, and there the shadow of a few returns of a
-        # neighbour held in the track (the barn's, in the silo's) ran on into the gap between them.
-        hidden = _hidden(pts[solid], org[solid], lo, c, occb, freeb, s.shadow_m, s.free_run_m)
-        near = hidden | (ndimage.distance_transform_edt(~occb) <= s.round_m / c)
-    else:
-        near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+    grown = _dilate(occb, k_close)
+    closed = _erode(_fill_holes(grown), k_close)
+    near = _unseen(pts[solid], org[solid], ij[solid], lo, c, occb, freeb, grown, s)
     # Free space carves only the unseen fill: a region the seen boundary closes is kept whole, because a
     # ray's recorded path (noisy bearing) can graze through a thin wall it never entered.
     mask = closed | (near & ~freeb) | occb
@@ -189,6 +187,66 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         rings.append(ring)
     labels = piece_of_label[lab[ij[:, 1], ij[:, 0]]]
     return Outline(tuple(rings), labels)
+
+
+def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: NDArray[np.bool_],
+            freeb: NDArray[np.bool_], grown: NDArray[np.bool_], s: OutlineSettings) -> NDArray[np.bool_]:
+    """The unseen cells taken for obstacle (before free space carves them), from the returns ``pts``.
+
+    How the returns were seen decides it (module docstring): from all round,
+    every cell within ``reach_m``; from one side, the rays' shadows and
+    ``round_m`` round the returns.  Where the closed occupied cells fall
+    apart into several clusters (a group refit of the global map: two
+    obstacles 12 m apart and a vehicle's sliver of one), each cluster is
+    judged on its own returns, and its fill stays on its own side: a
+    surround cluster's within its returns' convex hull, a one-sided one's
+    round fill short of the line where another cluster's returns are
+    nearer.  Judged as one, the union of the barn and the silo of the
+    `default` world, seen from both sides of the pair, counted as seen
+    from all round, and the 15 m fill bridged the unseen gap between them
+    (the demo's merged barn and silo).  Shadows are evidence of their
+    own (space behind a seen surface) and may still join two clusters.
+    """
+    # Clusters: returns within 2 close_m of each other (``grown``: the occupied cells dilated by
+    # close_m; the closing itself leaves the gaps of a sparsely seen straight wall open).
+    clusters, n = ndimage.label(grown)
+    of = clusters[ij[:, 1], ij[:, 0]]  # every return's cell is occupied, so inside a cluster
+    # Stray returns make clusters of their own: only two that each hold a good share of the returns
+    # are two things (in a group refit of the barn and the silo, 54 % and 38 %).
+    if n <= 1 or int(np.sum(np.bincount(of, minlength=n + 1)[1:] >= MIN_CLUSTER_SHARE * len(pts))) < 2:
+        if _surround(pts, org) < s.surround:
+            # What the seen surface hides from the sensors that saw it, and the cells round the returns
+            # (a face seen edge-on hides little along its own rays).  Not for views from all round:
+            # their seen boundary closes by itself, and there the shadow of a few returns of a
+            # neighbour held in the track (the barn's, in the silo's) ran on into the gap between them.
+            hidden = _hidden(pts, org, lo, c, occb, freeb, s.shadow_m, s.free_run_m)
+            return hidden | (ndimage.distance_transform_edt(~occb) <= s.round_m / c)
+        return ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+    surround = np.zeros(n + 1, dtype=bool)
+    for k in range(1, n + 1):
+        mine = of == k
+        surround[k] = bool(mine.any()) and _surround(pts[mine], org[mine]) >= s.surround
+    dist, (iy, ix) = ndimage.distance_transform_edt(~occb, return_indices=True)
+    nearest = clusters[iy, ix]  # the cluster of each cell's nearest occupied cell
+    fill = (dist <= s.round_m / c) & ~surround[nearest]
+    for k in np.flatnonzero(surround).tolist():
+        mine = pts[of == k]
+        hull = shapely.MultiPoint(mine).convex_hull
+        (c0, r0), (c1, r1) = np.floor((mine.min(axis=0) - lo) / c).astype(np.int64), \
+            np.floor((mine.max(axis=0) - lo) / c).astype(np.int64) + 1
+        rows, cols = np.nonzero(nearest[r0:r1, c0:c1] == k)
+        rows, cols = rows + r0, cols + c0
+        inside = shapely.contains_xy(hull, lo[0] + c * (cols + 0.5), lo[1] + c * (rows + 0.5))
+        fill[rows[inside], cols[inside]] = True
+    # One cell of the boundary between clusters' territories stays open (a 4-connected cut).
+    border = np.zeros_like(occb)
+    border[:, :-1] |= nearest[:, :-1] != nearest[:, 1:]
+    border[:-1] |= nearest[:-1] != nearest[1:]
+    fill &= ~border
+    one = ~surround[of]
+    if one.any():
+        fill |= _hidden(pts[one], org[one], lo, c, occb, freeb, s.shadow_m, s.free_run_m)
+    return fill
 
 
 def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
