@@ -89,6 +89,17 @@ def test_two_obstacles_seen_from_their_far_sides_are_two_pieces_however_the_pair
     assert not by_area[0].polygon.intersects(by_area[1].polygon)
 
 
+@pytest.mark.parametrize("deg", [0.0, 30.0, 45.0, 90.0, 135.0])
+def test_two_walls_on_one_line_seen_face_on_stay_two_whichever_way_the_line_runs(deg: float) -> None:
+    # 14 m each, 12 m apart, seen from 30 m off one side: no ray enters the gap.  A cut one cell
+    # wide along a diagonal touched itself at corners only, and the hole filling closed it.
+    rng = np.random.default_rng(0)
+    t = np.concatenate([np.arange(-20.0, -6.0, 0.2), np.arange(6.0, 20.0, 0.2)])
+    u = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
+    pts = t[:, None] * u + rng.normal(0.0, 0.03, (len(t), 2))
+    assert len(outline(pts, t[:, None] * u + 30.0 * np.array([-u[1], u[0]])).rings) == 2
+
+
 def test_refined_vertices_move_onto_the_middle_of_the_noise() -> None:
     rng = np.random.default_rng(5)
     a = np.linspace(0, 2 * np.pi, 2000, endpoint=False)

@@ -1,8 +1,10 @@
 """The global map: local maps of all vehicles fused where they meet (a pure module).
 
 Local obstacles whose shapes come within the association link distance
-are one *group*, across vehicles.  A group of one is taken as it is; a
-group of several whose members agree (the best-observed member's curve
+are one *group*, across vehicles.  A group of one is taken as it is, and
+so are the members of a group of one vehicle's obstacles (its local map
+holds them apart; `_apart` has the exceptions); a group of several
+vehicles' obstacles whose members agree (the best-observed member's curve
 explains the others' returns once each vehicle's GPS-bias offset is
 estimated) is that member's shape, moved to the mean of the vehicles'
 offsets (a vehicle whose offset is not observable counts as zero);
@@ -110,7 +112,10 @@ class GlobalMap:
                 # their shadows, both unseen, meet south of the gap.
                 sysid = entries[idx[0]][0]
                 for m in members:
-                    shapes = self._refit([(sysid, m.id)], local_maps, True) if polish else [m.shape]
+                    shapes = [m.shape]
+                    if polish:
+                        shapes = self._refit([(sysid, m.id)], local_maps, True)
+                        self.counters["group_refits"] += 1
                     results.extend((s, m.observed_by, m.updated, key, None) for s in shapes)
                 new_groups[(key, polish)] = []
                 continue

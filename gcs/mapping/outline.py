@@ -30,7 +30,8 @@ So the outline is built on a small raster round the points:
   sideways, while the rest of the obstacle lies in the rays' shadow.
   Returns that fall apart into clusters (two obstacles in a group refit of
   the global map) are judged cluster by cluster, each one's fill kept on
-  its own side (`_unseen`).
+  its own side (`_unseen`): a cluster seen from all round fills its
+  returns' convex hull rather than 15 m round them.
   Free space does not carve the closed region: with a noisy bearing, the
   recorded path of a grazing ray crosses a thin wall it never entered (a
   1 degree error is a metre at 60 m), and carving with it cut the bundled
@@ -195,20 +196,21 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
 
     How the returns were seen decides it (module docstring): from all round,
     every cell within ``reach_m``; from one side, the rays' shadows and
-    ``round_m`` round the returns.  Where the closed occupied cells fall
-    apart into several clusters (a group refit of the global map: two
-    obstacles 12 m apart and a vehicle's sliver of one), each cluster is
+    ``round_m`` round the returns.  Where the returns fall apart into
+    several clusters (of ``grown``, the occupied cells dilated by
+    ``close_m``: in a group refit of the global map, two obstacles 12 m
+    apart and a vehicle's sliver of one), each cluster is
     judged on its own returns, and its fill stays on its own side: a
     surround cluster's within its returns' convex hull, a one-sided one's
-    round fill short of the line where another cluster's returns are
-    nearer.  Judged as one, the union of the barn and the silo of the
+    round fill a cell short of the line where another cluster's returns
+    are nearer.  Judged as one, the union of the barn and the silo of the
     `default` world, seen from both sides of the pair, counted as seen
     from all round, and the 15 m fill bridged the unseen gap between them
     (the demo's merged barn and silo).  Shadows are evidence of their
     own (space behind a seen surface) and may still join two clusters.
     """
-    # Clusters: returns within 2 close_m of each other (``grown``: the occupied cells dilated by
-    # close_m; the closing itself leaves the gaps of a sparsely seen straight wall open).
+    # Clusters: returns within 2 close_m of each other along the raster's axes (1.4 close_m across its
+    # diagonals: the cross's dilation); the closing itself leaves a sparsely seen straight wall's gaps open.
     clusters, n = ndimage.label(grown)
     of = clusters[ij[:, 1], ij[:, 0]]  # every return's cell is occupied, so inside a cluster
     # Stray returns make clusters of their own: only two that each hold a good share of the returns
@@ -238,10 +240,16 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
         rows, cols = rows + r0, cols + c0
         inside = shapely.contains_xy(hull, lo[0] + c * (cols + 0.5), lo[1] + c * (rows + 0.5))
         fill[rows[inside], cols[inside]] = True
-    # One cell of the boundary between clusters' territories stays open (a 4-connected cut).
+    # Both cells of every pair across the line between clusters' territories stay open: a cut that is
+    # 4-connected whichever way the line runs (one cell of each pair left a diagonal line a staircase
+    # of cells touching at corners only, which the final hole filling took for holes and filled).
     border = np.zeros_like(occb)
-    border[:, :-1] |= nearest[:, :-1] != nearest[:, 1:]
-    border[:-1] |= nearest[:-1] != nearest[1:]
+    across = nearest[:, :-1] != nearest[:, 1:]
+    border[:, :-1] |= across
+    border[:, 1:] |= across
+    across = nearest[:-1] != nearest[1:]
+    border[:-1] |= across
+    border[1:] |= across
     fill &= ~border
     one = ~surround[of]
     if one.any():
