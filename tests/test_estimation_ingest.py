@@ -11,6 +11,7 @@ from gcs.estimation.ingest import (
     AttitudeObs,
     DistanceReading,
     GlobalFix,
+    IngestSettings,
     LocalFix,
     MessageIngest,
     ObstacleSectors,
@@ -272,8 +273,28 @@ def test_obstacle_distance_rejections(kw, reason):
 
 def test_unused_types_are_ignored_not_rejected():
     ing = MessageIngest()
-    assert ing.observe(M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3)) is None
+    assert ing.observe(M.MAVLink_system_time_message(0, 1000)) is None
     assert ing.rejects.total == 0 and ing.counters.ignored == 1
+
+
+def hb(armed: bool):
+    mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, mode, 0, M.MAV_STATE_ACTIVE, 3)
+
+
+def test_ranges_while_disarmed_are_refused_and_counted():
+    # A crashed vehicle keeps streaming what its sensor sees from where it lies (the stub's do).
+    ing = MessageIngest()
+    assert ing.observe(ds(1000)) is not None  # before any heartbeat: taken
+    assert ing.observe(hb(armed=False)) is None and ing.armed is False
+    assert ing.observe(ds(1100)) is None and ing.observe(od(1_200_000)) is None
+    assert ing.rejects.as_dict() == {"disarmed": 2}
+    assert ing.observe(gpi(1300)) is not None  # positions still count
+    ing.observe(hb(armed=True))
+    assert ing.observe(ds(1400)) is not None
+    taking = MessageIngest(IngestSettings(ranges_when_disarmed=True))
+    taking.observe(hb(armed=False))
+    assert taking.observe(ds(1000)) is not None
 
 
 def _euler_from_name(name: str) -> tuple[float, float, float]:

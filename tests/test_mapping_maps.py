@@ -136,18 +136,18 @@ def test_one_vehicles_obstacles_that_touch_stay_as_its_local_map_holds_them() ->
     assert gm.counters["group_refits"] == 0
 
 
-def test_a_sliver_track_beside_a_vehicles_obstacle_is_refitted_into_it() -> None:
+def test_a_sliver_track_beside_a_vehicles_obstacle_joins_it() -> None:
     # A few returns its association left on a track of their own are a fragment, not an obstacle.
-    p, c, o = ring_points(0, 0, 20, 1500, 0.0, 2 * np.pi, 1)
+    p, c, o = ring_points(0, 0, 20, 1500, 0.0, np.pi, 1)  # half a disc, seen from outside
     lm = LocalMap(1)
     lm.add(p, c, o, 1.0)
-    q, qc, qo = ring_points(0, 0, 23.5, 60, 0.2, 0.6, 2)
+    q, qc, qo = ring_points(0, 0, 20, 60, 3.6, 3.9, 2)  # 9 m on round its edge: too far to gate to it
     lm.add(q, qc, qo, 1.0)
     lm.update(1.0, force=True)
-    assert [o.points for o in lm.obstacles()] == [1500, 60]  # 3.5 m out: too far to gate to the ring
+    assert [ob.points for ob in lm.obstacles()] == [1500, 60]
     gm = GlobalMap()
     gm.fuse({1: lm}, 1.0)
-    assert len(gm.obstacles) == 1 and gm.counters["group_refits"] == 1
+    assert len(gm.obstacles) == 1
 
 
 def test_the_map_file_is_what_the_scorer_reads_and_finds_every_obstacle() -> None:

@@ -34,6 +34,14 @@ the reboot: every stream and the clock are reset (`reboots` counts it, the
 tracker resets the filter) and the message is accepted.  So a reboot costs
 one message, and a single replayed frame cannot wipe a track.  (The
 ``time_boot_ms`` wrap after 49.7 days is not handled.)
+
+Armed state: the HEARTBEAT's armed flag is followed, and while the vehicle
+says it is disarmed its range messages are refused ("disarmed", unless
+`IngestSettings.ranges_when_disarmed`).  A disarmed vehicle is on the
+ground before take-off, or down: a crashed one keeps streaming what its
+sensor sees from where it lies, and in the demo's flights a plane down at
+a hall's corner sent thousands of returns and rays from inside it.  Until
+the first heartbeat, ranges are taken.
 """
 
 from __future__ import annotations
@@ -95,6 +103,7 @@ class Reason(StrEnum):
     BAD_INCREMENT = "bad_increment"
     NO_POSE = "no_pose"  # range message before the vehicle has a position and heading (set by the tracker)
     NO_SECTORS = "no_valid_sectors"
+    DISARMED = "disarmed"  # a range message while the vehicle's heartbeat says disarmed
 
 
 class RejectCounts(Mapping[str, int]):
@@ -146,6 +155,8 @@ class IngestSettings:
     max_local_m: float = 1e6
     #: a range beam tilted more than this from the horizontal is not used by the 2-D map, deg
     max_beam_tilt_deg: float = 10.0
+    #: take range messages while the heartbeat says disarmed (on the ground, or crashed)
+    ranges_when_disarmed: bool = False
 
 
 # ---------------------------------------------------------------- observations
@@ -324,6 +335,7 @@ class IngestCounters:
 
 _NORTH_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED})
 _BODY_FRAMES = frozenset({M.MAV_FRAME_BODY_FRD})
+_RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
 
 
 class MessageIngest:
@@ -337,6 +349,7 @@ class MessageIngest:
         self._last: dict[tuple[str, int], float] = {}
         self._reboot_candidate: float | None = None
         self._tilt = math.radians(self.settings.max_beam_tilt_deg)
+        self.armed: bool | None = None  # from the heartbeats; None before the first
         self._handlers = {
             "GLOBAL_POSITION_INT": self._global_position_int,
             "GPS_RAW_INT": self._gps_raw_int,
@@ -353,6 +366,12 @@ class MessageIngest:
     def observe(self, msg: Any) -> Observation | None:
         """The observation in ``msg``, or None (refused: counted in `rejects`; or a type not used here)."""
         kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            return None
+        if self.armed is False and kind in _RANGE_TYPES and not self.settings.ranges_when_disarmed:
+            self.reject(Reason.DISARMED)
+            return None
         handler = self._handlers.get(kind)
         if handler is None:
             self.counters.ignored += 1

@@ -42,6 +42,11 @@ class MapBuilder:
         self.counters["hits"] += int(hits.sum())
         self.counters["free"] += int((~hits).sum())
         touched: set[tuple[int, int]] = set()
+        if not hits.all():
+            free = ~hits
+            for sysid in np.unique(returns.sysid[free]).tolist():
+                m = np.flatnonzero(free)[returns.sysid[free] == sysid]
+                self.local_map(int(sysid)).add_free(returns.origin[m], returns.points[m])
         if not hits.any():
             return touched
         sysids: NDArray[np.int64] = returns.sysid[hits]

@@ -21,7 +21,9 @@ obstacle is reported as the plain polygon through its vertices.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
@@ -32,6 +34,9 @@ from gcs.geometry.biarc import vertex_tangents
 from gcs.geometry.splinegon import Splinegon
 from gcs.mapping.outline import OutlineSettings, outline
 from gcs.mapping.vertices import select_vertices
+
+if TYPE_CHECKING:
+    from gcs.mapping.free_space import RayCounts
 
 __all__ = ["FitSettings", "FittedShape", "fit_pieces", "refine_vertices"]
 
@@ -80,16 +85,17 @@ class FittedShape:
 
 
 def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings(), *,
-               polish: bool = False) -> list[FittedShape]:
+               polish: bool = False, free: Sequence[RayCounts] = ()) -> list[FittedShape]:
     """Outline the returns, split them into pieces, and fit each piece (largest first).
 
     ``polish`` adds the least-squares refinement (`polish_splinegon`):
     10-50x the cost of the local fit, so it is for the map at the end of a
-    mission or on request, not for every waypoint.
+    mission or on request, not for every waypoint.  ``free``: the seeing
+    vehicles' ray grids, for the outline (`gcs.mapping.outline.outline`).
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
-    out = outline(pts, org, settings.outline)
+    out = outline(pts, org, settings.outline, free=free)
     shapes: list[FittedShape] = []
     for k, ring in enumerate(out.rings):
         members = np.flatnonzero(out.labels == k)

@@ -164,7 +164,10 @@ class GlobalMap:
         for sysid in sorted(views):
             shift = np.zeros(2)
             if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
-                shift = self._offset(curve, _spread(np.concatenate(views[sysid]), s.explain_align_sample))
+                # A whole view's centroid is off by the bias: a start within the gate of offsets past it.
+                start = _centroid(best.shape) - np.mean([_centroid(ob.shape) for v, ob in members
+                                                          if v == sysid], axis=0)
+                shift = self._offset(curve, _spread(np.concatenate(views[sysid]), s.explain_align_sample), start)
                 if shift is None:
                     return None
                 shifts.append(shift)
@@ -175,12 +178,20 @@ class GlobalMap:
         off = -np.mean(shifts, axis=0)
         return best.shape if not off.any() else _translate(best.shape, off)
 
-    def _offset(self, curve: CurveIndex, pts: F64) -> F64 | None:
+    def _offset(self, curve: CurveIndex, pts: F64, start: F64 | None = None) -> F64 | None:
         """The translation that puts one vehicle's returns ``pts`` on ``curve``: zero when none helps, None
-        when it would exceed ``explain_max_shift_m`` (more likely a slide along the shape than a bias)."""
+        when it would exceed ``explain_max_shift_m`` (more likely a slide along the shape than a bias).
+
+        The steps start from zero, or from ``start`` when the returns lie closer to the curve there:
+        only returns within ``align_gate_m`` pull, and two vehicles' biases can differ by more (7.4 m
+        between the benchmark's two views of the kidney: no return within the gate, no step)."""
         s = self.settings
         first = moved = curve.residuals(pts)
         shift = np.zeros(2)
+        if start is not None and np.all(np.isfinite(start)) and np.hypot(*start) <= s.explain_max_shift_m:
+            there = curve.residuals(pts + start)
+            if there.spread(s.align_gate_m) < first.spread(s.align_gate_m):
+                moved, shift = there, np.asarray(start, dtype=np.float64)
         for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
             step = moved.translation(s.align_gate_m, s.align_max_condition)
             if step is None:
@@ -202,13 +213,18 @@ class GlobalMap:
         o = np.concatenate([a[2] for a in arrays])
         who = np.concatenate([np.full(len(a[0]), sysid) for (sysid, _), a in zip(members, arrays)])
         # Aligning costs several fits; it is part of the final polish, not of every live fusion.
-        if polish and len(np.unique(who)) > 1 and self.settings.align_iterations > 0:
-            p, o = self._align(p, o, who)
-        pieces = fit_pieces(p, o, self.settings.fit, polish=polish)
+        seen_by = [int(v) for v in np.unique(who)]
+        shift = {v: np.zeros(2) for v in seen_by}
+        if polish and len(seen_by) > 1 and self.settings.align_iterations > 0:
+            p, o, shift = self._align(p, o, who)
+        # Each vehicle's rays move with its returns (to the nearest cell: the grids' lattice).
+        free = tuple(local_maps[v].free.shifted(shift[v]) for v in seen_by)
+        pieces = fit_pieces(p, o, self.settings.fit, polish=polish, free=free)
         return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]
 
-    def _align(self, p: F64, o: F64, who: NDArray[np.int64]) -> tuple[F64, F64]:
-        """Shift each vehicle's returns onto the others' (one translation per vehicle).
+    def _align(self, p: F64, o: F64, who: NDArray[np.int64]) -> tuple[F64, F64, dict[int, F64]]:
+        """Shift each vehicle's returns onto the others' (one translation per vehicle): the shifted
+        returns and sensor origins, and each vehicle's shift (zeros when the alignment is not kept).
 
         Every position message of a vehicle carries the same slowly wandering
         GPS bias, so each vehicle's returns are displaced as a whole, and the
@@ -250,12 +266,13 @@ class GlobalMap:
         # wrong face, and a shift that makes the union fit worse is no alignment.
         q = p + np.array([shift[int(v)] for v in who])
         pieces = fit_pieces(q, o, s.fit)
+        none = {int(v): np.zeros(2) for v in ids}
         if base is None or not pieces or pieces[0].splinegon is None:
-            return p, o
+            return p, o, none
         if CurveIndex(pieces[0].splinegon).residuals(q).spread(s.align_gate_m) > s.align_gain * base:
-            return p, o
+            return p, o, none
         off = np.array([shift[int(v)] for v in who])
-        return p + off, o + off
+        return p + off, o + off, shift
 
     def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]],
                     new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]],
@@ -336,6 +353,11 @@ def _apart(members: list[Any], share: float = 0.25, overlap: float = 0.3) -> boo
             if _overlap(a.shape.polygon, b.shape.polygon) > overlap * min(a.shape.polygon.area, b.shape.polygon.area):
                 return False
     return True
+
+
+def _centroid(shape: FittedShape) -> F64:
+    c = shape.polygon.centroid
+    return np.array([c.x, c.y])
 
 
 def _spread(points: F64, n: int) -> F64:

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from gcs.mapping.association import AssociationSettings, CellTable, associate
 from gcs.mapping.fit import FitSettings, FittedShape, fit_pieces
+from gcs.mapping.free_space import FreeSpace
 
 __all__ = ["MapSettings", "ObstacleTrack", "MappedObstacle", "LocalMap"]
 
@@ -135,6 +136,8 @@ class LocalMap:
         self._fitted_size: dict[int, int] = {}
         self.counters = {"returns": 0, "rejected": 0, "merges": 0, "splits": 0, "refits": 0, "fit_errors": 0,
                          "strays_dropped": 0}
+        # Every ray this vehicle sent, hits stopped margin_m short as the outline stops them.
+        self.free = FreeSpace(settings.fit.outline.cell_m)
 
     # -- returns --------------------------------------------------------------
 
@@ -156,6 +159,7 @@ class LocalMap:
             pts, cov, org = pts[good], cov[good], org[good]
         if len(pts) == 0:
             return set()
+        self._add_rays(org, pts, self.settings.fit.outline.margin_m)
         comp, gated = associate(self.cells, pts, cov, self.settings.association)
         owner = np.empty(len(pts), dtype=np.int64)
         alias: dict[int, int] = {}  # obstacles merged away during this batch -> where they went
@@ -185,6 +189,22 @@ class LocalMap:
         self.counters["returns"] += len(pts)
         self.dirty |= touched
         return touched
+
+    def add_free(self, origins: F64, ends: F64) -> None:
+        """Rays that hit nothing (a max-range reading), sensor ``origins`` to ``ends`` (n, 2): free space."""
+        org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+        end = np.asarray(ends, dtype=np.float64).reshape(-1, 2)
+        if len(org) != len(end):
+            raise ValueError(f"LocalMap.add_free: {len(org)} origins, {len(end)} ends")
+        self._add_rays(org, end, 0.0)
+
+    def _add_rays(self, org: F64, end: F64, margin: float) -> None:
+        d = end - org
+        length = np.hypot(d[:, 0], d[:, 1])
+        keep = length > margin
+        if margin > 0 and keep.any():
+            end = org + d * ((length - margin) / np.where(keep, length, 1.0))[:, None]
+        self.free.add(org[keep], end[keep])
 
     def _new_track(self) -> int:
         oid = self._next_id
@@ -255,7 +275,7 @@ class LocalMap:
 
     def _refit(self, track: ObstacleTrack, t: float) -> list[int]:
         p, c, o = track.arrays()
-        pieces = fit_pieces(p, o, self.settings.fit)
+        pieces = fit_pieces(p, o, self.settings.fit, free=(self.free,))
         self.counters["refits"] += 1
         pieces = [f for f in pieces if len(f.points) >= self.settings.min_points]
         track.fit = pieces[:1]

@@ -13,7 +13,9 @@ So the outline is built on a small raster round the points:
 * occupied cells: the cells the returns fall in;
 * free cells: cells crossed by a ray (sampled along each sensor -> hit
   segment, stopping `margin_m` short of the hit so heading noise does not
-  carve into the obstacle), where free passes outnumber hits;
+  carve into the obstacle), where free passes outnumber hits.  Given the
+  seeing vehicles' ray grids (`gcs.mapping.free_space`: every ray each
+  sent, max-range ones too), those count, not only the returns' own;
 * obstacle = (closing of the occupied cells with their enclosed holes
   filled) or (unseen cells, minus the free cells).  The second term fills
   the parts of a shape that no ray reached, a horseshoe's bay sides or
@@ -44,14 +46,19 @@ pieces: an obstacle whose points fall apart into two pieces is two.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import contourpy
 import numpy as np
 import shapely
 from numpy.typing import NDArray
 from scipy import ndimage
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+if TYPE_CHECKING:
+    from gcs.mapping.free_space import RayCounts
 
 __all__ = ["OutlineSettings", "Outline", "outline"]
 
@@ -113,8 +120,14 @@ class Outline:
         return [shapely.Polygon(r) for r in self.rings]
 
 
-def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettings()) -> Outline:
-    """Outline of the obstacle the returns ``points`` (n, 2), seen from ``origins`` (n, 2), belong to."""
+def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettings(), *,
+            free: Sequence[RayCounts] = ()) -> Outline:
+    """Outline of the obstacle the returns ``points`` (n, 2), seen from ``origins`` (n, 2), belong to.
+
+    ``free``: the count grids of every ray the vehicles that saw them sent
+    (`gcs.mapping.free_space`); the space they crossed carves the fill
+    instead of these returns' own rays only.  Without, the returns' own rays.
+    """
     s = settings
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
@@ -127,7 +140,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     # one-sided view's shadow reaching past it is cut at the edge (the zero ring round the field
     # below keeps the contour closed there).
     pad = max((2 * k_close + 2) * c, s.reach_m + 3 * c)
+    grids = [g for g in free if g.cell == c]
     lo = pts.min(axis=0) - pad
+    if grids:
+        lo = np.floor(lo / c) * c  # on the grids' lattice
     hi = pts.max(axis=0) + pad
     nx, ny = (np.ceil((hi - lo) / c).astype(np.int64) + 1).tolist()
     if nx * ny > s.max_cells:
@@ -142,10 +158,15 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         solid = np.ones(len(pts), dtype=bool)
     solid &= ~_blurring(pts, org, s)
     occ = np.bincount(ij[solid, 1] * nx + ij[solid, 0], minlength=ny * nx).reshape(ny, nx).astype(np.int32)
-    free = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
+    if grids:
+        free_n = grids[0].window(lo, (ny, nx))
+        for g in grids[1:]:
+            free_n += g.window(lo, (ny, nx))
+    else:
+        free_n = _free_counts(pts, org, lo, c, (ny, nx), s.margin_m)
 
     occb = occ > 0
-    freeb = _dilate(free > occ, 1) & ~occb
+    freeb = _dilate(free_n > occ, 1) & ~occb
     grown = _dilate(occb, k_close)
     closed = _erode(_fill_holes(grown), k_close)
     near = _unseen(pts[solid], org[solid], ij[solid], lo, c, occb, freeb, grown, s)
@@ -223,7 +244,12 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
             # neighbour held in the track (the barn's, in the silo's) ran on into the gap between them.
             hidden = _hidden(pts, org, lo, c, occb, freeb, s.shadow_m, s.free_run_m)
             return hidden | (ndimage.distance_transform_edt(~occb) <= s.round_m / c)
-        return ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+        near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+        # and inside the returns' hull farther than that: where the seen boundary has a gap wider
+        # than the closing bridges, the middle of an obstacle over 30 m across was left hollow
+        # (the demo's copse, seen from three sides: IoU 0.51).
+        _fill_hull(near, pts, lo, c, ~near)
+        return near
     surround = np.zeros(n + 1, dtype=bool)
     for k in range(1, n + 1):
         mine = of == k
@@ -232,14 +258,7 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
     nearest = clusters[iy, ix]  # the cluster of each cell's nearest occupied cell
     fill = (dist <= s.round_m / c) & ~surround[nearest]
     for k in np.flatnonzero(surround).tolist():
-        mine = pts[of == k]
-        hull = shapely.MultiPoint(mine).convex_hull
-        (c0, r0), (c1, r1) = np.floor((mine.min(axis=0) - lo) / c).astype(np.int64), \
-            np.floor((mine.max(axis=0) - lo) / c).astype(np.int64) + 1
-        rows, cols = np.nonzero(nearest[r0:r1, c0:c1] == k)
-        rows, cols = rows + r0, cols + c0
-        inside = shapely.contains_xy(hull, lo[0] + c * (cols + 0.5), lo[1] + c * (rows + 0.5))
-        fill[rows[inside], cols[inside]] = True
+        _fill_hull(fill, pts[of == k], lo, c, nearest == k)
     # Both cells of every pair across the line between clusters' territories stay open: a cut that is
     # 4-connected whichever way the line runs (one cell of each pair left a diagonal line a staircase
     # of cells touching at corners only, which the final hole filling took for holes and filled).
@@ -255,6 +274,34 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
     if one.any():
         fill |= _hidden(pts[one], org[one], lo, c, occb, freeb, s.shadow_m, s.free_run_m)
     return fill
+
+
+def _fill_hull(mask: NDArray[np.bool_], pts: F64, lo: F64, c: float, where: NDArray[np.bool_]) -> None:
+    """Set the cells of ``where`` whose centres lie in the convex hull of ``pts``, in place.
+
+    Row by row: a convex polygon cuts each row's centre line in one interval
+    (shapely's point-in-polygon on every cell cost 0.7 ms an outline).
+    """
+    (c0, r0), (c1, r1) = (np.floor((pts.min(axis=0) - lo) / c).astype(np.int64),
+                          np.floor((pts.max(axis=0) - lo) / c).astype(np.int64) + 1)
+    box = where[r0:r1, c0:c1]
+    if len(pts) < 3 or not box.any():
+        return
+    try:
+        ring = pts[ConvexHull(pts).vertices]
+    except QhullError:  # all on one line: no area to fill
+        return
+    a, b = ring, np.roll(ring, -1, axis=0)
+    y = lo[1] + c * (np.arange(r0, r1) + 0.5)
+    lo_y, hi_y = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    cuts = (y[:, None] >= lo_y) & (y[:, None] < hi_y)  # rows x edges
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = a[:, 0] + (y[:, None] - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    left = np.where(cuts, x, np.inf).min(axis=1)
+    right = np.where(cuts, x, -np.inf).max(axis=1)
+    xc = lo[0] + c * (np.arange(c0, c1) + 0.5)
+    inside = (xc >= left[:, None]) & (xc <= right[:, None]) & box
+    mask[r0:r1, c0:c1] |= inside
 
 
 def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
@@ -423,13 +470,15 @@ def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
     with np.errstate(divide="ignore", invalid="ignore"):
         e1 = np.where(u != 0, (lo - o) / u, -np.inf)
         e2 = np.where(u != 0, (hi - o) / u, np.inf)
-    t_in = np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0)
+    step = 0.7 * c
+    # Samples sit at whole steps from each segment's start, wherever the raster cuts it: a raster
+    # of other bounds (a vehicle's ray grid, `gcs.mapping.free_space`) then counts the same samples.
+    t_in = np.ceil(np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0) / step) * step
     span = np.minimum(t1, np.min(np.maximum(e1, e2), axis=1)) - t_in
     keep = span > 0
     if not keep.any():
         return empty, empty
     u, o, t_in, span = u[keep], o[keep], t_in[keep], span[keep]
-    step = 0.7 * c
     counts = np.ceil(span / step).astype(np.int64)
     # In cell units every ray's samples start where it enters and advance a fixed step along it:
     # x = x0[ray] + k dx[ray], k the sample's index on its ray.  One pass over the samples per

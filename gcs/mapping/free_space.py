@@ -1,0 +1,164 @@
+"""Where a vehicle's rays have been: ray samples counted per cell on one fixed lattice (a pure module).
+
+An obstacle's outline is carved by the space its rays crossed
+(`gcs.mapping.outline`), and a track's own rays are only those that hit
+it.  A search pass sees a face and fills what it hides; the pass on the
+next lane, and every ray that found nothing (a max-range reading: free
+space), may have crossed that fill from the other side.  In the demo's
+search flights 94 % of the rays hit nothing, and filled space past the
+obstacles' unseen far sides was most of the maps' error (the pond's, the
+barn's, the silo's and the copse's: 900-3300 m2 each).
+
+So each vehicle keeps every ray it ever sent in one count grid, in tiles
+of ``TILE`` x ``TILE`` cells on the lattice of multiples of ``cell`` (the
+outline's cell), and an outline reads the window under its raster instead
+of sampling its own rays again.  Rays are sampled as the outline samples
+them (`gcs.mapping.outline._samples`, every 0.7 cell), so a window over a
+track's own rays holds the counts its own sampling would.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+# The outline's own sampler: a window over a track's own rays holds what sampling them there counts.
+from gcs.mapping.outline import _samples
+
+__all__ = ["FreeSpace", "RayCounts", "ShiftedFreeSpace", "TILE"]
+
+F64 = NDArray[np.float64]
+TILE = 128  # cells a side: 64 m at 0.5 m
+MAX_PENDING = 100_000  # rays held back before they are counted anyway (memory: 3.2 MB)
+MAX_RAY_M = 1000.0  # longer than any range sensor's reach (OBSTACLE_DISTANCE's cm in uint16: 655 m): a glitch
+
+
+class RayCounts(Protocol):
+    """What an outline reads: ray samples per cell of the ``cell`` lattice, a window at a time."""
+
+    cell: float
+
+    def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]: ...
+
+
+class FreeSpace:
+    """Ray samples per cell of the lattice ``cell`` x (i, j), summed over every `add`."""
+
+    def __init__(self, cell: float = 0.5) -> None:
+        if not (np.isfinite(cell) and cell > 0):
+            raise ValueError(f"FreeSpace cell must be finite and > 0, got {cell!r}")
+        self.cell = float(cell)
+        self._tiles: dict[tuple[int, int], NDArray[np.int32]] = {}
+        self._rays = 0
+        # Rays wait here until a window is read: a waypoint that refits nothing then costs nothing,
+        # and one batch of many rays samples cheaper per ray than a scan's worth at a time.
+        self._pending: list[tuple[F64, F64]] = []
+        self._pending_n = 0
+
+    def add(self, starts: F64, ends: F64) -> None:
+        """Count the segments ``starts`` -> ``ends`` (n, 2) in metres; non-finite or empty ones are skipped."""
+        s = np.array(starts, dtype=np.float64).reshape(-1, 2)
+        e = np.array(ends, dtype=np.float64).reshape(-1, 2)
+        if len(s) != len(e):
+            raise ValueError(f"FreeSpace.add: {len(s)} starts, {len(e)} ends")
+        self._pending.append((s, e))
+        self._pending_n += len(s)
+        if self._pending_n >= MAX_PENDING:
+            self._flush()
+
+    @property
+    def rays(self) -> int:
+        """Rays counted (skipped ones not)."""
+        self._flush()
+        return self._rays
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        s = np.concatenate([p[0] for p in self._pending])
+        e = np.concatenate([p[1] for p in self._pending])
+        self._pending, self._pending_n = [], 0
+        self._count(s, e)
+
+    def _count(self, s: F64, e: F64) -> None:
+        d = e - s
+        length = np.hypot(d[:, 0], d[:, 1])
+        ok = np.isfinite(s).all(axis=1) & np.isfinite(e).all(axis=1) & (length > 0) & (length <= MAX_RAY_M)
+        if not ok.any():
+            return
+        s, d, length = s[ok], d[ok], length[ok]
+        c = self.cell
+        i0 = np.floor(np.minimum(s.min(axis=0), (s + d).min(axis=0)) / c).astype(np.int64)
+        i1 = np.floor(np.maximum(s.max(axis=0), (s + d).max(axis=0)) / c).astype(np.int64) + 1
+        nx, ny = (i1 - i0 + 1).tolist()
+        _, flat = _samples(s, d / length[:, None], length, i0 * c, c, (ny, nx))
+        self._rays += len(s)
+        if not len(flat):
+            return
+        ix = flat % nx + i0[0]
+        iy = flat // nx + i0[1]
+        tx, ty = ix // TILE, iy // TILE
+        # Tiles numbered within the batch's span (a sort of the samples for np.unique was half the cost).
+        tx0, ty0 = int(tx.min()), int(ty.min())
+        span = int(ty.max()) - ty0 + 1
+        key = (tx - tx0) * span + (ty - ty0)
+        present = np.flatnonzero(np.bincount(key))
+        which = np.empty(int(present[-1]) + 1, dtype=np.int64)
+        which[present] = np.arange(len(present))
+        local = (iy - ty * TILE) * TILE + (ix - tx * TILE)
+        counts = np.bincount(which[key] * (TILE * TILE) + local, minlength=len(present) * TILE * TILE)
+        counts = counts.reshape(len(present), TILE, TILE).astype(np.int32)
+        for k, p in enumerate(present.tolist()):
+            tile = (tx0 + p // span, ty0 + p % span)
+            got = self._tiles.get(tile)
+            if got is None:
+                self._tiles[tile] = counts[k].copy()
+            else:
+                got += counts[k]
+
+    def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
+        """The counts of the ``shape`` (rows, columns) cells whose corner nearest the origin is ``lo``,
+        which must lie on the lattice (a multiple of ``cell`` each way)."""
+        self._flush()
+        c = self.cell
+        j = np.asarray(lo, dtype=np.float64) / c
+        i0 = np.round(j).astype(np.int64)
+        if not np.allclose(j, i0, atol=1e-6):
+            raise ValueError(f"window corner {lo} is not on the {c} m lattice")
+        ny, nx = shape
+        out = np.zeros((ny, nx), dtype=np.int64)
+        x0, y0 = int(i0[0]), int(i0[1])
+        for tx in range(x0 // TILE, (x0 + nx - 1) // TILE + 1):
+            for ty in range(y0 // TILE, (y0 + ny - 1) // TILE + 1):
+                tile = self._tiles.get((tx, ty))
+                if tile is None:
+                    continue
+                ax, ay = max(x0, tx * TILE), max(y0, ty * TILE)
+                bx, by = min(x0 + nx, (tx + 1) * TILE), min(y0 + ny, (ty + 1) * TILE)
+                out[ay - y0:by - y0, ax - x0:bx - x0] += tile[ay - ty * TILE:by - ty * TILE,
+                                                            ax - tx * TILE:bx - tx * TILE]
+        return out
+
+    def shifted(self, offset: F64) -> FreeSpace | ShiftedFreeSpace:
+        """These counts moved by ``offset`` (m), to the nearest whole cell: a vehicle's rays moved with its
+        returns when the global map aligns vehicles' views (`gcs.mapping.global_map`)."""
+        cells = np.round(np.asarray(offset, dtype=np.float64) / self.cell).astype(np.int64)
+        return self if not cells.any() else ShiftedFreeSpace(self, cells)
+
+    @property
+    def cells(self) -> int:
+        """Cells held (memory: 4 bytes each)."""
+        self._flush()
+        return len(self._tiles) * TILE * TILE
+
+
+class ShiftedFreeSpace:
+    """A `FreeSpace` read as if moved by whole ``cells`` (i, j): what `FreeSpace.shifted` returns."""
+
+    def __init__(self, base: FreeSpace, cells: NDArray[np.int64]) -> None:
+        self.base, self.cell, self._cells = base, base.cell, cells
+
+    def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
+        return self.base.window(np.asarray(lo, dtype=np.float64) - self._cells * self.cell, shape)

@@ -1,0 +1,106 @@
+"""A vehicle's ray grid: the counts an outline reads instead of sampling its returns' own rays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.mapping.fit import fit_pieces
+from gcs.mapping.free_space import TILE, FreeSpace
+from gcs.mapping.local_map import LocalMap
+from gcs.mapping.outline import _fill_hull, _free_counts
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), x0=st.integers(-400, 400), y0=st.integers(-400, 400), n=st.integers(1, 60))
+def test_a_window_holds_what_sampling_the_rays_on_that_raster_counts(seed: int, x0: int, y0: int, n: int) -> None:
+    # Across tile borders and negative coordinates: the grid is the outline's own sampling, moved.
+    rng = np.random.default_rng(seed)
+    hits = rng.uniform(-80, 80, (n, 2)) + [x0, y0]
+    org = hits + rng.uniform(-90, 90, (n, 2))
+    grid = FreeSpace(0.5)
+    d = hits - org
+    length = np.hypot(*d.T)
+    keep = length > 1.0
+    grid.add(org[keep], (org + d * ((length - 1.0) / np.where(keep, length, 1.0))[:, None])[keep])
+    lo = np.floor((hits.min(axis=0) - 20.0) / 0.5) * 0.5
+    shape = (int(rng.integers(50, 400)), int(rng.integers(50, 400)))
+    assert np.array_equal(grid.window(lo, shape), _free_counts(hits, org, lo, 0.5, shape, 1.0))
+
+
+def test_batches_add_up_and_bad_rays_are_skipped() -> None:
+    one, two = FreeSpace(), FreeSpace()
+    a = np.array([[0.0, 0.0], [-5.0, 3.0]])
+    b = np.array([[70.0, 10.0], [-200.0, 3.0]])
+    one.add(a, b)
+    two.add(a[:1], b[:1])
+    two.add(a[1:], b[1:])
+    two.add([[0.0, 0.0], [np.nan, 0.0], [0.0, 0.0]], [[0.0, 0.0], [1.0, 1.0], [5000.0, 0.0]])  # empty, NaN, 5 km
+    lo = np.array([-210.0, -20.0])
+    assert np.array_equal(one.window(lo, (60, 600)), two.window(lo, (60, 600)))
+    assert one.rays == two.rays == 2 and one.cells == two.cells <= 8 * TILE * TILE  # where the rays went only
+
+
+def test_a_window_off_the_lattice_is_refused_and_a_shift_moves_whole_cells() -> None:
+    grid = FreeSpace(0.5)
+    grid.add([[0.0, 0.25]], [[30.0, 0.25]])
+    with pytest.raises(ValueError, match="lattice"):
+        grid.window(np.array([0.2, 0.0]), (4, 4))
+    moved = grid.shifted(np.array([1.1, -0.4]))  # 2 cells east, 1 south (rounded)
+    assert np.array_equal(moved.window(np.array([-10.0, -10.0]), (40, 100)),
+                          grid.window(np.array([-11.0, -9.5]), (40, 100)))
+    assert grid.shifted(np.array([0.1, -0.2])) is grid
+
+
+def test_rays_of_another_pass_carve_what_a_one_sided_view_filled() -> None:
+    # A 40 m wall seen from the south only: its shadow fills north to the raster's edge.  The
+    # vehicle's later pass north of it saw nothing there (max-range rays): that space is free.
+    rng = np.random.default_rng(0)
+    x = np.arange(-20.0, 20.0, 0.25)
+    hits = np.column_stack([x, np.zeros_like(x)]) + rng.normal(0, 0.05, (len(x), 2))
+    org = np.column_stack([x, np.full_like(x, -30.0)])
+    alone = LocalMap(1)
+    alone.add(hits, np.repeat((np.eye(2) * 0.01)[None], len(x), axis=0), org, 1.0)
+    alone.update(1.0, force=True)
+    (before,) = alone.obstacles()
+    seen = LocalMap(1)
+    seen.add(hits, np.repeat((np.eye(2) * 0.01)[None], len(x), axis=0), org, 1.0)
+    y = np.arange(6.0, 40.0, 0.5)  # rays along the lane 6-40 m north of the wall, east to west
+    seen.add_free(np.column_stack([np.full_like(y, 60.0), y]), np.column_stack([np.full_like(y, -60.0), y]))
+    seen.update(1.0, force=True)
+    (after,) = seen.obstacles()
+    assert before.shape.polygon.bounds[3] > 12.0  # the shadow ran on north
+    assert after.shape.polygon.bounds[3] < 7.5  # to the lane's rays, and no farther
+    assert after.shape.polygon.area < 0.5 * before.shape.polygon.area
+
+
+def test_an_orbited_obstacle_with_a_gap_in_its_seen_boundary_is_not_hollow() -> None:
+    # 80 m across, 32 m of its edge never seen: the closing does not bridge the gap, and the cells
+    # more than 15 m from every return were left out (IoU 0.54; the demo's copse: 0.51).
+    rng = np.random.default_rng(1)
+    a = rng.uniform(0.8, 2 * np.pi, 3000)
+    pts = np.column_stack([40 * np.cos(a), 40 * np.sin(a)]) + rng.normal(0, 0.05, (len(a), 2))
+    org = np.column_stack([70 * np.cos(a), 70 * np.sin(a)])
+    (f,) = fit_pieces(pts, org)
+    disc = shapely.Point(0, 0).buffer(40, quad_segs=64)
+    assert f.polygon.intersection(disc).area / f.polygon.union(disc).area > 0.9
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(3, 40))
+def test_the_hull_fill_is_shapelys_point_in_hull_off_the_boundary(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-30, 30, (n, 2)) * rng.uniform(0.05, 1.0, 2)
+    lo, c = np.array([-40.0, -40.0]), 0.5
+    where = rng.random((160, 160)) < 0.7
+    got = np.zeros_like(where)
+    _fill_hull(got, pts, lo, c, where)
+    rows, cols = np.nonzero(where)
+    x, y = lo[0] + c * (cols + 0.5), lo[1] + c * (rows + 0.5)
+    hull = shapely.MultiPoint(pts).convex_hull
+    want = shapely.intersects_xy(hull, x, y)
+    differ = got[rows, cols] != want
+    assert shapely.dwithin(hull.boundary, shapely.points(np.column_stack([x[differ], y[differ]])), 1e-9).all()
