@@ -292,6 +292,8 @@ def test_ranges_while_disarmed_are_refused_and_counted():
     assert ing.observe(gpi(1300)) is not None  # positions still count
     ing.observe(hb(armed=True))
     assert ing.observe(ds(1400)) is not None
+    companion = M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+    assert ing.observe(companion) is None and ing.armed is True  # not the autopilot's state
     taking = MessageIngest(IngestSettings(ranges_when_disarmed=True))
     taking.observe(hb(armed=False))
     assert taking.observe(ds(1000)) is not None

@@ -104,3 +104,25 @@ def test_the_hull_fill_is_shapelys_point_in_hull_off_the_boundary(seed: int, n: 
     want = shapely.intersects_xy(hull, x, y)
     differ = got[rows, cols] != want
     assert shapely.dwithin(hull.boundary, shapely.points(np.column_stack([x[differ], y[differ]])), 1e-9).all()
+
+
+def test_rays_kilometres_apart_are_counted_without_a_table_the_size_of_the_span() -> None:
+    # A position glitch puts one scan 1000 km from the last: the tiles between are never allocated.
+    grid = FreeSpace()
+    grid.add([[0.0, 0.25], [1e6, 1e6 + 0.25]], [[10.0, 0.25], [1e6 + 10.0, 1e6 + 0.25]])
+    assert grid.cells == 2 * TILE * TILE
+    near, far = grid.window(np.array([0.0, 0.0]), (1, 20)), grid.window(np.array([1e6, 1e6]), (1, 20))
+    assert np.array_equal(near, far) and near.sum() == np.ceil(10.0 / 0.35)  # a sample every 0.7 cell
+
+
+def test_the_hull_fill_of_a_view_from_all_round_spans_its_own_cluster_only() -> None:
+    # A disc orbited whole, and 150 returns of a wall 50 m east held in its track: the disc's hull
+    # fill reached across the unseen 50 m to the wall (its piece's west edge moved from 49 to 25 m).
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 2 * np.pi, 1500)
+    x = rng.uniform(62, 78, 150)
+    pts = np.vstack([np.column_stack([12 * np.cos(a), 12 * np.sin(a)]), np.column_stack([x, np.zeros_like(x)])])
+    org = np.vstack([np.column_stack([37 * np.cos(a), 37 * np.sin(a)]), np.column_stack([x, np.full_like(x, -25.0)])])
+    pieces = fit_pieces(pts + rng.normal(0, 0.05, pts.shape), org)
+    assert len(pieces) == 2
+    assert min(f.polygon.bounds[0] for f in pieces if f.polygon.centroid.x > 30) > 45.0

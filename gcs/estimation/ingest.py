@@ -35,7 +35,8 @@ tracker resets the filter) and the message is accepted.  So a reboot costs
 one message, and a single replayed frame cannot wipe a track.  (The
 ``time_boot_ms`` wrap after 49.7 days is not handled.)
 
-Armed state: the HEARTBEAT's armed flag is followed, and while the vehicle
+Armed state: the autopilot's HEARTBEAT armed flag is followed (not a
+companion's or a gimbal's: MAV_AUTOPILOT_INVALID), and while the vehicle
 says it is disarmed its range messages are refused ("disarmed", unless
 `IngestSettings.ranges_when_disarmed`).  A disarmed vehicle is on the
 ground before take-off, or down: a crashed one keeps streaming what its
@@ -367,7 +368,10 @@ class MessageIngest:
         """The observation in ``msg``, or None (refused: counted in `rejects`; or a type not used here)."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
-            self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            # An autopilot's only: a companion computer's or a gimbal's says MAV_AUTOPILOT_INVALID
+            # (common.xml) and its base_mode 0 is not the vehicle's state.
+            if msg.autopilot != M.MAV_AUTOPILOT_INVALID and msg.type != M.MAV_TYPE_GCS:
+                self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             return None
         if self.armed is False and kind in _RANGE_TYPES and not self.settings.ranges_when_disarmed:
             self.reject(Reason.DISARMED)

@@ -32,6 +32,7 @@ __all__ = ["FreeSpace", "RayCounts", "ShiftedFreeSpace", "TILE"]
 F64 = NDArray[np.float64]
 TILE = 128  # cells a side: 64 m at 0.5 m
 MAX_PENDING = 100_000  # rays held back before they are counted anyway (memory: 3.2 MB)
+MAX_TILE_TABLE = 1 << 16  # tiles in a batch's span numbered by a lookup table (a 16 km square)
 MAX_RAY_M = 1000.0  # longer than any range sensor's reach (OBSTACLE_DISTANCE's cm in uint16: 655 m): a glitch
 
 
@@ -100,15 +101,21 @@ class FreeSpace:
         ix = flat % nx + i0[0]
         iy = flat // nx + i0[1]
         tx, ty = ix // TILE, iy // TILE
-        # Tiles numbered within the batch's span (a sort of the samples for np.unique was half the cost).
+        # Tiles numbered within the batch's span: a table as big as the span is cheaper than sorting the
+        # samples (np.unique was half the cost), but rays kilometres apart (a position glitch) take the sort.
         tx0, ty0 = int(tx.min()), int(ty.min())
         span = int(ty.max()) - ty0 + 1
         key = (tx - tx0) * span + (ty - ty0)
-        present = np.flatnonzero(np.bincount(key))
-        which = np.empty(int(present[-1]) + 1, dtype=np.int64)
-        which[present] = np.arange(len(present))
+        if (int(tx.max()) - tx0 + 1) * span <= MAX_TILE_TABLE:
+            present = np.flatnonzero(np.bincount(key))
+            which = np.empty(int(present[-1]) + 1, dtype=np.int64)
+            which[present] = np.arange(len(present))
+        else:
+            present, inverse = np.unique(key, return_inverse=True)
+            which = None
         local = (iy - ty * TILE) * TILE + (ix - tx * TILE)
-        counts = np.bincount(which[key] * (TILE * TILE) + local, minlength=len(present) * TILE * TILE)
+        slot = which[key] if which is not None else inverse
+        counts = np.bincount(slot * (TILE * TILE) + local, minlength=len(present) * TILE * TILE)
         counts = counts.reshape(len(present), TILE, TILE).astype(np.int32)
         for k, p in enumerate(present.tolist()):
             tile = (tx0 + p // span, ty0 + p % span)
@@ -125,7 +132,7 @@ class FreeSpace:
         c = self.cell
         j = np.asarray(lo, dtype=np.float64) / c
         i0 = np.round(j).astype(np.int64)
-        if not np.allclose(j, i0, atol=1e-6):
+        if not np.allclose(j, i0, rtol=0.0, atol=1e-6):
             raise ValueError(f"window corner {lo} is not on the {c} m lattice")
         ny, nx = shape
         out = np.zeros((ny, nx), dtype=np.int64)

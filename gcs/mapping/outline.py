@@ -247,8 +247,10 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
         near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
         # and inside the returns' hull farther than that: where the seen boundary has a gap wider
         # than the closing bridges, the middle of an obstacle over 30 m across was left hollow
-        # (the demo's copse, seen from three sides: IoU 0.51).
-        _fill_hull(near, pts, lo, c, ~near)
+        # (the demo's copse, seen from three sides: IoU 0.51).  The hull of the main cluster only:
+        # a neighbour's few returns held in the track would stretch it across unseen space.
+        main = of == np.argmax(np.bincount(of)) if n > 1 else slice(None)
+        _fill_hull(near, pts[main], lo, c, ~near)
         return near
     surround = np.zeros(n + 1, dtype=bool)
     for k in range(1, n + 1):
@@ -473,7 +475,7 @@ def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
     step = 0.7 * c
     # Samples sit at whole steps from each segment's start, wherever the raster cuts it: a raster
     # of other bounds (a vehicle's ray grid, `gcs.mapping.free_space`) then counts the same samples.
-    t_in = np.ceil(np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0) / step) * step
+    t_in = np.ceil(np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0) / step - 1e-9) * step  # not 57.0000001 -> 58
     span = np.minimum(t1, np.min(np.maximum(e1, e2), axis=1)) - t_in
     keep = span > 0
     if not keep.any():
