@@ -126,3 +126,10 @@ def test_the_hull_fill_of_a_view_from_all_round_spans_its_own_cluster_only() -> 
     pieces = fit_pieces(pts + rng.normal(0, 0.05, pts.shape), org)
     assert len(pieces) == 2
     assert min(f.polygon.bounds[0] for f in pieces if f.polygon.centroid.x > 30) > 45.0
+
+
+def test_counts_saturate_at_a_byte() -> None:
+    grid = FreeSpace()
+    for _ in range(3):
+        grid.add(np.tile([[0.1, 0.25]], (100, 1)), np.tile([[0.3, 0.25]], (100, 1)))  # one sample a ray
+    assert grid.window(np.array([0.0, 0.0]), (1, 2)).tolist() == [[255, 0]]

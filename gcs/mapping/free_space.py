@@ -9,12 +9,13 @@ search flights 94 % of the rays hit nothing, and filled space past the
 obstacles' unseen far sides was most of the maps' error (the pond's, the
 barn's, the silo's and the copse's: 900-3300 m2 each).
 
-So each vehicle keeps every ray it ever sent in one count grid, in tiles
-of ``TILE`` x ``TILE`` cells on the lattice of multiples of ``cell`` (the
-outline's cell), and an outline reads the window under its raster instead
-of sampling its own rays again.  Rays are sampled as the outline samples
-them (`gcs.mapping.outline._samples`, every 0.7 cell), so a window over a
-track's own rays holds the counts its own sampling would.
+So each vehicle keeps every ray it ever sent in one count grid (a byte a
+cell, saturating), in tiles of ``TILE`` x ``TILE`` cells on the lattice of
+multiples of ``cell`` (the outline's cell), and an outline reads the
+window under its raster instead of sampling its own rays again.  Rays are
+sampled as the outline samples them (`gcs.mapping.outline._samples`,
+every 0.7 cell), so a window over a track's own rays holds the counts its
+own sampling would.
 """
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ __all__ = ["FreeSpace", "RayCounts", "ShiftedFreeSpace", "TILE"]
 
 F64 = NDArray[np.float64]
 TILE = 128  # cells a side: 64 m at 0.5 m
+# Counts saturate at a byte's 255: an outline compares them with the returns in the cell, and a cell
+# crossed 255 times is free unless 255 returns fell in it too (4 bytes a cell was 1.6 GB a vehicle
+# over a 10 x 10 km search).
+SATURATE = 255
 MAX_PENDING = 100_000  # rays held back before they are counted anyway (memory: 3.2 MB)
 MAX_TILE_TABLE = 1 << 16  # tiles in a batch's span numbered by a lookup table (a 16 km square)
 MAX_RAY_M = 1000.0  # longer than any range sensor's reach (OBSTACLE_DISTANCE's cm in uint16: 655 m): a glitch
@@ -51,7 +56,7 @@ class FreeSpace:
         if not (np.isfinite(cell) and cell > 0):
             raise ValueError(f"FreeSpace cell must be finite and > 0, got {cell!r}")
         self.cell = float(cell)
-        self._tiles: dict[tuple[int, int], NDArray[np.int32]] = {}
+        self._tiles: dict[tuple[int, int], NDArray[np.uint8]] = {}
         self._rays = 0
         # Rays wait here until a window is read: a waypoint that refits nothing then costs nothing,
         # and one batch of many rays samples cheaper per ray than a scan's worth at a time.
@@ -116,14 +121,12 @@ class FreeSpace:
         local = (iy - ty * TILE) * TILE + (ix - tx * TILE)
         slot = which[key] if which is not None else inverse
         counts = np.bincount(slot * (TILE * TILE) + local, minlength=len(present) * TILE * TILE)
-        counts = counts.reshape(len(present), TILE, TILE).astype(np.int32)
+        counts = counts.reshape(len(present), TILE, TILE)
         for k, p in enumerate(present.tolist()):
             tile = (tx0 + p // span, ty0 + p % span)
             got = self._tiles.get(tile)
-            if got is None:
-                self._tiles[tile] = counts[k].copy()
-            else:
-                got += counts[k]
+            total = counts[k] if got is None else counts[k] + got
+            self._tiles[tile] = np.minimum(total, SATURATE).astype(np.uint8)
 
     def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
         """The counts of the ``shape`` (rows, columns) cells whose corner nearest the origin is ``lo``,
@@ -156,7 +159,7 @@ class FreeSpace:
 
     @property
     def cells(self) -> int:
-        """Cells held (memory: 4 bytes each)."""
+        """Cells held (memory: one byte each, 16 KiB a tile: a vehicle that swept 1 km2 holds about 4 MB)."""
         self._flush()
         return len(self._tiles) * TILE * TILE
 
