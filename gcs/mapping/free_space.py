@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 # The outline's own sampler: a window over a track's own rays holds what sampling them there counts.
 from gcs.mapping.outline import _samples
 
-__all__ = ["FreeSpace", "RayCounts", "ShiftedFreeSpace", "TILE"]
+__all__ = ["TILE", "FreeSpace", "RayCounts", "ShiftedFreeSpace"]
 
 F64 = NDArray[np.float64]
 TILE = 128  # cells a side: 64 m at 0.5 m
