@@ -38,7 +38,7 @@ def run() -> Iterator[dict[str, Any]]:
         for k in range(1, flights + 1):
             tlog = Path(tmp) / f"search_{k}.tlog"
             done = subprocess.run([sys.executable, "-m", "sitl_stub.demo", "--tlog", str(tlog)],
-                                  capture_output=True, text=True, timeout=600)
+                                  capture_output=True, text=True, timeout=600, check=False)
             if done.returncode != 0 or not tlog.exists():
                 yield {"name": f"map_search_{k}_mean_iou", "value": None, "unit": "IoU",
                        "error": (done.stderr or done.stdout)[-300:]}
