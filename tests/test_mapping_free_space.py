@@ -133,3 +133,20 @@ def test_counts_saturate_at_a_byte() -> None:
     for _ in range(3):
         grid.add(np.tile([[0.1, 0.25]], (100, 1)), np.tile([[0.3, 0.25]], (100, 1)))  # one sample a ray
     assert grid.window(np.array([0.0, 0.0]), (1, 2)).tolist() == [[255, 0]]
+
+
+def test_the_builder_hands_rays_that_hit_nothing_to_their_vehicles_grid() -> None:
+    from gcs.estimation.range_points import RangeReturns
+    from gcs.mapping.builder import MapBuilder
+
+    n = 6
+    org = np.zeros((n, 2))
+    end = np.column_stack([np.arange(1, n + 1) * 10.0, np.zeros(n)])
+    hit = np.array([False, False, False, True, True, True])
+    sysid = np.array([1, 2, 1, 1, 1, 1])
+    mb = MapBuilder()
+    mb.add(RangeReturns(np.ones(n), sysid, org, end, np.repeat((np.eye(2) * 0.04)[None], n, axis=0), hit,
+                        np.hypot(*end.T), np.zeros(n)))
+    assert mb.counters["free"] == 3
+    assert mb.local_map(1).free.rays == 2 + 3  # its free rays, and its hits' rays (1 m short)
+    assert mb.local_map(2).free.rays == 1 and not mb.local_map(2).tracks
