@@ -336,7 +336,6 @@ class IngestCounters:
 
 _NORTH_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED})
 _BODY_FRAMES = frozenset({M.MAV_FRAME_BODY_FRD})
-_RANGE_TYPES = frozenset({"DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
 
 
 class MessageIngest:
@@ -359,6 +358,7 @@ class MessageIngest:
             "HOME_POSITION": self._home_position,
             "DISTANCE_SENSOR": self._distance_sensor,
             "OBSTACLE_DISTANCE": self._obstacle_distance,
+            "HEARTBEAT": self._heartbeat,
         }
 
     def reject(self, reason: Reason) -> None:
@@ -367,15 +367,6 @@ class MessageIngest:
     def observe(self, msg: Any) -> Observation | None:
         """The observation in ``msg``, or None (refused: counted in `rejects`; or a type not used here)."""
         kind = msg.get_type()
-        if kind == "HEARTBEAT":
-            # An autopilot's only: a companion computer's or a gimbal's says MAV_AUTOPILOT_INVALID
-            # (common.xml) and its base_mode 0 is not the vehicle's state.
-            if msg.autopilot != M.MAV_AUTOPILOT_INVALID and msg.type != M.MAV_TYPE_GCS:
-                self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            return None
-        if self.armed is False and kind in _RANGE_TYPES and not self.settings.ranges_when_disarmed:
-            self.reject(Reason.DISARMED)
-            return None
         handler = self._handlers.get(kind)
         if handler is None:
             self.counters.ignored += 1
@@ -542,7 +533,22 @@ class MessageIngest:
         # no ordering rules: HOME_POSITION is state, re-sent at will; it carries no boot time of use
         return HomeFix(self.clock, ll[0], ll[1], m.altitude * 1e-3)
 
+    def _heartbeat(self, m: Any) -> None:
+        # An autopilot's only: a companion computer's or a gimbal's says MAV_AUTOPILOT_INVALID
+        # (common.xml) and its base_mode 0 is not the vehicle's state.
+        if m.autopilot != M.MAV_AUTOPILOT_INVALID and m.type != M.MAV_TYPE_GCS:
+            self.armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _down(self) -> bool:
+        """Whether a range message is refused because the vehicle says it is disarmed (counted)."""
+        if self.armed is False and not self.settings.ranges_when_disarmed:
+            self.reject(Reason.DISARMED)
+            return True
+        return False
+
     def _distance_sensor(self, m: Any) -> DistanceReading | None:
+        if self._down():
+            return None
         lo, hi, d = m.min_distance, m.max_distance, m.current_distance
         if lo >= hi:
             self.reject(Reason.BAD_LIMITS)
@@ -581,6 +587,8 @@ class MessageIngest:
         return DistanceReading(t, m.id, bearing, (d if hit else hi) * 0.01, hit, lo * 0.01, hi * 0.01, sigma, fov)
 
     def _obstacle_distance(self, m: Any) -> ObstacleSectors | None:
+        if self._down():
+            return None
         frame = m.frame
         if frame in _BODY_FRAMES:
             body = True

@@ -9,7 +9,7 @@ same object, so a replayed tlog rebuilds the same map.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -42,20 +42,13 @@ class MapBuilder:
         self.counters["hits"] += int(hits.sum())
         self.counters["free"] += int((~hits).sum())
         touched: set[tuple[int, int]] = set()
-        if not hits.all():
-            free = ~hits
-            for sysid in np.unique(returns.sysid[free]).tolist():
-                m = np.flatnonzero(free)[returns.sysid[free] == sysid]
-                self.local_map(int(sysid)).add_free(returns.origin[m], returns.points[m])
-        if not hits.any():
-            return touched
-        sysids: NDArray[np.int64] = returns.sysid[hits]
-        for sysid in np.unique(sysids).tolist():
-            m = np.flatnonzero(hits)[sysids == sysid]
+        for sysid, m in _by_vehicle(returns.sysid, ~hits):
+            self.local_map(sysid).add_free(returns.origin[m], returns.points[m])
+        for sysid, m in _by_vehicle(returns.sysid, hits):
             t = float(returns.t[m].max())
-            lm = self.local_map(int(sysid))
+            lm = self.local_map(sysid)
             for oid in lm.add(returns.points[m], returns.cov[m], returns.origin[m], t):
-                touched.add((int(sysid), oid))
+                touched.add((sysid, oid))
         return touched
 
     def waypoint(self, sysid: int, t: float) -> list[int]:
@@ -78,3 +71,10 @@ class MapBuilder:
 
     def to_geojson(self, to_lonlat: Callable[[NDArray[np.float64]], NDArray[np.float64]]) -> dict[str, Any]:
         return self.global_map.to_geojson(to_lonlat)
+
+
+def _by_vehicle(sysid: NDArray[np.int64], mask: NDArray[np.bool_]) -> Iterator[tuple[int, NDArray[np.intp]]]:
+    """(sysid, indices) of the rows in ``mask``, vehicle by vehicle."""
+    rows = np.flatnonzero(mask)
+    for v in np.unique(sysid[rows]).tolist():
+        yield int(v), rows[sysid[rows] == v]

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 # The outline's own sampler: a window over a track's own rays holds what sampling them there counts.
-from gcs.mapping.outline import _samples
+from gcs.mapping.outline import _rays, _samples
 
 __all__ = ["TILE", "FreeSpace", "RayCounts", "ShiftedFreeSpace"]
 
@@ -60,17 +60,19 @@ class FreeSpace:
         self._rays = 0
         # Rays wait here until a window is read: a waypoint that refits nothing then costs nothing,
         # and one batch of many rays samples cheaper per ray than a scan's worth at a time.
-        self._pending: list[tuple[F64, F64]] = []
+        self._pending: list[tuple[F64, F64, F64]] = []  # (starts, unit directions, lengths)
         self._pending_n = 0
 
-    def add(self, starts: F64, ends: F64) -> None:
-        """Count the segments ``starts`` -> ``ends`` (n, 2) in metres; non-finite or empty ones are skipped."""
-        s = np.array(starts, dtype=np.float64).reshape(-1, 2)
-        e = np.array(ends, dtype=np.float64).reshape(-1, 2)
+    def add(self, starts: F64, ends: F64, margin: float = 0.0) -> None:
+        """Count the segments ``starts`` -> ``ends`` (n, 2) in metres, stopped ``margin`` short (a hit's
+        ray, as the outline stops it); non-finite ones and those no longer than ``margin`` are skipped."""
+        s = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        e = np.asarray(ends, dtype=np.float64).reshape(-1, 2)
         if len(s) != len(e):
             raise ValueError(f"FreeSpace.add: {len(s)} starts, {len(e)} ends")
-        self._pending.append((s, e))
-        self._pending_n += len(s)
+        o, u, t1 = _rays(s, e, margin)  # new arrays: the caller's may change after
+        self._pending.append((o, u, t1))
+        self._pending_n += len(o)
         if self._pending_n >= MAX_PENDING:
             self._flush()
 
@@ -83,23 +85,21 @@ class FreeSpace:
     def _flush(self) -> None:
         if not self._pending:
             return
-        s = np.concatenate([p[0] for p in self._pending])
-        e = np.concatenate([p[1] for p in self._pending])
+        s, u, t1 = (np.concatenate(col) for col in zip(*self._pending))
         self._pending, self._pending_n = [], 0
-        self._count(s, e)
+        self._count(s, u, t1)
 
-    def _count(self, s: F64, e: F64) -> None:
-        d = e - s
-        length = np.hypot(d[:, 0], d[:, 1])
-        ok = np.isfinite(s).all(axis=1) & np.isfinite(e).all(axis=1) & (length > 0) & (length <= MAX_RAY_M)
+    def _count(self, s: F64, u: F64, t1: F64) -> None:
+        ok = t1 <= MAX_RAY_M
         if not ok.any():
             return
-        s, d, length = s[ok], d[ok], length[ok]
+        s, u, t1 = s[ok], u[ok], t1[ok]
+        e = s + u * t1[:, None]
         c = self.cell
-        i0 = np.floor(np.minimum(s.min(axis=0), (s + d).min(axis=0)) / c).astype(np.int64)
-        i1 = np.floor(np.maximum(s.max(axis=0), (s + d).max(axis=0)) / c).astype(np.int64) + 1
+        i0 = np.floor(np.minimum(s.min(axis=0), e.min(axis=0)) / c).astype(np.int64)
+        i1 = np.floor(np.maximum(s.max(axis=0), e.max(axis=0)) / c).astype(np.int64) + 1
         nx, ny = (i1 - i0 + 1).tolist()
-        _, flat = _samples(s, d / length[:, None], length, i0 * c, c, (ny, nx))
+        _, flat = _samples(s, u, t1, i0 * c, c, (ny, nx))
         self._rays += len(s)
         if not len(flat):
             return

@@ -159,7 +159,7 @@ class LocalMap:
             pts, cov, org = pts[good], cov[good], org[good]
         if len(pts) == 0:
             return set()
-        self._add_rays(org, pts, self.settings.fit.outline.margin_m)
+        self.free.add(org, pts, self.settings.fit.outline.margin_m)
         comp, gated = associate(self.cells, pts, cov, self.settings.association)
         owner = np.empty(len(pts), dtype=np.int64)
         alias: dict[int, int] = {}  # obstacles merged away during this batch -> where they went
@@ -196,15 +196,7 @@ class LocalMap:
         end = np.asarray(ends, dtype=np.float64).reshape(-1, 2)
         if len(org) != len(end):
             raise ValueError(f"LocalMap.add_free: {len(org)} origins, {len(end)} ends")
-        self._add_rays(org, end, 0.0)
-
-    def _add_rays(self, org: F64, end: F64, margin: float) -> None:
-        d = end - org
-        length = np.hypot(d[:, 0], d[:, 1])
-        keep = length > margin
-        if margin > 0 and keep.any():
-            end = org + d * ((length - margin) / np.where(keep, length, 1.0))[:, None]
-        self.free.add(org[keep], end[keep])
+        self.free.add(org, end)
 
     def _new_track(self) -> int:
         oid = self._next_id

@@ -236,7 +236,8 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
     of = clusters[ij[:, 1], ij[:, 0]]  # every return's cell is occupied, so inside a cluster
     # Stray returns make clusters of their own: only two that each hold a good share of the returns
     # are two things (in a group refit of the barn and the silo, 54 % and 38 %).
-    if n <= 1 or int(np.sum(np.bincount(of, minlength=n + 1)[1:] >= MIN_CLUSTER_SHARE * len(pts))) < 2:
+    sizes = np.bincount(of, minlength=n + 1)
+    if n <= 1 or int(np.sum(sizes[1:] >= MIN_CLUSTER_SHARE * len(pts))) < 2:
         if _surround(pts, org) < s.surround:
             # What the seen surface hides from the sensors that saw it, and the cells round the returns
             # (a face seen edge-on hides little along its own rays).  Not for views from all round:
@@ -249,7 +250,7 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
         # than the closing bridges, the middle of an obstacle over 30 m across was left hollow
         # (the demo's copse, seen from three sides: IoU 0.51).  The hull of the main cluster only:
         # a neighbour's few returns held in the track would stretch it across unseen space.
-        main = of == np.argmax(np.bincount(of)) if n > 1 else slice(None)
+        main = of == np.argmax(sizes) if n > 1 else slice(None)
         _fill_hull(near, pts[main], lo, c, ~near)
         return near
     surround = np.zeros(n + 1, dtype=bool)
@@ -400,14 +401,20 @@ def _simple(ring: F64) -> F64 | None:
 def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int64]:
     """How many ray samples fall in each cell, sampling each sensor -> hit segment every 0.7 cell."""
     ny, nx = shape
-    d = pts - org
-    length = np.hypot(d[:, 0], d[:, 1])
-    ok = length > margin
-    if not ok.any():
+    o, u, t1 = _rays(org, pts, margin)
+    if not len(o):
         return np.zeros(shape, dtype=np.int64)
-    d, length, o = d[ok], length[ok], org[ok]
-    _, cell = _samples(o, d / length[:, None], length - margin, lo, c, shape)
+    _, cell = _samples(o, u, t1, lo, c, shape)
     return np.bincount(cell, minlength=ny * nx).reshape(shape)
+
+
+def _rays(org: F64, end: F64, margin: float) -> tuple[F64, F64, F64]:
+    """The segments ``org`` -> ``end`` stopped ``margin`` short, as (start, unit direction, length),
+    without the ones no longer than ``margin`` or not finite."""
+    d = end - org
+    length = np.hypot(d[:, 0], d[:, 1])
+    ok = (length > margin) & np.isfinite(length) & np.isfinite(org).all(axis=1)
+    return org[ok], d[ok] / length[ok, None], length[ok] - margin
 
 
 def _surround(pts: F64, org: F64, sectors: int = 16) -> float:
