@@ -410,3 +410,44 @@ def test_an_offset_past_what_a_bias_can_be_is_refitted_not_slid() -> None:
     gm.fuse(maps, 1.0)
     (g,) = gm.obstacles.values()
     assert gm.counters["group_refits"] == 0 and abs(g.shape.polygon.centroid.x - 106.0) < 0.5
+
+
+def test_groups_decided_together_are_decided_as_each_alone() -> None:
+    # The fusion decides every group in shared numpy passes (one tree over all the best curves):
+    # a group's result must not depend on the others.  An explained pair, a pair offset past the
+    # cap (refitted), a half seen by one vehicle only, and a part of an orbit that the orbit explains.
+    scenes = {  # centre: per vehicle, (offset, arc start, arc end, returns)
+        (0.0, 0.0): {1: ((1.5, 0.0), 0.0, 2 * np.pi, 900), 2: ((-1.5, 0.0), 0.0, 2 * np.pi, 800)},
+        (400.0, 0.0): {1: ((0.0, 0.0), 0.0, 2 * np.pi, 900), 2: ((12.0, 0.0), 0.0, 2 * np.pi, 900)},
+        (0.0, 400.0): {2: ((0.0, 0.0), 0.0, np.pi, 500)},
+        (400.0, 400.0): {1: ((0.0, 1.0), 0.0, 2 * np.pi, 900), 2: ((0.5, 0.0), 0.2, np.pi - 0.2, 300)},
+    }
+
+    def build(which: list[tuple[float, float]]) -> dict[int, LocalMap]:
+        maps = {1: LocalMap(1), 2: LocalMap(2)}
+        for cx, cy in which:
+            for sysid, (off, a0, a1, n) in scenes[cx, cy].items():
+                p, c, o = ring_points(cx, cy, 25, n, a0, a1, seed=int(cx + cy) + sysid)
+                maps[sysid].add(p + off, c, o + off, 1.0)
+        for lm in maps.values():
+            lm.update(1.0, force=True)
+        return maps
+
+    def _where(p: shapely.Polygon) -> tuple[int, int]:
+        return round(p.centroid.x), round(p.centroid.y)
+
+    together = GlobalMap()
+    together.fuse(build(list(scenes)), 1.0)
+    refits = 0
+    alone: list[shapely.Polygon] = []
+    for centre in scenes:
+        gm = GlobalMap()
+        gm.fuse(build([centre]), 1.0)
+        refits += gm.counters["group_refits"]
+        alone.extend(g.shape.polygon for g in gm.obstacles.values())
+    assert together.counters["group_refits"] == refits >= 1
+    got = sorted((g.shape.polygon for g in together.obstacles.values()), key=_where)
+    alone.sort(key=_where)
+    assert len(got) == len(alone) == len(scenes)
+    for a, b in zip(got, alone, strict=True):
+        assert shapely.hausdorff_distance(a, b) < 1e-9

@@ -31,7 +31,7 @@ from scipy.sparse.csgraph import connected_components
 
 from gcs.mapping.fit import FittedShape, fit_pieces
 from gcs.mapping.local_map import LocalMap, MapSettings
-from gcs.mapping.registration import CurveIndex
+from gcs.mapping.registration import CurveIndex, Residuals
 
 __all__ = ["GlobalObstacle", "GlobalMap"]
 
@@ -96,6 +96,7 @@ class GlobalMap:
         new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
         # (shape, observed by, updated, group key, its id when unchanged since the last fusion)
         results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]] = []
+        todo: list[tuple[tuple[Member, ...], list[tuple[int, Any]]]] = []  # groups to decide, and their members
         for key, idx in groups.items():
             # A polished fit also serves later unpolished fusions of the same returns.
             ck = (key, True) if (key, True) in self._groups else (key, False)
@@ -104,6 +105,7 @@ class GlobalMap:
                 new_groups[ck] = cached
                 results.extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
                 continue
+            new_groups[(key, polish)] = []
             members = [entries[i][1] for i in idx]
             if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and _apart(members):
                 # One vehicle's obstacles only: there is nothing across vehicles to decide, and its local
@@ -117,94 +119,138 @@ class GlobalMap:
                         shapes = self._refit([(sysid, m.id)], local_maps, True)
                         self.counters["group_refits"] += 1
                     results.extend((s, m.observed_by, m.updated, key, None) for s in shapes)
-                new_groups[(key, polish)] = []
                 continue
-            updated = max(m.updated for m in members)
-            observed = frozenset().union(*(m.observed_by for m in members))
-            explained = None if polish else self._explained([(entries[i][0], entries[i][1]) for i in idx],
-                                                             local_maps)
-            if explained is not None:
-                shapes = [explained]
-            else:
-                shapes = self._refit([(entries[i][0], entries[i][1].id) for i in idx], local_maps, polish)
+            todo.append((key, [(entries[i][0], entries[i][1]) for i in idx]))
+        explained = [None] * len(todo) if polish else self._explained([m for _, m in todo], local_maps)
+        for (key, members), shape in zip(todo, explained, strict=True):
+            updated = max(ob.updated for _, ob in members)
+            observed = frozenset().union(*(ob.observed_by for _, ob in members))
+            shapes = [shape] if shape is not None else []
+            if shape is None:
+                shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish)
                 self.counters["group_refits"] += 1
             results.extend((s, observed, updated, key, None) for s in shapes)
-            new_groups[(key, polish)] = []
         return self._assign_ids(results, new_groups, polish)
 
-    def _explained(self, members: list[tuple[int, Any]], local_maps: Mapping[int, LocalMap]) -> FittedShape | None:
-        """The best-observed member's shape when it explains every other member's returns, else None.
+    def _explained(self, groups: list[list[tuple[int, Any]]],
+                   local_maps: Mapping[int, LocalMap]) -> list[FittedShape | None]:
+        """Per group (its members, (sysid, local obstacle)): the best-observed member's shape when it
+        explains every other member's returns, else None.
 
-        Deciding "one obstacle" this way costs about 1.5 ms instead of a
-        refit's 15-30: two vehicles that saw the same obstacle whole agree, up
-        to the offset between their GPS biases.  That offset is estimated
-        first (`_offset`: one translation per vehicle, up to
+        Deciding "one obstacle" this way costs a fraction of a refit (about
+        10 ms): two vehicles that saw the same obstacle whole agree, up to the
+        offset between their GPS biases.  That offset is estimated first
+        (`_offsets`: one translation per vehicle, up to
         ``explain_align_steps`` point-to-plane steps on
         ``explain_align_sample`` of its returns against the best member's
         curve, `CurveIndex`), and the shape returned is moved by the mean of
         the vehicles' offsets, so it sits at the average of their biases, as a refit of
         their aligned returns would (`_align`).  Where they saw different
         parts, or still disagree by more than ``explain_m``, the group is
-        refitted from its returns.
+        refitted from its returns.  Every group is decided in the same numpy
+        passes, all the best members' curves in one tree: one group at a time,
+        the fixed cost of each call made a cold fusion of 50 obstacles 50 ms of decisions.
         """
-        best_sysid, best = max(members, key=lambda m: m[1].points)
-        if len(members) == 1:
-            return best.shape
-        sg = best.shape.splinegon
-        if sg is None:
-            return None
         s = self.settings
-        curve = CurveIndex(sg)
-        views: dict[int, list[F64]] = {}
-        for sysid, ob in members:
-            if ob is not best:
-                views.setdefault(sysid, []).append(
-                    _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
-        shifts = [np.zeros(2)]  # the best member's vehicle
-        for sysid in sorted(views):
-            shift = np.zeros(2)
-            if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
-                # A whole view's centroid is off by the bias: a start within the gate of offsets past it.
-                start = _centroid(best.shape) - np.mean([_centroid(ob.shape) for v, ob in members
-                                                          if v == sysid], axis=0)
-                shift = self._offset(curve, _spread(np.concatenate(views[sysid]), s.explain_align_sample), start)
-                if shift is None:
-                    return None
-                shifts.append(shift)
-            # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
-            for pts in views[sysid]:
-                if not len(pts) or np.mean(curve.residuals(pts + shift).distance(s.align_gate_m) <= s.explain_m) < s.explain_fraction:
-                    return None
-        off = -np.mean(shifts, axis=0)
-        return best.shape if not off.any() else _translate(best.shape, off)
+        out: list[FittedShape | None] = [None] * len(groups)
+        curves: list[Any] = []
+        # per alignment unit (a group, and a vehicle other than its best member's): returns, start, curve
+        unit_pts: list[F64] = []
+        unit_start: list[F64] = []
+        unit_curve: list[int] = []
+        # per member checked: returns, curve, alignment unit (-1: the best member's vehicle, no offset)
+        check_pts: list[F64] = []
+        check_curve: list[int] = []
+        check_unit: list[int] = []
+        decided: list[tuple[int, FittedShape, list[int], list[int]]] = []  # group, best, its units, its checks
+        for gi, members in enumerate(groups):
+            best_sysid, best = max(members, key=lambda m: m[1].points)
+            if len(members) == 1:
+                out[gi] = best.shape
+                continue
+            if best.shape.splinegon is None:
+                continue
+            ci = len(curves)
+            curves.append(best.shape.splinegon)
+            views: dict[int, list[F64]] = {}
+            for sysid, ob in members:
+                if ob is not best:
+                    views.setdefault(sysid, []).append(
+                        _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
+            units, checks = [], []
+            for sysid in sorted(views):
+                u = -1
+                if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
+                    u = len(unit_pts)
+                    units.append(u)
+                    # A whole view's centroid is off by the bias: a start within the gate of offsets past it.
+                    unit_start.append(_centroid(best.shape) - np.mean(
+                        [_centroid(ob.shape) for v, ob in members if v == sysid], axis=0))
+                    unit_pts.append(_spread(np.concatenate(views[sysid]), s.explain_align_sample))
+                    unit_curve.append(ci)
+                # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
+                for pts in views[sysid]:
+                    checks.append(len(check_pts))
+                    check_pts.append(pts)
+                    check_curve.append(ci)
+                    check_unit.append(u)
+            decided.append((gi, best.shape, units, checks))
+        if not decided:
+            return out
+        index = CurveIndex(curves)
+        shift, shift_ok = self._offsets(index, unit_pts, np.array(unit_curve, dtype=np.int64),
+                                        np.array(unit_start).reshape(-1, 2))
+        cu = np.array(check_unit, dtype=np.int64)
+        sizes = np.array([len(p) for p in check_pts])
+        member = np.repeat(np.arange(len(check_pts)), sizes)
+        moved = np.concatenate(check_pts) + np.vstack([shift, np.zeros(2)])[cu][member]  # unit -1: the zero row
+        near = index.residuals(moved, np.array(check_curve, dtype=np.int64)[member]).distance(s.align_gate_m) <= s.explain_m
+        fraction = np.bincount(member, weights=near, minlength=len(check_pts)) / np.maximum(sizes, 1)
+        check_ok = (sizes > 0) & (fraction >= s.explain_fraction)
+        for gi, shape, units, checks in decided:
+            if shift_ok[units].all() and check_ok[checks].all():
+                off = -np.mean([np.zeros(2), *shift[units]], axis=0)  # the best member's vehicle counts as zero
+                out[gi] = shape if not off.any() else _translate(shape, off)
+        return out
 
-    def _offset(self, curve: CurveIndex, pts: F64, start: F64 | None = None) -> F64 | None:
-        """The translation that puts one vehicle's returns ``pts`` on ``curve``: zero when none helps, None
-        when it would exceed ``explain_max_shift_m`` (more likely a slide along the shape than a bias).
+    def _offsets(self, index: CurveIndex, views: list[F64], curve: NDArray[np.int64],
+                 start: F64) -> tuple[F64, NDArray[np.bool_]]:
+        """The translation that puts each vehicle's returns ``views[u]`` on ``index``'s curve
+        ``curve[u]``: zero where none helps, and whether it is within ``explain_max_shift_m`` (beyond,
+        more likely a slide along the shape than a bias).
 
-        The steps start from zero, or from ``start`` when the returns lie closer to the curve there:
+        The steps start from zero, or from ``start[u]`` when the returns lie closer to the curve there:
         only returns within ``align_gate_m`` pull, and two vehicles' biases can differ by more (7.4 m
         between the benchmark's two views of the kidney: no return within the gate, no step)."""
         s = self.settings
-        first = moved = curve.residuals(pts)
-        shift = np.zeros(2)
-        if start is not None and np.all(np.isfinite(start)) and np.hypot(*start) <= s.explain_max_shift_m:
-            there = curve.residuals(pts + start)
-            if there.spread(s.align_gate_m) < first.spread(s.align_gate_m):
-                moved, shift = there, np.asarray(start, dtype=np.float64)
+        n = len(views)
+        if n == 0:
+            return np.zeros((0, 2)), np.ones(0, dtype=bool)
+        unit = np.repeat(np.arange(n), [len(v) for v in views])
+        pts = np.concatenate(views)
+        which = curve[unit]
+        first = moved = index.residuals(pts, which)
+        base = first.spreads(s.align_gate_m, unit, n)
+        usable = np.isfinite(start).all(axis=1)
+        usable[usable] = np.hypot(start[usable, 0], start[usable, 1]) <= s.explain_max_shift_m
+        shift = np.where(usable[:, None], start, 0.0)
+        there = index.residuals(pts + shift[unit], which)
+        take = usable & (there.spreads(s.align_gate_m, unit, n) < base)
+        shift[~take] = 0.0
+        t = take[unit]
+        moved = first.updated(t, Residuals(there.signed[t], there.dist[t], there.normal[t]))
+        going = np.ones(n, dtype=bool)
         for _ in range(s.explain_align_steps):  # offsets of 4-5 m take 3-4 steps
-            step = moved.translation(s.align_gate_m, s.align_max_condition)
-            if step is None:
+            step, ok = moved.translations(s.align_gate_m, s.align_max_condition, unit, n)
+            going &= ok
+            if not going.any():
                 break
-            shift = shift + step
-            moved = curve.residuals(pts + shift)
-            if np.hypot(*step) < 0.05:
-                break
-        if moved.spread(s.align_gate_m) > s.align_gain * first.spread(s.align_gate_m):  # kept only if it helps
-            return np.zeros(2)
-        if np.hypot(*shift) > s.explain_max_shift_m:
-            return None
-        return shift
+            shift[going] += step[going]
+            sel = going[unit]
+            moved = moved.updated(sel, index.residuals(pts[sel] + shift[unit[sel]], which[sel]))
+            going &= np.hypot(step[:, 0], step[:, 1]) >= 0.05
+        shift[moved.spreads(s.align_gate_m, unit, n) > s.align_gain * base] = 0.0  # kept only if it helps
+        return shift, np.hypot(shift[:, 0], shift[:, 1]) <= s.explain_max_shift_m
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
                polish: bool = False) -> list[FittedShape]:

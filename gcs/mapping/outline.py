@@ -152,8 +152,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         return outline(pts, org, replace(s, cell_m=c * scale))
     ij = np.floor((pts - lo) / c).astype(np.int64)
     if s.min_neighbours > 0:
-        counts = np.asarray(cKDTree(pts).query_ball_point(pts, s.close_m, return_length=True)) - 1
-        solid = counts >= s.min_neighbours
+        # The k-th nearest other return within close_m, not every one: a dense view has dozens.
+        kth = s.min_neighbours + 1  # the return itself is its own nearest
+        d, _ = cKDTree(pts).query(pts, k=kth, distance_upper_bound=np.nextafter(s.close_m, np.inf))
+        solid = d[:, kth - 1] <= s.close_m
     else:
         solid = np.ones(len(pts), dtype=bool)
     solid &= ~_blurring(pts, org, s)
@@ -183,7 +185,7 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     ys = lo[1] + c * (np.arange(ny) + 0.5)
     rings: list[F64] = []
     piece_of_label = np.full(n + 1, -1, dtype=np.int64)
-    areas = ndimage.sum_labels(mask, lab, np.arange(1, n + 1)) * c * c
+    areas = np.bincount(lab.ravel(), minlength=n + 1)[1:] * (c * c)
     # A piece no return falls in is fill alone (a shadow that ran on past a corner): no obstacle.
     held = np.zeros(n + 1, dtype=bool)
     held[lab[ij[solid, 1], ij[solid, 0]]] = True
