@@ -1,5 +1,21 @@
+"""`python -m gcs` and the `gcs` command.
+
+The command-line module is imported here, inside the guard: Ctrl-C while
+numpy and the rest are still loading (the first half second) ends with
+status 130, like Ctrl-C later, instead of a traceback.
+"""
+
 import sys
 
-from .cli import main
 
-sys.exit(main())
+def run() -> int:
+    try:
+        from .cli import main
+
+        return main()
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(run())

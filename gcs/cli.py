@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import signal
 import sys
 import time
@@ -475,6 +476,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (TransportError, AddressError, EventLoopError, FileProblem) as exc:
         print(f"gcs: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `gcs watch | head`: the reader went away; stop quietly, as a killed pipe would
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # or the last flush fails again
+        return 128 + 13  # SIGPIPE
     except OSError as exc:
         print(f"gcs: {exc}", file=sys.stderr)
         return 1

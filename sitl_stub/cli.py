@@ -8,6 +8,7 @@ import dataclasses
 import json
 import math
 import os
+import socket
 import sys
 from pathlib import Path
 from collections.abc import Callable, Sequence
@@ -16,12 +17,14 @@ from typing import IO, TypeVar
 from .faults import FaultConfig
 from .sensors import NoiseConfig, RangeSensorConfig
 from .params import checked_overrides, vehicle_param_specs
-from .server import NetConfig, RunResult, answer_summary, parse_signing_key, parse_udp_address, run, udp_text
+from .server import (NetConfig, RunResult, address_family, answer_summary, parse_signing_key, parse_udp_address, run,
+                     udp_text)
 from .sim import SimConfig, Simulation, TruthLog
 from .world import WorldError, bundled_worlds, load_world
 
 
 DEFAULT_GCS = "udp:127.0.0.1:14550"
+DEFAULT_GCS_V6 = "udp:[::1]:14550"  # the same, from an IPv6 --bind
 N = TypeVar("N", int, float)
 
 
@@ -117,7 +120,7 @@ def run_parser() -> argparse.ArgumentParser:
     n = p.add_argument_group("network")
     where = n.add_mutually_exclusive_group()
     where.add_argument("--gcs", default=None, metavar="udp:HOST:PORT",
-                       help="all vehicles send to this ground-station address (default udp:127.0.0.1:14550)")
+                       help="all vehicles send to this ground-station address (default udp:127.0.0.1:14550; udp:[::1]:14550 with an IPv6 --bind)")
     where.add_argument("--base-port", type=_port, default=None, metavar="P",
                        help="vehicle sysid i listens on UDP port P+i-1 (like PX4 multi-vehicle SITL)")
     n.add_argument("--bind", default="127.0.0.1", help="local address to bind (default 127.0.0.1)")
@@ -173,7 +176,10 @@ def configs_from_args(args: argparse.Namespace) -> tuple[SimConfig, NetConfig]:
                     mission_item_timeout_s=max(args.mission_retry_ms, 1.0) / 1000.0, first_sysid=args.first_sysid)
     faults = FaultConfig(loss=args.loss, dup=args.dup, reorder=args.reorder, latency_ms=args.latency,
                          jitter_ms=args.jitter, corrupt=args.corrupt)
-    gcs = None if args.base_port is not None else parse_udp_address(args.gcs or DEFAULT_GCS, args.bind)
+    gcs = None
+    if args.base_port is None:
+        default = DEFAULT_GCS_V6 if address_family(args.bind) == socket.AF_INET6 else DEFAULT_GCS
+        gcs = parse_udp_address(args.gcs or default, args.bind)
     net = NetConfig(gcs=gcs, base_port=args.base_port, bind=args.bind, faults=faults, signing_key=args.signing_key,
                     seed=args.seed)
     return sim, net
@@ -345,13 +351,24 @@ def cmd_worlds(argv: Sequence[str]) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "score":
-        return cmd_score(argv[1:])
-    if argv and argv[0] == "worlds":
-        return cmd_worlds(argv[1:])
-    if argv and argv[0] == "run":
-        argv = argv[1:]
-    return cmd_run(argv)
+    try:
+        if argv and argv[0] == "score":
+            return cmd_score(argv[1:])
+        if argv and argv[0] == "worlds":
+            return cmd_worlds(argv[1:])
+        if argv and argv[0] == "run":
+            argv = argv[1:]
+        return cmd_run(argv)
+    except BrokenPipeError:
+        return closed_stdout()
+
+
+def closed_stdout() -> int:
+    """The reader of our output went away (``sitl-stub | head``): stop quietly, as a killed pipe would.
+
+    stdout is pointed at /dev/null so that the interpreter's last flush does not fail again."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 128 + 13  # SIGPIPE
 
 
 if __name__ == "__main__":

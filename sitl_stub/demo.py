@@ -254,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
         client.tlog = args.tlog.open("wb")
     stub = subprocess.Popen(cmd)
     t_start = time.monotonic()
+    interrupted = False
+    avoider: Avoider | None = None
     try:
         seen: set[int] = set()
         while len(seen) < args.vehicles:
@@ -288,6 +290,10 @@ def main(argv: list[str] | None = None) -> int:
                       f"{sum(client.returns.values())}", flush=True)
             if len(done) == args.vehicles or sim_t > args.max_sim_time or stub.poll() is not None:
                 break
+    except KeyboardInterrupt:  # the operator stopped the flight: keep what was recorded, and say so
+        interrupted = True
+        print(f"\ndemo: interrupted at ~{(time.monotonic() - t_start) * args.speedup:.0f} s simulated; "
+              "stopping the stub", flush=True)
     finally:
         if stub.poll() is None:
             stub.send_signal(2)
@@ -296,8 +302,8 @@ def main(argv: list[str] | None = None) -> int:
             except subprocess.TimeoutExpired:
                 stub.kill()
     crashes = [t for t in client.texts if "Crash" in t[1]]
-    print(f"demo: {sum(client.returns.values())} range returns received; {avoider.events} avoidance turns, "
-          f"{avoider.skipped} waypoints given up; "
+    turns = f"{avoider.events} avoidance turns, {avoider.skipped} waypoints given up; " if avoider else ""
+    print(f"demo: {sum(client.returns.values())} range returns received; {turns}"
           f"{len(crashes)} vehicle(s) reported a crash")
     if summary_path.exists():
         s = json.loads(summary_path.read_text())
@@ -306,8 +312,13 @@ def main(argv: list[str] | None = None) -> int:
     if client.tlog is not None:
         client.tlog.close()
         print(f"demo: telemetry recorded in {args.tlog}")
-    return 0
+        if interrupted:
+            print(f"demo: map the flight so far with: gcs replay {args.tlog} --out DIR")
+    return 130 if interrupted else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # before the flight started (or a second Ctrl-C while stopping)
+        sys.exit(130)

@@ -68,7 +68,7 @@ def parse_udp_address(text: str, bind: str = "127.0.0.1") -> tuple[str, int]:
         host = host[1:-1]
     if scheme != "udp" or not host or "/" in host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"bad ground-station address {text!r}: expected udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
-    family = _family(bind)
+    family = address_family(bind)
     try:
         info = socket.getaddrinfo(host, int(port), family, socket.SOCK_DGRAM)
     except (OSError, UnicodeError) as exc:
@@ -78,7 +78,7 @@ def parse_udp_address(text: str, bind: str = "127.0.0.1") -> tuple[str, int]:
     return info[0][4][0], info[0][4][1]
 
 
-def _family(bind: str) -> int:
+def address_family(bind: str) -> int:
     """The address family of the socket that will be bound to ``bind``."""
     try:
         return socket.getaddrinfo(bind, 0, type=socket.SOCK_DGRAM)[0][0]

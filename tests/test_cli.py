@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_stub.cli import main
+from sitl_stub.cli import configs_from_args, main, run_parser
 from sitl_stub.world import LocalFrame, load_world
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -115,6 +115,13 @@ def test_failed_sends_are_reported_not_counted_as_sent(capsys) -> None:
     assert "failed to send" in out and "Permission denied" in out and "sent " not in out
 
 
+def test_an_ipv6_bind_sends_to_the_ipv6_loopback_by_default() -> None:
+    _, net = configs_from_args(run_parser().parse_args(["--bind", "::1"]))
+    assert net.gcs == ("::1", 14550)
+    _, net = configs_from_args(run_parser().parse_args([]))
+    assert net.gcs == ("127.0.0.1", 14550)
+
+
 def test_every_option_says_what_it_does_and_its_default() -> None:
     from sitl_stub.cli import run_parser
 
@@ -184,3 +191,43 @@ def test_a_short_run_prints_a_summary(tmp_path: Path) -> None:
     assert "5.0 s simulated" in out.stdout
     d = json.loads(summary.read_text())
     assert len(d["vehicles"]) == 3 and d["sim_time_s"] == pytest.approx(5.0, abs=0.05)
+
+
+@pytest.mark.parametrize("package", ["sitl_stub", "gcs"])
+def test_ctrl_c_while_the_command_is_still_loading_ends_with_130(package: str, monkeypatch) -> None:
+    import importlib
+
+    def interrupted(argv: object = None) -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(importlib.import_module(f"{package}.cli"), "main", interrupted)
+    assert importlib.import_module(f"{package}.__main__").run() == 130
+
+
+def test_a_reader_that_goes_away_stops_the_stub_quietly() -> None:
+    # `sitl-stub --truth-log - | head -1`: the summary printed after the reader left must not be a traceback.
+    p = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--speedup", "0", "--duration", "20", "--vehicles", "2",
+                          "--gcs", "udp:127.0.0.1:9", "--truth-log", "-"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert p.stdout is not None and p.stdout.readline()
+    p.stdout.close()
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 128 + 13 and b"Traceback" not in err, err.decode()
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path) -> None:
+    import signal
+
+    tlog = tmp_path / "flight.tlog"
+    p = subprocess.Popen([sys.executable, "-m", "sitl_stub.demo", "--vehicles", "2", "--port", "14593",
+                          "--tlog", str(tlog)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None
+    for line in p.stdout:  # interrupted in flight, once the missions are up
+        if "start ok" in line:
+            break
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err, err
+    assert "interrupted at" in out and f"gcs replay {tlog}" in out
+    assert tlog.stat().st_size > 10_000
