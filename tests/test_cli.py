@@ -205,9 +205,9 @@ def test_ctrl_c_while_the_command_is_still_loading_ends_with_130(package: str, m
 
 
 def test_a_reader_that_goes_away_stops_the_stub_quietly() -> None:
-    # `sitl-stub --truth-log - | head -1`: the summary printed after the reader left must not be a traceback.
+    # `sitl-stub | head -1`: the summary printed after the reader left must not be a traceback.
     p = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--speedup", "0", "--duration", "20", "--vehicles", "2",
-                          "--gcs", "udp:127.0.0.1:9", "--truth-log", "-"],
+                          "--gcs", "udp:127.0.0.1:9"],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert p.stdout is not None and p.stdout.readline()
     p.stdout.close()
