@@ -18,7 +18,7 @@ flight's timing.
 * ``mapping_fusion_50_*``: 50 obstacles (the six scanned ones, copied on a
   grid), each orbited whole by two vehicles whose scans have their own
   noise and GPS bias (2.5 m per axis, as the stub draws it): the first
-  fusion (a group whose best view explains the other's, once their
+  fusion (median of five fresh global maps; a group whose best view explains the other's, once their
   offset is estimated, costs no refit; the barn's orbit in this scene
   runs through the silo 12 m away, which hides part of it, so its two
   local fits (IoU 0.57-0.69 against the truth) disagree and its 8 copies
@@ -40,6 +40,9 @@ from gcs.mapping.fit import fit_pieces, polish_splinegon
 from gcs.mapping.global_map import GlobalMap
 from gcs.mapping.local_map import LocalMap, MapSettings
 from tests.scenes import scan_world
+
+
+COLD_RUNS = 5
 
 
 def _ms(t: float) -> float:
@@ -101,16 +104,22 @@ def run() -> Iterator[dict[str, Any]]:
             shift = np.array([(i % 10) * 400.0, (i // 10) * 400.0]) - centre[k]
             maps[v].add(sc.points[m] + shift, sc.cov[m], sc.origin[m] + shift, 1.0)
         maps[v].update(1.0, force=True)
-    gm = GlobalMap()
-    t0 = time.perf_counter()
-    gm.fuse(maps, 1.0)
-    first = time.perf_counter() - t0
+    # A first fusion is one call: its time is the median of fresh maps' first fusions (one on this
+    # 2-core machine ranged 136-205 ms).
+    firsts = []
+    for _ in range(COLD_RUNS):
+        gm = GlobalMap()
+        t0 = time.perf_counter()
+        gm.fuse(maps, 1.0)
+        firsts.append(time.perf_counter() - t0)
     n_obs = len(gm.obstacles)
     first_refits = gm.counters["group_refits"]
-    every = GlobalMap(MapSettings(explain_fraction=1.01))  # no group explained: every one refitted
-    t0 = time.perf_counter()
-    every.fuse(maps, 1.0)
-    refit_all = time.perf_counter() - t0
+    alls = []
+    for _ in range(3):
+        every = GlobalMap(MapSettings(explain_fraction=1.01))  # no group explained: every one refitted
+        t0 = time.perf_counter()
+        every.fuse(maps, 1.0)
+        alls.append(time.perf_counter() - t0)
     k = int(kinds[0])
     m = (scans[1].obstacle == k) & (scans[1].vehicle == orbit[k])
     p, c, o = scans[1].points[m], scans[1].cov[m], scans[1].origin[m]
@@ -123,10 +132,11 @@ def run() -> Iterator[dict[str, Any]]:
     t0 = time.perf_counter()
     gm.fuse(maps, 3.0)
     nothing = time.perf_counter() - t0
-    yield {"name": "mapping_fusion_50_first_ms", "value": _ms(first), "unit": "ms", "obstacles": n_obs,
-           "groups_refitted": first_refits, "goal_ms": 50.0}
-    yield {"name": "mapping_fusion_50_refit_all_ms", "value": _ms(refit_all), "unit": "ms (every group refitted)",
-           "groups_refitted": every.counters["group_refits"]}
+    yield {"name": "mapping_fusion_50_first_ms", "value": _ms(statistics.median(firsts)),
+           "unit": f"ms (median of {COLD_RUNS} fresh maps)", "min_ms": _ms(min(firsts)), "max_ms": _ms(max(firsts)),
+           "obstacles": n_obs, "groups_refitted": first_refits, "goal_ms": 50.0}
+    yield {"name": "mapping_fusion_50_refit_all_ms", "value": _ms(statistics.median(alls)),
+           "unit": "ms (every group refitted, median of 3)", "groups_refitted": every.counters["group_refits"]}
     yield {"name": "mapping_fusion_50_incremental_ms", "value": _ms(incremental), "unit": "ms (one obstacle changed)",
            "changed": len(changed), "goal_ms": 50.0}
     yield {"name": "mapping_fusion_50_unchanged_ms", "value": _ms(nothing), "unit": "ms (nothing changed)",

@@ -363,6 +363,32 @@ def test_two_vehicles_displaced_by_their_gps_bias_are_aligned_before_fusion() ->
     assert ious[3] > 0.985 and ious[3] > ious[0] + 0.01, ious
 
 
+def test_a_live_refit_of_two_biased_views_moves_each_by_its_estimated_offset() -> None:
+    # Each vehicle saw a different two thirds of the obstacle, 4 m apart (their biases): neither view
+    # explains the other, so the group is refitted, from returns moved by the offsets the decision
+    # estimated, to sit between the two.  Unmoved, the union was a blurred double outline.
+    truth = shapely.Point(100, 50).buffer(25, quad_segs=128)
+    maps = {}
+    for sysid, dx, a0 in ((1, 2.0, 0.0), (2, -2.0, np.pi)):
+        p, c, o = ring_points(100, 50, 25, 900, a0, a0 + 4 * np.pi / 3, seed=sysid)
+        maps[sysid] = LocalMap(sysid)
+        maps[sysid].add(p + (dx, 0.0), c, o + (dx, 0.0), 1.0)
+        maps[sysid].update(1.0, force=True)
+    gm = GlobalMap()
+    gm.fuse(maps, 1.0)
+    (g,) = gm.obstacles.values()
+    assert gm.counters["group_refits"] == 1
+    members = [(sysid, oid) for sysid, oid, _ in g.members]
+    (blurred, *_) = gm._refit(members, maps)
+
+    def iou(p: shapely.Polygon) -> float:
+        return p.intersection(truth).area / p.union(truth).area
+
+    assert iou(g.shape.polygon) > 0.98 and iou(g.shape.polygon) > iou(blurred.polygon) + 0.02, \
+        (iou(g.shape.polygon), iou(blurred.polygon))
+    assert abs(g.shape.polygon.centroid.x - 100.0) < 0.5
+
+
 def test_two_whole_views_offset_by_their_biases_fuse_without_a_refit_at_their_mean() -> None:
     # Both vehicles orbited the obstacle whole; their GPS biases differ by 3 m. The best-observed view
     # explains the other once the offset is estimated, so the live fusion costs no refit, and the

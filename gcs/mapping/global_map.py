@@ -8,9 +8,9 @@ vehicles' obstacles whose members agree (the best-observed member's curve
 explains the others' returns once each vehicle's GPS-bias offset is
 estimated) is that member's shape, moved to the mean of the vehicles'
 offsets (a vehicle whose offset is not observable counts as zero);
-otherwise it is refitted from the union of its members' returns, and the
-outline of that union decides whether it is one obstacle or several (its
-pieces).  A group whose members and their versions are the same as at the
+otherwise it is refitted from the union of its members' returns, each
+vehicle's moved by the offset estimated for it, and the outline of that
+union decides whether it is one obstacle or several (its pieces).  A group whose members and their versions are the same as at the
 last fusion keeps its result, so only what changed is refitted.  Global ids
 stay with the obstacle they named: a new result takes the id of the
 previous obstacle it overlaps most.
@@ -121,21 +121,23 @@ class GlobalMap:
                     results.extend((s, m.observed_by, m.updated, key, None) for s in shapes)
                 continue
             todo.append((key, [(entries[i][0], entries[i][1]) for i in idx]))
-        explained = [None] * len(todo) if polish else self._explained([m for _, m in todo], local_maps)
-        for (key, members), shape in zip(todo, explained, strict=True):
+        decisions = ([(None, {})] * len(todo) if polish
+                     else self._explained([m for _, m in todo], local_maps))
+        for (key, members), (shape, moves) in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
             shapes = [shape] if shape is not None else []
             if shape is None:
-                shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish)
+                shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves)
                 self.counters["group_refits"] += 1
             results.extend((s, observed, updated, key, None) for s in shapes)
         return self._assign_ids(results, new_groups, polish)
 
     def _explained(self, groups: list[list[tuple[int, Any]]],
-                   local_maps: Mapping[int, LocalMap]) -> list[FittedShape | None]:
+                   local_maps: Mapping[int, LocalMap]) -> list[tuple[FittedShape | None, dict[int, F64]]]:
         """Per group (its members, (sysid, local obstacle)): the best-observed member's shape when it
-        explains every other member's returns, else None.
+        explains every other member's returns, else None; and how far to move each vehicle's returns
+        for a refit of the group (empty: nothing estimated, do not move).
 
         Deciding "one obstacle" this way costs a fraction of a refit (about
         10 ms): two vehicles that saw the same obstacle whole agree, up to the
@@ -147,12 +149,14 @@ class GlobalMap:
         the vehicles' offsets, so it sits at the average of their biases, as a refit of
         their aligned returns would (`_align`).  Where they saw different
         parts, or still disagree by more than ``explain_m``, the group is
-        refitted from its returns.  Every group is decided in the same numpy
+        refitted from its returns, each vehicle's moved by the same offsets
+        (without them the refit of two views 7 m apart was the blur between
+        them).  Every group is decided in the same numpy
         passes, all the best members' curves in one tree: one group at a time,
         the fixed cost of each call made a cold fusion of 50 obstacles 50 ms of decisions.
         """
         s = self.settings
-        out: list[FittedShape | None] = [None] * len(groups)
+        out: list[tuple[FittedShape | None, dict[int, F64]]] = [(None, {})] * len(groups)
         curves: list[Any] = []
         # per alignment unit (a group, and a vehicle other than its best member's): returns, start, curve
         unit_pts: list[F64] = []
@@ -162,11 +166,12 @@ class GlobalMap:
         check_pts: list[F64] = []
         check_curve: list[int] = []
         check_unit: list[int] = []
-        decided: list[tuple[int, FittedShape, list[int], list[int]]] = []  # group, best, its units, its checks
+        # group, best, its vehicles (the best member's first), its units (one per vehicle after the first), its checks
+        decided: list[tuple[int, FittedShape, list[int], list[int], list[int]]] = []
         for gi, members in enumerate(groups):
             best_sysid, best = max(members, key=lambda m: m[1].points)
             if len(members) == 1:
-                out[gi] = best.shape
+                out[gi] = (best.shape, {})
                 continue
             if best.shape.splinegon is None:
                 continue
@@ -177,11 +182,12 @@ class GlobalMap:
                 if ob is not best:
                     views.setdefault(sysid, []).append(
                         _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
-            units, checks = [], []
+            vehicles, units, checks = [best_sysid], [], []
             for sysid in sorted(views):
                 u = -1
                 if sysid != best_sysid:  # one vehicle's tracks share its bias: no offset between them
                     u = len(unit_pts)
+                    vehicles.append(sysid)
                     units.append(u)
                     # A whole view's centroid is off by the bias: a start within the gate of offsets past it.
                     unit_start.append(_centroid(best.shape) - np.mean(
@@ -194,7 +200,7 @@ class GlobalMap:
                     check_pts.append(pts)
                     check_curve.append(ci)
                     check_unit.append(u)
-            decided.append((gi, best.shape, units, checks))
+            decided.append((gi, best.shape, vehicles, units, checks))
         if not decided:
             return out
         index = CurveIndex(curves)
@@ -207,10 +213,15 @@ class GlobalMap:
         near = index.residuals(moved, np.array(check_curve, dtype=np.int64)[member]).distance(s.align_gate_m) <= s.explain_m
         fraction = np.bincount(member, weights=near, minlength=len(check_pts)) / np.maximum(sizes, 1)
         check_ok = (sizes > 0) & (fraction >= s.explain_fraction)
-        for gi, shape, units, checks in decided:
-            if shift_ok[units].all() and check_ok[checks].all():
-                off = -np.mean([np.zeros(2), *shift[units]], axis=0)  # the best member's vehicle counts as zero
-                out[gi] = shape if not off.any() else _translate(shape, off)
+        for gi, shape, vehicles, units, checks in decided:
+            if not shift_ok[units].all():  # an offset past what a bias can be: no alignment either
+                continue
+            shifts = [np.zeros(2), *shift[units]]  # the best member's vehicle counts as zero
+            off = -np.mean(shifts, axis=0)
+            if check_ok[checks].all():
+                out[gi] = (shape if not off.any() else _translate(shape, off), {})
+            else:
+                out[gi] = (None, {v: sh + off for v, sh in zip(vehicles, shifts, strict=True)})
         return out
 
     def _offsets(self, index: CurveIndex, views: list[F64], curve: NDArray[np.int64],
@@ -253,7 +264,9 @@ class GlobalMap:
         return shift, np.hypot(shift[:, 0], shift[:, 1]) <= s.explain_max_shift_m
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
-               polish: bool = False) -> list[FittedShape]:
+               polish: bool = False, moves: Mapping[int, F64] | None = None) -> list[FittedShape]:
+        """The group's pieces, fitted from its members' returns, each vehicle's moved by ``moves``
+        (its GPS-bias offset, from `_explained`) or, with ``polish``, by `_align`'s."""
         arrays = [local_maps[sysid].tracks[oid].arrays() for sysid, oid in members]
         p = np.concatenate([a[0] for a in arrays])
         o = np.concatenate([a[2] for a in arrays])
@@ -263,6 +276,10 @@ class GlobalMap:
         shift = {v: np.zeros(2) for v in seen_by}
         if polish and len(seen_by) > 1 and self.settings.align_iterations > 0:
             p, o, shift = self._align(p, o, who)
+        elif moves:
+            shift.update((v, np.asarray(moves[v], dtype=np.float64)) for v in seen_by if v in moves)
+            off = np.array([shift[int(v)] for v in who])
+            p, o = p + off, o + off
         # Each vehicle's rays move with its returns (to the nearest cell: the grids' lattice).
         free = tuple(local_maps[v].free.shifted(shift[v]) for v in seen_by)
         pieces = fit_pieces(p, o, self.settings.fit, polish=polish, free=free)
