@@ -9,7 +9,8 @@ flights are alike.  Each flight is recorded, `gcs` rebuilds the map from
 the tlog alone, and the stub scores it.  Figures: per flight, mean IoU,
 obstacles found, merged and split; and over the flights, the mean, the
 worst and the best mean IoU.  ``MAPPING_SEARCH_FLIGHTS`` sets how many
-(default 3; about 40 s each).
+(default 3; about 40 s each); ``MAPPING_SEARCH_KEEP=DIR`` keeps the tlogs
+there (``search_K.tlog``: `gcs replay` maps them again).
 """
 
 from __future__ import annotations
@@ -34,9 +35,12 @@ def run() -> Iterator[dict[str, Any]]:
     flights = int(os.environ.get("MAPPING_SEARCH_FLIGHTS", "3"))
     world = load_world("default")
     means = []
+    keep = os.environ.get("MAPPING_SEARCH_KEEP")
     with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(keep or tmp)
+        folder.mkdir(parents=True, exist_ok=True)
         for k in range(1, flights + 1):
-            tlog = Path(tmp) / f"search_{k}.tlog"
+            tlog = folder / f"search_{k}.tlog"
             done = subprocess.run([sys.executable, "-m", "sitl_stub.demo", "--tlog", str(tlog)],
                                   capture_output=True, text=True, timeout=600, check=False)
             if done.returncode != 0 or not tlog.exists():

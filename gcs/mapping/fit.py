@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 
 from gcs.geometry.biarc import vertex_tangents
 from gcs.geometry.splinegon import Splinegon
-from gcs.mapping.outline import OutlineSettings, outline
+from gcs.mapping.outline import OutlineSettings, Region, outline
 from gcs.mapping.vertices import select_vertices
 
 if TYPE_CHECKING:
@@ -85,17 +85,18 @@ class FittedShape:
 
 
 def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings(), *,
-               polish: bool = False, free: Sequence[RayCounts] = ()) -> list[FittedShape]:
+               polish: bool = False, free: Sequence[RayCounts] = (),
+               fill: Sequence[Region] = ()) -> list[FittedShape]:
     """Outline the returns, split them into pieces, and fit each piece (largest first).
 
     ``polish`` adds the least-squares refinement (`polish_splinegon`):
     10-50x the cost of the local fit, so it is for the map at the end of a
     mission or on request, not for every waypoint.  ``free``: the seeing
-    vehicles' ray grids, for the outline (`gcs.mapping.outline.outline`).
+    vehicles' ray grids, and ``fill`` regions to fill, for the outline (`gcs.mapping.outline.outline`).
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
-    out = outline(pts, org, settings.outline, free=free)
+    out = outline(pts, org, settings.outline, free=free, fill=fill)
     shapes: list[FittedShape] = []
     for k, ring in enumerate(out.rings):
         members = np.flatnonzero(out.labels == k)

@@ -10,7 +10,11 @@ estimated) is that member's shape, moved to the mean of the vehicles'
 offsets (a vehicle whose offset is not observable counts as zero);
 otherwise it is refitted from the union of its members' returns, each
 vehicle's moved by the offset estimated for it, and the outline of that
-union decides whether it is one obstacle or several (its pieces).  A group whose members and their versions are the same as at the
+union decides whether it is one obstacle or several (its pieces).  In the
+final (polished) fusion, obstacles that border one unexplored region the
+vehicles' rays enclose (`gcs.mapping.holes`: the inside of an obstacle
+that lanes saw in fragments) are one group too, and its refit fills the
+region.  A group whose members and their versions are the same as at the
 last fusion keeps its result, so only what changed is refitted.  Global ids
 stay with the obstacle they named: a new result takes the id of the
 previous obstacle it overlaps most.
@@ -18,7 +22,7 @@ previous obstacle it overlaps most.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -30,6 +34,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from gcs.mapping.fit import FittedShape, fit_pieces
+from gcs.mapping.holes import Hole, enclosed_holes
 from gcs.mapping.local_map import LocalMap, MapSettings
 from gcs.mapping.registration import CurveIndex, Residuals
 
@@ -37,6 +42,7 @@ __all__ = ["GlobalObstacle", "GlobalMap"]
 
 F64 = NDArray[np.float64]
 Member = tuple[int, int, int]  # sysid, local obstacle id, version
+HOLE_FILLED = 0.9  # an enclosed region this much inside its bordering obstacles' fits is theirs already
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +92,22 @@ class GlobalMap:
         left, right = shapely.STRtree(polys).query(polys, predicate="dwithin",
                                                    distance=self.settings.association.link_m)
         n = len(entries)
+        holes_of: dict[int, list[Hole]] = {}  # entry -> the enclosed regions it borders
+        if polish and self.settings.holes is not None:
+            arrays = [local_maps[sysid].tracks[ob.id].arrays() for sysid, ob in entries]
+            holes = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays],
+                                   [lm.free for _, lm in sorted(local_maps.items())], self.settings.holes)
+            for hole in holes:
+                # A region the members' fits already fill adds nothing but the chance of bridging a gap
+                # between two of them that no ray entered (the demo's holes are 97-100 % filled where
+                # the fits were whole; the kidney seen in fragments, 26-27 %).
+                if hole.share_in(shapely.union_all([polys[m] for m in hole.members])) >= HOLE_FILLED:
+                    continue
+                for m in hole.members:
+                    holes_of.setdefault(m, []).append(hole)
+                first, *rest = hole.members
+                left = np.concatenate([left, np.full(len(rest), first)])
+                right = np.concatenate([right, np.array(rest, dtype=left.dtype)])
         ncomp, comp = connected_components(coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n)),
                                            directed=False)
         groups: dict[tuple[Member, ...], list[int]] = {}
@@ -96,7 +118,8 @@ class GlobalMap:
         new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
         # (shape, observed by, updated, group key, its id when unchanged since the last fusion)
         results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]] = []
-        todo: list[tuple[tuple[Member, ...], list[tuple[int, Any]]]] = []  # groups to decide, and their members
+        # groups to decide: their members, and the enclosed regions these border
+        todo: list[tuple[tuple[Member, ...], list[tuple[int, Any]], list[Hole]]] = []
         for key, idx in groups.items():
             # A polished fit also serves later unpolished fusions of the same returns.
             ck = (key, True) if (key, True) in self._groups else (key, False)
@@ -107,7 +130,8 @@ class GlobalMap:
                 continue
             new_groups[(key, polish)] = []
             members = [entries[i][1] for i in idx]
-            if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and _apart(members):
+            around = list({id(h): h for i in idx for h in holes_of.get(i, [])}.values())
+            if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and not around and _apart(members):
                 # One vehicle's obstacles only: there is nothing across vehicles to decide, and its local
                 # map holds them apart (its association merges what grew together).  Refitted as one,
                 # the barn and the silo 12 m apart, seen by one search pass from the north, became one:
@@ -120,15 +144,16 @@ class GlobalMap:
                         self.counters["group_refits"] += 1
                     results.extend((s, m.observed_by, m.updated, key, None) for s in shapes)
                 continue
-            todo.append((key, [(entries[i][0], entries[i][1]) for i in idx]))
+            todo.append((key, [(entries[i][0], entries[i][1]) for i in idx], around))
         decisions = ([(None, {})] * len(todo) if polish
-                     else self._explained([m for _, m in todo], local_maps))
-        for (key, members), (shape, moves) in zip(todo, decisions, strict=True):
+                     else self._explained([m for _, m, _ in todo], local_maps))
+        for (key, members, around), (shape, moves) in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
             shapes = [shape] if shape is not None else []
             if shape is None:
-                shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves)
+                shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves,
+                                     around)
                 self.counters["group_refits"] += 1
             results.extend((s, observed, updated, key, None) for s in shapes)
         return self._assign_ids(results, new_groups, polish)
@@ -264,7 +289,8 @@ class GlobalMap:
         return shift, np.hypot(shift[:, 0], shift[:, 1]) <= s.explain_max_shift_m
 
     def _refit(self, members: list[tuple[int, int]], local_maps: Mapping[int, LocalMap],
-               polish: bool = False, moves: Mapping[int, F64] | None = None) -> list[FittedShape]:
+               polish: bool = False, moves: Mapping[int, F64] | None = None,
+               fill: Sequence[Hole] = ()) -> list[FittedShape]:
         """The group's pieces, fitted from its members' returns, each vehicle's moved by ``moves``
         (its GPS-bias offset, from `_explained`) or, with ``polish``, by `_align`'s."""
         arrays = [local_maps[sysid].tracks[oid].arrays() for sysid, oid in members]
@@ -282,7 +308,7 @@ class GlobalMap:
             p, o = p + off, o + off
         # Each vehicle's rays move with its returns (to the nearest cell: the grids' lattice).
         free = tuple(local_maps[v].free.shifted(shift[v]) for v in seen_by)
-        pieces = fit_pieces(p, o, self.settings.fit, polish=polish, free=free)
+        pieces = fit_pieces(p, o, self.settings.fit, polish=polish, free=free, fill=fill)
         return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]
 
     def _align(self, p: F64, o: F64, who: NDArray[np.int64]) -> tuple[F64, F64, dict[int, F64]]:

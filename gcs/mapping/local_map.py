@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from gcs.mapping.association import AssociationSettings, CellTable, associate
 from gcs.mapping.fit import FitSettings, FittedShape, fit_pieces
 from gcs.mapping.free_space import FreeSpace
+from gcs.mapping.holes import HoleSettings
 
 __all__ = ["MapSettings", "ObstacleTrack", "MappedObstacle", "LocalMap"]
 
@@ -64,6 +65,9 @@ class MapSettings:
     # (Two like obstacles within the link distance are one group either way, and a refit's outline
     # closing (close_m 4 m) bridges gaps up to 8 m: it merges them too.)
     explain_max_shift_m: float = 10.0
+    # The final map fills the unexplored regions that the vehicles' rays enclose (`gcs.mapping.holes`);
+    # None: it does not.
+    holes: HoleSettings | None = field(default_factory=HoleSettings)
 
 
 @dataclass(frozen=True, eq=False)

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import contourpy
 import numpy as np
@@ -60,7 +60,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 if TYPE_CHECKING:
     from gcs.mapping.free_space import RayCounts
 
-__all__ = ["OutlineSettings", "Outline", "outline"]
+__all__ = ["OutlineSettings", "Outline", "Region", "outline"]
 
 F64 = NDArray[np.float64]
 
@@ -120,13 +120,21 @@ class Outline:
         return [shapely.Polygon(r) for r in self.rings]
 
 
+class Region(Protocol):
+    """Space known to be inside an obstacle though no ray saw it (`gcs.mapping.holes.Hole`)."""
+
+    def sample(self, xs: F64, ys: F64) -> NDArray[np.bool_]: ...
+
+
 def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettings(), *,
-            free: Sequence[RayCounts] = ()) -> Outline:
+            free: Sequence[RayCounts] = (), fill: Sequence[Region] = ()) -> Outline:
     """Outline of the obstacle the returns ``points`` (n, 2), seen from ``origins`` (n, 2), belong to.
 
     ``free``: the count grids of every ray the vehicles that saw them sent
     (`gcs.mapping.free_space`); the space they crossed carves the fill
     instead of these returns' own rays only.  Without, the returns' own rays.
+    ``fill``: regions the unseen fill also covers (the unexplored inside that the
+    vehicles' rays enclose, `gcs.mapping.holes`), carved by the free cells like the rest of it.
     """
     s = settings
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -172,6 +180,10 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     grown = _dilate(occb, k_close)
     closed = _erode(_fill_holes(grown), k_close)
     near = _unseen(pts[solid], org[solid], ij[solid], lo, c, occb, freeb, grown, s)
+    xs = lo[0] + c * (np.arange(nx) + 0.5)
+    ys = lo[1] + c * (np.arange(ny) + 0.5)
+    for region in fill:
+        near |= region.sample(xs, ys)
     # Free space carves only the unseen fill: a region the seen boundary closes is kept whole, because a
     # ray's recorded path (noisy bearing) can graze through a thin wall it never entered.
     mask = closed | (near & ~freeb) | occb
@@ -181,8 +193,6 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     lab, n = ndimage.label(mask)
     if n == 0:
         return Outline((), np.full(len(pts), -1, dtype=np.int64))
-    xs = lo[0] + c * (np.arange(nx) + 0.5)
-    ys = lo[1] + c * (np.arange(ny) + 0.5)
     rings: list[F64] = []
     piece_of_label = np.full(n + 1, -1, dtype=np.int64)
     areas = np.bincount(lab.ravel(), minlength=n + 1)[1:] * (c * c)

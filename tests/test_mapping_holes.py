@@ -1,0 +1,118 @@
+"""Enclosed unexplored regions join the fragments of one obstacle (gcs.mapping.holes), on synthetic lanes."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from gcs.mapping.free_space import FreeSpace
+from gcs.mapping.global_map import GlobalMap
+from gcs.mapping.holes import HoleSettings, enclosed_holes
+from gcs.mapping.local_map import LocalMap, MapSettings
+
+RADIUS = 50.0
+EYE = np.eye(2) * 0.04
+
+
+def lanes(reach: float, sides: tuple[str, ...] = ("n", "s", "e", "w"), gap: float = 100.0,
+          seed: int = 0, centre: tuple[float, float] = (0.0, 0.0), radius: float = RADIUS,
+          step: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A search round the origin: straight lanes ``gap`` m from it on ``sides``, 36 beams every ``step`` m,
+    range ``reach``, and a disc of ``radius`` at ``centre``.  (hits, their origins, free ray ends,
+    their origins)."""
+    rng = np.random.default_rng(seed)
+    s = np.arange(-150.0, 150.0, step)
+    along = {"n": (s, np.full_like(s, gap)), "s": (s, np.full_like(s, -gap)),
+             "e": (np.full_like(s, gap), s), "w": (np.full_like(s, -gap), s)}
+    org = np.vstack([np.column_stack(along[k]) for k in sides])
+    a = np.arange(36) * (2 * np.pi / 36)
+    o = np.repeat(org, len(a), axis=0)
+    u = np.tile(np.column_stack([np.cos(a), np.sin(a)]), (len(org), 1))
+    # The ray's first crossing of the circle: |o - c + t u| = r.
+    oc = o - np.asarray(centre)
+    b = np.einsum("ij,ij->i", oc, u)
+    disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius**2)
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    hit = (disc > 0) & (t > 0) & (t <= reach)
+    pts = o[hit] + t[hit, None] * u[hit] + rng.normal(0, 0.05, (int(hit.sum()), 2))
+    return pts, o[hit], o[~hit] + reach * u[~hit], o[~hit]
+
+
+def local_map(reach: float, sides: tuple[str, ...] = ("n", "s", "e", "w"), **kw: object) -> LocalMap:
+    pts, org, ends, free_org = lanes(reach, sides, **kw)
+    lm = LocalMap(1)
+    lm.add(pts, np.repeat(EYE[None], len(pts), axis=0), org, 1.0)
+    lm.add_free(free_org, ends)
+    lm.update(1.0, force=True)
+    return lm
+
+
+def iou(a: shapely.Geometry, b: shapely.Geometry) -> float:
+    return a.intersection(b).area / a.union(b).area
+
+
+def test_a_disc_seen_in_four_fragments_from_its_lanes_is_mapped_whole() -> None:
+    # Lanes 100 m from the centre of a 50 m disc, range 60 m: each sees a 74 degree cap, and its
+    # inside (and the corners between the caps, no more than 40 m from the centre) is the one place
+    # no ray went.
+    truth = shapely.Point(0, 0).buffer(RADIUS, quad_segs=64)
+    lm = local_map(60.0)
+    assert len(lm.obstacles()) == 4  # four caps, far apart
+    whole, parts = GlobalMap(), GlobalMap(MapSettings(holes=None))
+    whole.fuse({1: lm}, 1.0, polish=True)
+    parts.fuse({1: lm}, 1.0, polish=True)
+    (g,) = whole.obstacles.values()
+    assert iou(g.shape.polygon, truth) > 0.9, iou(g.shape.polygon, truth)
+    assert len(g.shape.vertices) <= 20
+    assert len(parts.obstacles) == 4 and max(iou(p.shape.polygon, truth) for p in parts.obstacles.values()) < 0.5
+
+
+def test_a_region_open_to_unexplored_space_joins_nothing() -> None:
+    # Without the east lane the inside runs out east into space no ray reached: not enclosed.
+    lm = local_map(60.0, ("n", "s", "w"))
+    arrays = [t.arrays() for t in lm.tracks.values() if len(t.arrays()[0])]
+    assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free]) == []
+    gm = GlobalMap()
+    gm.fuse({1: lm}, 1.0, polish=True)
+    assert len(gm.obstacles) == 3
+
+
+def test_the_region_is_found_with_the_fragments_that_border_it() -> None:
+    lm = local_map(60.0)
+    arrays = [t.arrays() for t in lm.tracks.values() if len(t.arrays()[0])]
+    (hole,) = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free])
+    assert hole.members == (0, 1, 2, 3)
+    # Its area: the disc, less the caps' 1 m margin, and the four corners no lane reached.
+    area = hole.mask.sum() * hole.cell**2
+    assert 0.9 * np.pi * RADIUS**2 < area < 1.1 * np.pi * RADIUS**2
+    inside = shapely.Point(0, 0).buffer(RADIUS - 2.0)
+    assert hole.share_in(inside) > 0.85
+    # A cluster's raster over max_cells is built one obstacle's at a time: each of those is too small
+    # to hold the disc's inside (it runs out of it), and one over the limit is not built at all.
+    for cells in (40_000, 10):
+        assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free],
+                              HoleSettings(max_cells=cells)) == []
+    # Gaps between far rays are no inside: a region under min_area_m2 is not reported.
+    assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free],
+                          HoleSettings(min_area_m2=1e5)) == []
+
+
+def test_a_region_reaching_far_past_its_faces_is_not_their_inside() -> None:
+    # Range 60 m and no big disc: the lanes leave an 80 m square unexplored in the middle.  A pillar
+    # at its north edge, seen from the north lane, borders it; the square is not the pillar's inside.
+    # (Within 60 m of the pillar's returns the square is not even enclosed: it runs out of the raster.)
+    lm = local_map(60.0, centre=(0.0, 40.0), radius=12.0, step=0.5)
+    arrays = [t.arrays() for t in lm.tracks.values() if len(t.arrays()[0])]
+    assert len(arrays) == 1
+    wide = HoleSettings(margin_m=100.0)
+    assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free]) == []
+    loose = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free],
+                           HoleSettings(margin_m=100.0, within=0.0))
+    assert len(loose) == 1 and loose[0].mask.sum() * loose[0].cell**2 > 5000
+    assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free], wide) == []
+    gm = GlobalMap(MapSettings(holes=wide))
+    gm.fuse({1: lm}, 1.0, polish=True)
+    (g,) = gm.obstacles.values()
+    assert g.shape.polygon.area < 1000  # the pillar's 452 m2 and a one-sided view's fill (~700), not the square
+    # No rays at all: nothing is enclosed.
+    assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [FreeSpace()]) == []
