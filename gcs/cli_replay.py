@@ -162,6 +162,8 @@ def _run(args: argparse.Namespace) -> int:
     try:
         result = replay_tlog(args.tlog, home=args.home, settings=settings, update_every_s=args.update_every,
                              progress=not args.quiet)
+    except BrokenPipeError:
+        raise  # the progress lines' reader went away: `gcs` stops quietly
     except OSError as exc:
         raise _Refused(f"{args.tlog}: cannot read: {exc.strerror or exc}") from None
     s = result.summary

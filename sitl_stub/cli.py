@@ -306,6 +306,8 @@ def cmd_run(argv: Sequence[str]) -> int:
     try:
         result = asyncio.run(run(sim, net, speedup=args.speedup, duration=args.duration, progress=progress,
                                  ready=lambda eps: print(banner, flush=True)))
+    except BrokenPipeError:
+        raise  # our reader went away: `main` stops quietly
     except OSError as exc:
         print(f"sitl-stub: {exc}", file=sys.stderr)
         return 1

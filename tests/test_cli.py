@@ -204,15 +204,17 @@ def test_ctrl_c_while_the_command_is_still_loading_ends_with_130(package: str, m
     assert importlib.import_module(f"{package}.__main__").run() == 130
 
 
-def test_a_reader_that_goes_away_stops_the_stub_quietly() -> None:
-    # `sitl-stub | head -1`: the summary printed after the reader left must not be a traceback.
-    p = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--speedup", "0", "--duration", "20", "--vehicles", "2",
-                          "--gcs", "udp:127.0.0.1:9"],
+@pytest.mark.parametrize("speedup", ["0", "1"])
+def test_a_reader_that_goes_away_stops_the_stub_quietly(speedup: str) -> None:
+    # `sitl-stub | head -1`: what is printed after the reader left (the summary of a run as fast as it
+    # goes; a progress line of a run in real time) ends the stub quietly, not with a traceback or an error.
+    p = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--speedup", speedup, "--duration", "20",
+                          "--vehicles", "2", "--gcs", "udp:127.0.0.1:9"],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert p.stdout is not None and p.stdout.readline()
     p.stdout.close()
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 128 + 13 and b"Traceback" not in err, err.decode()
+    assert p.returncode == 128 + 13 and not err, err.decode()
 
 
 @pytest.mark.e2e

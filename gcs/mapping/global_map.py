@@ -116,38 +116,41 @@ class GlobalMap:
             key = tuple(sorted((entries[i][0], entries[i][1].id, entries[i][1].version) for i in idx))
             groups[key] = idx
         new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
-        # (shape, observed by, updated, group key, its id when unchanged since the last fusion)
-        results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]] = []
-        # groups to decide: their members, and the enclosed regions these border
-        todo: list[tuple[tuple[Member, ...], list[tuple[int, Any]], list[Hole]]] = []
+        # Per group, in order: (shape, observed by, updated, group key, its id when unchanged since the
+        # last fusion).  The groups to decide are filled in after, all decided at once.
+        results: list[list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]]] = []
+        # groups to decide: their slot in results, key, members, and the enclosed regions these border
+        todo: list[tuple[int, tuple[Member, ...], list[tuple[int, Any]], list[Hole]]] = []
         for key, idx in groups.items():
+            results.append([])
             # A polished fit also serves later unpolished fusions of the same returns.
             ck = (key, True) if (key, True) in self._groups else (key, False)
             cached = self._groups.get(ck) if ck[1] or not polish else None
             if cached is not None:
                 new_groups[ck] = cached
-                results.extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
+                results[-1].extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
                 continue
             new_groups[(key, polish)] = []
             members = [entries[i][1] for i in idx]
             around = list({id(h): h for i in idx for h in holes_of.get(i, [])}.values())
-            if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and not around and _apart(members):
+            joined = any(len(set(h.members) & set(idx)) > 1 for h in around)  # a region two of them border
+            if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and not joined and _apart(members):
                 # One vehicle's obstacles only: there is nothing across vehicles to decide, and its local
                 # map holds them apart (its association merges what grew together).  Refitted as one,
                 # the barn and the silo 12 m apart, seen by one search pass from the north, became one:
                 # their shadows, both unseen, meet south of the gap.
                 sysid = entries[idx[0]][0]
-                for m in members:
+                for i, m in zip(idx, members, strict=True):
                     shapes = [m.shape]
                     if polish:
-                        shapes = self._refit([(sysid, m.id)], local_maps, True)
+                        shapes = self._refit([(sysid, m.id)], local_maps, True, fill=holes_of.get(i, []))
                         self.counters["group_refits"] += 1
-                    results.extend((s, m.observed_by, m.updated, key, None) for s in shapes)
+                    results[-1].extend((s, m.observed_by, m.updated, key, None) for s in shapes)
                 continue
-            todo.append((key, [(entries[i][0], entries[i][1]) for i in idx], around))
+            todo.append((len(results) - 1, key, [(entries[i][0], entries[i][1]) for i in idx], around))
         decisions = ([(None, {})] * len(todo) if polish
-                     else self._explained([m for _, m, _ in todo], local_maps))
-        for (key, members, around), (shape, moves) in zip(todo, decisions, strict=True):
+                     else self._explained([m for _, _, m, _ in todo], local_maps))
+        for (slot, key, members, around), (shape, moves) in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
             shapes = [shape] if shape is not None else []
@@ -155,8 +158,8 @@ class GlobalMap:
                 shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves,
                                      around)
                 self.counters["group_refits"] += 1
-            results.extend((s, observed, updated, key, None) for s in shapes)
-        return self._assign_ids(results, new_groups, polish)
+            results[slot].extend((s, observed, updated, key, None) for s in shapes)
+        return self._assign_ids([r for group in results for r in group], new_groups, polish)
 
     def _explained(self, groups: list[list[tuple[int, Any]]],
                    local_maps: Mapping[int, LocalMap]) -> list[tuple[FittedShape | None, dict[int, F64]]]:

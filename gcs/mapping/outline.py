@@ -157,7 +157,7 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     if nx * ny > s.max_cells:
         # A scattered cloud (a bad association, or a wall kilometres long): coarser cells, same logic.
         scale = float(np.sqrt(nx * ny / s.max_cells))
-        return outline(pts, org, replace(s, cell_m=c * scale))
+        return outline(pts, org, replace(s, cell_m=c * scale), fill=fill)
     ij = np.floor((pts - lo) / c).astype(np.int64)
     if s.min_neighbours > 0:
         # The k-th nearest other return within close_m, not every one: a dense view has dozens.
