@@ -92,22 +92,13 @@ class GlobalMap:
         left, right = shapely.STRtree(polys).query(polys, predicate="dwithin",
                                                    distance=self.settings.association.link_m)
         n = len(entries)
+        holes = self._enclosed(entries, polys, local_maps) if polish and self.settings.holes is not None else []
         holes_of: dict[int, list[Hole]] = {}  # entry -> the enclosed regions it borders
-        if polish and self.settings.holes is not None:
-            arrays = [local_maps[sysid].tracks[ob.id].arrays() for sysid, ob in entries]
-            holes = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays],
-                                   [lm.free for _, lm in sorted(local_maps.items())], self.settings.holes)
-            for hole in holes:
-                # A region the members' fits already fill adds nothing but the chance of bridging a gap
-                # between two of them that no ray entered (the demo's holes are 97-100 % filled where
-                # the fits were whole; the kidney seen in fragments, 26-27 %).
-                if hole.share_in(shapely.union_all([polys[m] for m in hole.members])) >= HOLE_FILLED:
-                    continue
-                for m in hole.members:
-                    holes_of.setdefault(m, []).append(hole)
-                first, *rest = hole.members
-                left = np.concatenate([left, np.full(len(rest), first)])
-                right = np.concatenate([right, np.array(rest, dtype=left.dtype)])
+        for hole in holes:  # the obstacles that border one region are one group
+            for m in hole.members:
+                holes_of.setdefault(m, []).append(hole)
+            left = np.concatenate([left, np.full(len(hole.members) - 1, hole.members[0])])
+            right = np.concatenate([right, np.array(hole.members[1:], dtype=left.dtype)])
         ncomp, comp = connected_components(coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n)),
                                            directed=False)
         groups: dict[tuple[Member, ...], list[int]] = {}
@@ -160,6 +151,20 @@ class GlobalMap:
                 self.counters["group_refits"] += 1
             results[slot].extend((s, observed, updated, key, None) for s in shapes)
         return self._assign_ids([r for group in results for r in group], new_groups, polish)
+
+    def _enclosed(self, entries: list[tuple[int, Any]], polys: NDArray[np.object_],
+                  local_maps: Mapping[int, LocalMap]) -> list[Hole]:
+        """The unexplored regions the vehicles' rays enclose that the obstacles ``entries`` border
+        (`gcs.mapping.holes`), except those already inside their fits.
+
+        A region its obstacles' fits already fill (``HOLE_FILLED``) adds nothing but the chance of
+        bridging a gap no ray entered between two of them: the demo's regions are 97-100 % inside
+        where the fits were whole, the kidney seen in fragments 26-27 %."""
+        assert self.settings.holes is not None
+        arrays = [local_maps[sysid].tracks[ob.id].arrays() for sysid, ob in entries]
+        found = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays],
+                               [lm.free for _, lm in sorted(local_maps.items())], self.settings.holes)
+        return [h for h in found if h.share_in(shapely.union_all(polys[list(h.members)])) < HOLE_FILLED]
 
     def _explained(self, groups: list[list[tuple[int, Any]]],
                    local_maps: Mapping[int, LocalMap]) -> list[tuple[FittedShape | None, dict[int, F64]]]:
