@@ -15,10 +15,10 @@ EYE = np.eye(2) * 0.04
 
 
 def lanes(reach: float, sides: tuple[str, ...] = ("n", "s", "e", "w"), gap: float = 100.0,
-          seed: int = 0, centre: tuple[float, float] = (0.0, 0.0), radius: float = RADIUS,
+          seed: int = 0, centre: tuple[float, ...] = (0.0, 0.0), radius: float = RADIUS,
           step: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A search round the origin: straight lanes ``gap`` m from it on ``sides``, 36 beams every ``step`` m,
-    range ``reach``, and a disc of ``radius`` at ``centre``.  (hits, their origins, free ray ends,
+    range ``reach``, and discs of ``radius`` at ``centre`` (x, y, x, y, ...).  (hits, their origins, free ray ends,
     their origins)."""
     rng = np.random.default_rng(seed)
     s = np.arange(-150.0, 150.0, step)
@@ -28,12 +28,15 @@ def lanes(reach: float, sides: tuple[str, ...] = ("n", "s", "e", "w"), gap: floa
     a = np.arange(36) * (2 * np.pi / 36)
     o = np.repeat(org, len(a), axis=0)
     u = np.tile(np.column_stack([np.cos(a), np.sin(a)]), (len(org), 1))
-    # The ray's first crossing of the circle: |o - c + t u| = r.
-    oc = o - np.asarray(centre)
-    b = np.einsum("ij,ij->i", oc, u)
-    disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius**2)
-    t = -b - np.sqrt(np.maximum(disc, 0.0))
-    hit = (disc > 0) & (t > 0) & (t <= reach)
+    # The ray's first crossing of a circle: |o - c + t u| = r; the nearest of the discs.
+    t = np.full(len(o), np.inf)
+    for c in np.reshape(centre, (-1, 2)):
+        oc = o - c
+        b = np.einsum("ij,ij->i", oc, u)
+        disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius**2)
+        tc = -b - np.sqrt(np.maximum(disc, 0.0))
+        t = np.where((disc > 0) & (tc > 0) & (tc < t), tc, t)
+    hit = t <= reach
     pts = o[hit] + t[hit, None] * u[hit] + rng.normal(0, 0.05, (int(hit.sum()), 2))
     return pts, o[hit], o[~hit] + reach * u[~hit], o[~hit]
 
@@ -116,3 +119,21 @@ def test_a_region_reaching_far_past_its_faces_is_not_their_inside() -> None:
     assert g.shape.polygon.area < 1000  # the pillar's 452 m2 and a one-sided view's fill (~700), not the square
     # No rays at all: nothing is enclosed.
     assert enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [FreeSpace()]) == []
+
+
+def test_two_obstacles_whose_gap_no_ray_entered_stay_two() -> None:
+    # Two 20 m discs 6 m apart, seen from lanes on all four sides 60 m off: the rays reach 10 m short
+    # of the middle, and the gap's middle is unexplored, one region with both insides.  Their fits
+    # already fill 90 % of it, so it joins nothing: the gap is not taken for an obstacle.
+    lm = local_map(50.0, gap=60.0, centre=(-23.0, 0.0, 23.0, 0.0), radius=20.0, step=1.0)
+    arrays = [t.arrays() for t in lm.tracks.values() if len(t.arrays()[0])]
+    regions = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free])
+    assert any(len(h.members) > 1 for h in regions)  # one region borders both
+    gm, plain = GlobalMap(), GlobalMap(MapSettings(holes=None))
+    gm.fuse({1: lm}, 1.0, polish=True)
+    plain.fuse({1: lm}, 1.0, polish=True)
+    discs = [shapely.Point(x, 0).buffer(20.0, quad_segs=64) for x in (-23.0, 23.0)]
+    assert len(gm.obstacles) == 2
+    for g, p in zip(gm.obstacles.values(), plain.obstacles.values(), strict=True):
+        assert g.shape.polygon.equals(p.shape.polygon)
+        assert max(iou(g.shape.polygon, d) for d in discs) > 0.8  # each fills some of the unseen gap
