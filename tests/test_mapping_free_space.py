@@ -150,3 +150,16 @@ def test_the_builder_hands_rays_that_hit_nothing_to_their_vehicles_grid() -> Non
     assert mb.counters["free"] == 3
     assert mb.local_map(1).free.rays == 2 + 3  # its free rays, and its hits' rays (1 m short)
     assert mb.local_map(2).free.rays == 1 and not mb.local_map(2).tracks
+
+
+def test_marks_change_only_where_a_ray_crosses_a_cell_none_had() -> None:
+    fs = FreeSpace()
+    fs.add(np.array([[1.0, 1.0]]), np.array([[50.0, 1.0]]))
+    lo, hi = np.array([0.0, 0.0]), np.array([60.0, 60.0])
+    first = fs.marks(lo, hi)
+    assert len(first) == 1  # one 64 m tile
+    fs.add(np.array([[1.0, 1.0]]), np.array([[50.0, 1.0]]))  # the same cells again: counts, no new cell
+    assert fs.marks(lo, hi) == first
+    fs.add(np.array([[1.0, 30.0]]), np.array([[50.0, 30.0]]))
+    assert fs.marks(lo, hi) != first
+    assert fs.marks(np.array([500.0, 500.0]), np.array([600.0, 600.0])) == ()  # no rays there

@@ -123,12 +123,17 @@ def test_a_region_reaching_far_past_its_faces_is_not_their_inside() -> None:
 
 def test_two_obstacles_whose_gap_no_ray_entered_stay_two() -> None:
     # Two 20 m discs 6 m apart, seen from lanes on all four sides 60 m off: the rays reach 10 m short
-    # of the middle, and the gap's middle is unexplored, one region with both insides.  Their fits
-    # already fill 90 % of it, so it joins nothing: the gap is not taken for an obstacle.
+    # of the middle, and the gap's middle is unexplored, one region with both insides.  Each disc is
+    # seen from all round, so neither looks for a region; made to, their fits already fill 90 % of
+    # it, so it joins nothing either way: the gap is not taken for an obstacle.
     lm = local_map(50.0, gap=60.0, centre=(-23.0, 0.0, 23.0, 0.0), radius=20.0, step=1.0)
     arrays = [t.arrays() for t in lm.tracks.values() if len(t.arrays()[0])]
-    regions = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays], [lm.free])
-    assert any(len(h.members) > 1 for h in regions)  # one region borders both
+    pts, org = [a[0] for a in arrays], [a[2] for a in arrays]
+    assert enclosed_holes(pts, org, [lm.free]) == []
+    looking = HoleSettings(surround=1.01)
+    assert any(len(h.members) > 1 for h in enclosed_holes(pts, org, [lm.free], looking))  # one region, both
+    fits = [o.shape.polygon for o in lm.obstacles()]
+    assert len(fits) == len(pts) and enclosed_holes(pts, org, [lm.free], looking, shapes=fits) == []
     gm, plain = GlobalMap(), GlobalMap(MapSettings(holes=None))
     gm.fuse({1: lm}, 1.0, polish=True)
     plain.fuse({1: lm}, 1.0, polish=True)
@@ -137,3 +142,26 @@ def test_two_obstacles_whose_gap_no_ray_entered_stay_two() -> None:
     for g, p in zip(gm.obstacles.values(), plain.obstacles.values(), strict=True):
         assert g.shape.polygon.equals(p.shape.polygon)
         assert max(iou(g.shape.polygon, d) for d in discs) > 0.8  # each fills some of the unseen gap
+
+
+def test_a_raster_whose_obstacles_and_rays_are_unchanged_is_reused() -> None:
+    lm = local_map(60.0)
+    arrays = [t.arrays() for t in lm.tracks.values() if len(t.arrays()[0])]
+    pts, org = [a[0] for a in arrays], [a[2] for a in arrays]
+    keys = [(1, k, 1) for k in range(len(pts))]
+    first: dict = {}
+    (a,) = enclosed_holes(pts, org, [lm.free], keys=keys, memo=({}, first))
+    second: dict = {}
+    (b,) = enclosed_holes(pts, org, [lm.free], keys=keys, memo=(first, second))
+    assert b.mask is a.mask and b.members == a.members and second.keys() == first.keys()
+    # A ray through the middle changes the crossed cells there: looked at again, and the region is cut.
+    lm.add_free(np.array([[-150.0, 0.0]]), np.array([[150.0, 0.0]]))
+    third: dict = {}
+    got = enclosed_holes(pts, org, [lm.free], keys=keys, memo=(second, third))
+    fresh = enclosed_holes(pts, org, [lm.free])
+    assert [h.mask.sum() for h in got] == [h.mask.sum() for h in fresh]
+    assert all(h.mask is not a.mask for h in got) and sum(h.mask.sum() for h in got) < a.mask.sum()
+    # An obstacle whose returns changed (a new key) is looked at again too.
+    fourth: dict = {}
+    enclosed_holes(pts, org, [lm.free], keys=[(1, k, 2) for k in range(len(pts))], memo=(third, fourth))
+    assert not fourth.keys() & third.keys()

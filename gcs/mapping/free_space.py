@@ -62,6 +62,9 @@ class FreeSpace:
         # and one batch of many rays samples cheaper per ray than a scan's worth at a time.
         self._pending: list[tuple[F64, F64, F64]] = []  # (starts, unit directions, lengths)
         self._pending_n = 0
+        # Per tile, when the set of its cells any ray crossed last grew (`marks`).
+        self._marks: dict[tuple[int, int], int] = {}
+        self._mark = 0
 
     def add(self, starts: F64, ends: F64, margin: float = 0.0) -> None:
         """Count the segments ``starts`` -> ``ends`` (n, 2) in metres, stopped ``margin`` short (a hit's
@@ -125,6 +128,9 @@ class FreeSpace:
         for k, p in enumerate(present.tolist()):
             tile = (tx0 + p // span, ty0 + p % span)
             got = self._tiles.get(tile)
+            if got is None or bool(np.any(counts[k][got == 0])):
+                self._mark += 1
+                self._marks[tile] = self._mark
             total = counts[k] if got is None else counts[k] + got
             self._tiles[tile] = np.minimum(total, SATURATE).astype(np.uint8)
 
@@ -150,6 +156,16 @@ class FreeSpace:
                 out[ay - y0:by - y0, ax - x0:bx - x0] += tile[ay - ty * TILE:by - ty * TILE,
                                                             ax - tx * TILE:bx - tx * TILE]
         return out
+
+    def marks(self, lo: F64, hi: F64) -> tuple[tuple[int, int, int], ...]:
+        """(tile x, tile y, mark) of every tile over ``lo``..``hi`` (m) that rays crossed: the mark
+        changes whenever a ray crosses a cell of the tile none had, so equal marks mean the same
+        crossed cells there (what `gcs.mapping.holes` reads, and may reuse)."""
+        self._flush()
+        t0 = np.floor(np.asarray(lo, dtype=np.float64) / (self.cell * TILE)).astype(np.int64)
+        t1 = np.floor(np.asarray(hi, dtype=np.float64) / (self.cell * TILE)).astype(np.int64)
+        return tuple((tx, ty, self._marks[tx, ty]) for tx in range(int(t0[0]), int(t1[0]) + 1)
+                     for ty in range(int(t0[1]), int(t1[1]) + 1) if (tx, ty) in self._marks)
 
     def shifted(self, offset: F64) -> FreeSpace | ShiftedFreeSpace:
         """These counts moved by ``offset`` (m), to the nearest whole cell: a vehicle's rays moved with its

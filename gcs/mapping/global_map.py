@@ -10,11 +10,10 @@ estimated) is that member's shape, moved to the mean of the vehicles'
 offsets (a vehicle whose offset is not observable counts as zero);
 otherwise it is refitted from the union of its members' returns, each
 vehicle's moved by the offset estimated for it, and the outline of that
-union decides whether it is one obstacle or several (its pieces).  In the
-final (polished) fusion, obstacles that border one unexplored region the
-vehicles' rays enclose (`gcs.mapping.holes`: the inside of an obstacle
-that lanes saw in fragments) are one group too, and its refit fills the
-region.  A group whose members and their versions are the same as at the
+union decides whether it is one obstacle or several (its pieces).
+Obstacles that border one unexplored region the vehicles' rays enclose
+(`gcs.mapping.holes`: the inside of an obstacle that lanes saw in
+fragments) are one group too, and its refit fills the region.  A group whose members and their versions are the same as at the
 last fusion keeps its result, so only what changed is refitted.  Global ids
 stay with the obstacle they named: a new result takes the id of the
 previous obstacle it overlaps most.
@@ -42,7 +41,6 @@ __all__ = ["GlobalObstacle", "GlobalMap"]
 
 F64 = NDArray[np.float64]
 Member = tuple[int, int, int]  # sysid, local obstacle id, version
-HOLE_FILLED = 0.9  # an enclosed region this much inside its bordering obstacles' fits is theirs already
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +67,7 @@ class GlobalMap:
         # cache: (members with versions, polished) -> what that group fitted to
         self._groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
         self._next_id = 1
+        self._hole_memo: dict[Any, Any] = {}  # `enclosed_holes`'s, from the last fusion
         self.counters = {"fusions": 0, "group_refits": 0}
 
     def fuse(self, local_maps: Mapping[int, LocalMap], t: float, *, polish: bool = False) -> list[int]:
@@ -92,7 +91,7 @@ class GlobalMap:
         left, right = shapely.STRtree(polys).query(polys, predicate="dwithin",
                                                    distance=self.settings.association.link_m)
         n = len(entries)
-        holes = self._enclosed(entries, polys, local_maps) if polish and self.settings.holes is not None else []
+        holes = self._enclosed(entries, polys, local_maps) if self.settings.holes is not None else []
         holes_of: dict[int, list[Hole]] = {}  # entry -> the enclosed regions it borders
         for hole in holes:  # the obstacles that border one region are one group
             for m in hole.members:
@@ -154,17 +153,18 @@ class GlobalMap:
 
     def _enclosed(self, entries: list[tuple[int, Any]], polys: NDArray[np.object_],
                   local_maps: Mapping[int, LocalMap]) -> list[Hole]:
-        """The unexplored regions the vehicles' rays enclose that the obstacles ``entries`` border
-        (`gcs.mapping.holes`), except those already inside their fits.
-
-        A region its obstacles' fits already fill (``HOLE_FILLED``) adds nothing but the chance of
-        bridging a gap no ray entered between two of them: the demo's regions are 97-100 % inside
-        where the fits were whole, the kidney seen in fragments 26-27 %."""
+        """The unexplored regions the vehicles' rays enclose that the obstacles ``entries`` border,
+        except those already inside their fits (`gcs.mapping.holes`); unchanged rasters are reused
+        from the last fusion."""
         assert self.settings.holes is not None
         arrays = [local_maps[sysid].tracks[ob.id].arrays() for sysid, ob in entries]
+        memo: dict[Any, Any] = {}
         found = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays],
-                               [lm.free for _, lm in sorted(local_maps.items())], self.settings.holes)
-        return [h for h in found if h.share_in(shapely.union_all(polys[list(h.members)])) < HOLE_FILLED]
+                               [lm.free for _, lm in sorted(local_maps.items())], self.settings.holes,
+                               shapes=list(polys), keys=[(sysid, ob.id, ob.version) for sysid, ob in entries],
+                               memo=(self._hole_memo, memo))
+        self._hole_memo = memo
+        return found
 
     def _explained(self, groups: list[list[tuple[int, Any]]],
                    local_maps: Mapping[int, LocalMap]) -> list[tuple[FittedShape | None, dict[int, F64]]]:

@@ -18,13 +18,15 @@ belongs to the region its ray would have gone on into, ``probe_m`` past the
 hit (the rays stop a metre short of their hits, so the hit's own cell may
 hold free samples of its neighbours).  Obstacles sharing a region are
 linked; whether they are then one obstacle or several is the group refit's
-outline's decision (`gcs.mapping.global_map`).
+outline's decision (`gcs.mapping.global_map`).  An obstacle seen from all
+round is whole: it looks for no region.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import shapely
@@ -34,8 +36,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from gcs.mapping.free_space import RayCounts
+from gcs.mapping.outline import _surround
 
-__all__ = ["Hole", "HoleSettings", "enclosed_holes"]
+__all__ = ["Hole", "HoleSettings", "MarkedCounts", "enclosed_holes"]
 
 F64 = NDArray[np.float64]
 
@@ -48,8 +51,12 @@ class HoleSettings:
     within ``hull_m`` of its obstacles' returns' convex hull (a region reaching far past every face
     that borders it is unexplored space, not what those faces hide); ``min_area_m2`` smaller regions
     are gaps between rays (far from the sensor, a few cells no sample fell in), not an inside;
-    ``max_cells`` a cluster's raster larger than this is built one obstacle's at a time, and one
-    obstacle's larger than this is not built at all."""
+    ``filled``: a region this much inside its obstacles' fits is theirs already (it would add
+    nothing but the chance of bridging a gap no ray entered between two of them: the demo's regions
+    are 97-100 % inside where the fits were whole, the kidney seen in fragments 26-27 %);
+    ``surround``: an obstacle seen from at least this much of the way round (the outline's measure,
+    1 for an orbit) is whole, needs no region and joins none; ``max_cells`` a cluster's raster larger
+    than this is built one obstacle's at a time, and one obstacle's larger than this is not built."""
 
     cell_m: float = 1.0
     margin_m: float = 60.0
@@ -57,6 +64,8 @@ class HoleSettings:
     within: float = 0.75
     hull_m: float = 5.0
     min_area_m2: float = 25.0
+    filled: float = 0.9
+    surround: float = 0.75
     max_cells: int = 1_000_000
 
 
@@ -86,21 +95,49 @@ class Hole:
         return got & cj[:, None] & ci[None, :]
 
 
-def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequence[RayCounts],
-                   settings: HoleSettings = HoleSettings()) -> list[Hole]:
+class MarkedCounts(RayCounts, Protocol):
+    """Ray counts that say where they changed (`gcs.mapping.free_space.FreeSpace.marks`)."""
+
+    def marks(self, lo: F64, hi: F64) -> Hashable: ...
+
+
+Memo = tuple[Mapping[Hashable, list[tuple[tuple[int, ...], F64, float, NDArray[np.bool_]]]],
+             dict[Hashable, list[tuple[tuple[int, ...], F64, float, NDArray[np.bool_]]]]]
+
+
+def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequence[MarkedCounts],
+                   settings: HoleSettings = HoleSettings(), *, shapes: Sequence[shapely.Geometry] | None = None,
+                   keys: Sequence[Hashable] | None = None, memo: Memo | None = None) -> list[Hole]:
     """The regions enclosed by the rays of ``grids`` that obstacles' returns (``points[k]`` (n, 2),
-    seen from ``origins[k]``) border, each with the obstacles that border it.
+    seen from ``origins[k]``) border, each with the obstacles that border it; with their fits
+    ``shapes``, not those already ``filled`` by them.
 
     Obstacles whose rasters would overlap share one (a region can be larger than one obstacle's
     margin: the kidney's fragments are 50-100 m apart); a cluster of them past ``max_cells`` is
-    looked at one obstacle's raster at a time instead."""
+    looked at one obstacle's raster at a time instead.
+
+    ``keys[k]`` names obstacle k's returns (the same key, the same returns) and ``memo`` is (the
+    previous call's, this call's): a raster whose obstacles and rays (``grids``' `marks`) are as
+    they were is not looked at again; its regions are taken from the
+    first and every raster's are stored in the second (what no longer applies is dropped).  A live
+    fusion every 10 s then costs a raster only where something moved."""
     s = settings
     if not len(points) or not grids:
         return []
     k = max(1, round(s.cell_m / grids[0].cell))
     c = k * grids[0].cell
-    probes = [_probe(p, o, s.probe_m) for p, o in zip(points, origins, strict=True)]
-    boxes = [(q.min(axis=0) - s.margin_m, q.max(axis=0) + s.margin_m) if len(q) else None for q in probes]
+    probes: list[F64] = []
+    boxes: list[tuple[F64, F64] | None] = []
+    for i, (p, o) in enumerate(zip(points, origins, strict=True)):
+        key = ("obstacle", keys[i]) if memo is not None and keys is not None else None
+        got = memo[0].get(key) if memo is not None and key is not None else None
+        if got is None:
+            got = _raster_of(np.asarray(p, dtype=np.float64).reshape(-1, 2),
+                             np.asarray(o, dtype=np.float64).reshape(-1, 2), s)
+        if memo is not None and key is not None:
+            memo[1][key] = got  # type: ignore[assignment]
+        probes.append(got[0])  # type: ignore[arg-type]
+        boxes.append(got[1])  # type: ignore[arg-type]
     holes: list[Hole] = []
     for members in _overlapping(boxes):
         lo = np.floor(np.min([boxes[m][0] for m in members], axis=0) / c) * c  # type: ignore[index]
@@ -108,12 +145,24 @@ def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequenc
         windows = [(lo, hi)] if np.prod(np.ceil((hi - lo) / c)) <= s.max_cells else \
             [(np.floor(boxes[m][0] / c) * c, boxes[m][1]) for m in members]  # type: ignore[index]
         for wlo, whi in windows:
-            holes.extend(_regions(wlo, whi, c, k, members, points, probes, grids, s))
+            if memo is None or keys is None:
+                holes.extend(_regions(wlo, whi, c, k, members, points, probes, grids, s, shapes))
+                continue
+            key = (tuple(keys[m] for m in members), tuple(wlo.tolist()), tuple(whi.tolist()),
+                   tuple(g.marks(wlo, whi) for g in grids))
+            found = memo[0].get(key)
+            if found is None:  # stored by position in the cluster: the obstacles' indices change
+                where = {m: i for i, m in enumerate(members)}
+                found = [(tuple(where[m] for m in h.members), h.lo, h.cell, h.mask)
+                         for h in _regions(wlo, whi, c, k, members, points, probes, grids, s, shapes)]
+            memo[1][key] = found
+            holes.extend(Hole(tuple(members[i] for i in who), lo_, cell, mask) for who, lo_, cell, mask in found)
     return holes
 
 
 def _regions(lo: F64, hi: F64, c: float, k: int, members: list[int], points: Sequence[F64],
-             probes: Sequence[F64], grids: Sequence[RayCounts], s: HoleSettings) -> list[Hole]:
+             probes: Sequence[F64], grids: Sequence[MarkedCounts], s: HoleSettings,
+             shapes: Sequence[shapely.Geometry] | None) -> list[Hole]:
     """The enclosed regions of the raster from ``lo`` to ``hi`` (cells of ``c`` = ``k`` grid cells)
     that the ``members``' probes fall in."""
     nx, ny = (np.ceil((hi - lo) / c).astype(np.int64)).tolist()
@@ -141,9 +190,20 @@ def _regions(lo: F64, hi: F64, c: float, k: int, members: list[int], points: Seq
         hole = Hole(tuple(who), lo + c * np.array([sl[1].start, sl[0].start], dtype=np.float64), c,
                     region[sl] == lab)
         hull = shapely.MultiPoint(np.concatenate([points[m] for m in who])).convex_hull.buffer(s.hull_m)
-        if hole.share_in(hull) >= s.within:
-            out.append(hole)
+        if hole.share_in(hull) < s.within:
+            continue
+        if shapes is not None and hole.share_in(shapely.union_all([shapes[m] for m in who])) >= s.filled:
+            continue
+        out.append(hole)
     return out
+
+
+def _raster_of(p: F64, o: F64, s: HoleSettings) -> tuple[F64, tuple[F64, F64] | None]:
+    """An obstacle's probes, and its raster's extent (None: seen from all round, it needs none)."""
+    if not len(p) or _surround(p, o) >= s.surround:
+        return np.zeros((0, 2)), None
+    q = _probe(p, o, s.probe_m)
+    return q, ((q.min(axis=0) - s.margin_m, q.max(axis=0) + s.margin_m) if len(q) else None)
 
 
 def _probe(points: F64, origins: F64, probe: float) -> F64:

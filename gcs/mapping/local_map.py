@@ -65,7 +65,7 @@ class MapSettings:
     # (Two like obstacles within the link distance are one group either way, and a refit's outline
     # closing (close_m 4 m) bridges gaps up to 8 m: it merges them too.)
     explain_max_shift_m: float = 10.0
-    # The final map fills the unexplored regions that the vehicles' rays enclose (`gcs.mapping.holes`);
+    # The global map fills the unexplored regions that the vehicles' rays enclose (`gcs.mapping.holes`);
     # None: it does not.
     holes: HoleSettings | None = field(default_factory=HoleSettings)
 
