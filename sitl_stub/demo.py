@@ -100,7 +100,7 @@ class Avoider:
     def __init__(self, client: "Client", world: World, clock, trigger_m: float = 90.0) -> None:
         self.client = client
         self.world = world
-        self.clock = clock  # simulated seconds (the client's estimate)
+        self.clock = clock  # simulated seconds (the vehicles' message time)
         self.trigger = trigger_m
         self.avoiding: dict[int, tuple[float, float]] = {}  # sysid -> (turn started, view ahead last blocked)
         self.events = 0
@@ -161,6 +161,10 @@ class Client:
         self.texts: list[tuple[int, str]] = []
         self.beams: dict[int, dict[float, float]] = {}  # sysid -> beam angle (deg, from the nose) -> metres
         self.heading: dict[int, float] = {}
+        # The simulated clock, as the vehicles' messages tell it: on a busy machine the stub falls behind
+        # x speedup, and the avoidance's timers, run on the wall clock's estimate, fired early (turns
+        # given up as blocked before they were flown; all four planes crashed beside two CPU hogs).
+        self.sim_s = 0.0
         self.tlog: BinaryIO | None = None  # mavutil's UDP link does not write its logfile: we do
 
     def pump(self, timeout: float = 0.05, want: list[str] | None = None, cond=None):
@@ -181,6 +185,7 @@ class Client:
         kind, src = msg.get_type(), msg.get_srcSystem()
         if kind == "GLOBAL_POSITION_INT":
             self.pos[src] = (msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt / 1000.0)
+            self.sim_s = max(self.sim_s, msg.time_boot_ms / 1000.0)
         elif kind == "MISSION_CURRENT":
             self.current[src] = (msg.seq, msg.total, msg.mission_state)
         elif kind == "DISTANCE_SENSOR":
@@ -253,7 +258,6 @@ def main(argv: list[str] | None = None) -> int:
         args.tlog.parent.mkdir(parents=True, exist_ok=True)
         client.tlog = args.tlog.open("wb")
     stub = subprocess.Popen(cmd)
-    t_start = time.monotonic()
     interrupted = False
     avoider: Avoider | None = None
     try:
@@ -275,12 +279,12 @@ def main(argv: list[str] | None = None) -> int:
             r2 = client.command(sysid, M.MAV_CMD_MISSION_START)
             print(f"demo: vehicle {sysid}: arm {'ok' if r == 0 else r}, start {'ok' if r2 == 0 else r2}", flush=True)
         last_print = 0.0
-        avoider = Avoider(client, world, lambda: (time.monotonic() - t_start) * args.speedup, args.avoid_m)
+        avoider = Avoider(client, world, lambda: client.sim_s, args.avoid_m)
         while True:
             client.pump(0.02)
             for sysid in range(1, args.vehicles + 1):
                 avoider.step(sysid)
-            sim_t = (time.monotonic() - t_start) * args.speedup
+            sim_t = client.sim_s
             crashed = {src for src, text in client.texts if "Crash" in text}
             done = [s for s, c in client.current.items() if c[2] == M.MISSION_STATE_COMPLETE or s in crashed]
             if time.monotonic() - last_print > 2.0:
@@ -292,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
     except KeyboardInterrupt:  # the operator stopped the flight: keep what was recorded, and say so
         interrupted = True
-        print(f"\ndemo: interrupted at ~{(time.monotonic() - t_start) * args.speedup:.0f} s simulated; "
+        print(f"\ndemo: interrupted at ~{client.sim_s:.0f} s simulated; "
               "stopping the stub", flush=True)
     finally:
         if stub.poll() is None:
