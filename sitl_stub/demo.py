@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import os
+import socket
 import struct
 import subprocess
 import sys
@@ -155,6 +156,10 @@ class Client:
 
     def __init__(self, url: str) -> None:
         self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+        try:  # room for a burst: what overflows the default 208 KiB is dropped, from the tlog too
+            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        except (AttributeError, OSError):
+            pass
         self.pos: dict[int, tuple[float, float, float]] = {}
         self.current: dict[int, tuple[int, int, int]] = {}
         self.returns: dict[int, int] = {}
@@ -309,6 +314,11 @@ def main(argv: list[str] | None = None) -> int:
     turns = f"{avoider.events} avoidance turns, {avoider.skipped} waypoints given up; " if avoider else ""
     print(f"demo: {sum(client.returns.values())} range returns received; {turns}"
           f"{len(crashes)} vehicle(s) reported a crash")
+    if crashes and args.speedup > 5:
+        # Quiet flights at x20 do not crash; beside two CPU hogs two to four of four did: every pause of
+        # the machine is 20 times longer in flight, and the avoidance turns too late.
+        print(f"demo: at x{args.speedup:g} a busy machine's pauses are {args.speedup:g} times longer in flight and "
+              f"the avoidance turns late; --speedup {args.speedup / 2:g} gives it more time", flush=True)
     if summary_path.exists():
         s = json.loads(summary_path.read_text())
         print(f"demo: stub ran {s['sim_time_s']:.0f} s simulated in {s['wall_time_s']:.1f} s wall "
