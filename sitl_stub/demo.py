@@ -315,8 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"demo: {sum(client.returns.values())} range returns received; {turns}"
           f"{len(crashes)} vehicle(s) reported a crash")
     if crashes and args.speedup > 5:
-        # Quiet flights at x20 do not crash; beside two CPU hogs two to four of four did: every pause of
-        # the machine is 20 times longer in flight, and the avoidance turns too late.
+        # Quiet flights at x20 did not crash (14 of them); beside two CPU hogs, 2-4 of 4 planes did in six
+        # of eight: every pause of the demo is 20 times longer in flight.
         print(f"demo: at x{args.speedup:g} a busy machine's pauses are {args.speedup:g} times longer in flight and "
               f"the avoidance turns late; --speedup {args.speedup / 2:g} gives it more time", flush=True)
     if summary_path.exists():
