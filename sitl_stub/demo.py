@@ -166,9 +166,9 @@ class Client:
         self.texts: list[tuple[int, str]] = []
         self.beams: dict[int, dict[float, float]] = {}  # sysid -> beam angle (deg, from the nose) -> metres
         self.heading: dict[int, float] = {}
-        # The simulated clock, as the vehicles' messages tell it: on a busy machine the stub falls behind
-        # x speedup, and the avoidance's timers, run on the wall clock's estimate, fired early (turns
-        # given up as blocked before they were flown; all four planes crashed beside two CPU hogs).
+        # The simulated clock, as the vehicles' messages tell it: the avoidance's timers are simulated
+        # seconds of what it has read, and a stub that falls behind x speedup (its summary says what it
+        # reached) leaves the wall clock's estimate ahead of the flight.
         self.sim_s = 0.0
         self.tlog: BinaryIO | None = None  # mavutil's UDP link does not write its logfile: we do
 
