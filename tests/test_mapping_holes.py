@@ -165,3 +165,24 @@ def test_a_raster_whose_obstacles_and_rays_are_unchanged_is_reused() -> None:
     fourth: dict = {}
     enclosed_holes(pts, org, [lm.free], keys=[(1, k, 2) for k in range(len(pts))], memo=(third, fourth))
     assert not fourth.keys() & third.keys()
+
+
+def test_returns_added_since_the_last_refit_are_what_the_next_fusion_reads() -> None:
+    # A pass north of a disc, fused; then an orbit whose returns join its track without a refit (an
+    # obstacle is refitted only once it has grown 15 %).  The reused raster must not be the pass's: seen
+    # from all round now, the disc looks for no region.
+    lm = local_map(60.0, ("n",), gap=70.0, radius=20.0, step=1.0)
+    gm = GlobalMap()
+    gm.fuse({1: lm}, 1.0)
+    (track,) = [t for t in lm.tracks.values() if len(t.arrays()[0])]
+    fitted = track.fitted_version
+    a = np.linspace(0, 2 * np.pi, 180, endpoint=False)
+    orbit = np.column_stack([40 * np.cos(a), 40 * np.sin(a)])
+    towards = -orbit / 40.0
+    hits = orbit + towards * 20.0
+    lm.add(hits, np.repeat(EYE[None], len(hits), axis=0), orbit, 2.0)
+    assert track.fitted_version == fitted  # no refit yet
+    entries = [(1, ob) for ob in lm.obstacles()]
+    polys = np.array([ob.shape.polygon for _, ob in entries], dtype=object)
+    fresh = GlobalMap()._enclosed(entries, polys, {1: lm})
+    assert [h.mask.sum() for h in gm._enclosed(entries, polys, {1: lm})] == [h.mask.sum() for h in fresh]

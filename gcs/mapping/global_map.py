@@ -161,7 +161,8 @@ class GlobalMap:
         memo: dict[Any, Any] = {}
         found = enclosed_holes([a[0] for a in arrays], [a[2] for a in arrays],
                                [lm.free for _, lm in sorted(local_maps.items())], self.settings.holes,
-                               shapes=list(polys), keys=[(sysid, ob.id, ob.version) for sysid, ob in entries],
+                               shapes=list(polys), keys=[_returns_key(local_maps[sysid], sysid, ob)
+                                                         for sysid, ob in entries],
                                memo=(self._hole_memo, memo))
         self._hole_memo = memo
         return found
@@ -450,6 +451,13 @@ def _apart(members: list[Any], share: float = 0.25, overlap: float = 0.3) -> boo
             if _overlap(a.shape.polygon, b.shape.polygon) > overlap * min(a.shape.polygon.area, b.shape.polygon.area):
                 return False
     return True
+
+
+def _returns_key(lm: LocalMap, sysid: int, ob: Any) -> tuple[int, ...]:
+    """What names an obstacle's returns now and its fit: the fit's version does not move between refits,
+    while returns arrive (the track's version) and the oldest are trimmed (its length)."""
+    track = lm.tracks[ob.id]
+    return sysid, ob.id, ob.version, track.version, track.total, len(track)
 
 
 def _centroid(shape: FittedShape) -> F64:

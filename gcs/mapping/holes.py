@@ -116,7 +116,8 @@ def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequenc
     margin: the kidney's fragments are 50-100 m apart); a cluster of them past ``max_cells`` is
     looked at one obstacle's raster at a time instead.
 
-    ``keys[k]`` names obstacle k's returns (the same key, the same returns) and ``memo`` is (the
+    ``keys[k]`` names obstacle k's returns and fit (the same key, the same returns and the same
+    ``shapes[k]``) and ``memo`` is (the
     previous call's, this call's): a raster whose obstacles and rays (``grids``' `marks`) are as
     they were is not looked at again; its regions are taken from the
     first and every raster's are stored in the second (what no longer applies is dropped).  A live
@@ -148,8 +149,11 @@ def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequenc
             if memo is None or keys is None:
                 holes.extend(_regions(wlo, whi, c, k, members, points, probes, grids, s, shapes))
                 continue
+            # The cells `_regions` reads run to whole raster cells past whi (past a tile's edge, where
+            # the raster's cell does not divide the tile's 64 m).
+            edge = wlo + np.ceil((whi - wlo) / c) * c
             key = (tuple(keys[m] for m in members), tuple(wlo.tolist()), tuple(whi.tolist()),
-                   tuple(g.marks(wlo, whi) for g in grids))
+                   tuple(g.marks(wlo, edge) for g in grids))
             found = memo[0].get(key)
             if found is None:  # stored by position in the cluster: the obstacles' indices change
                 where = {m: i for i, m in enumerate(members)}
