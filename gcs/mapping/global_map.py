@@ -13,10 +13,11 @@ vehicle's moved by the offset estimated for it, and the outline of that
 union decides whether it is one obstacle or several (its pieces).
 Obstacles that border one unexplored region the vehicles' rays enclose
 (`gcs.mapping.holes`: the inside of an obstacle that lanes saw in
-fragments) are one group too, and its refit fills the region.  A group whose members and their versions are the same as at the
-last fusion keeps its result, so only what changed is refitted.  Global ids
-stay with the obstacle they named: a new result takes the id of the
-previous obstacle it overlaps most.
+fragments) are one group too, and its refit fills the region.  A group
+whose members and their versions are the same as at the last fusion keeps
+its result, so only what changed is refitted.  Global ids stay with the
+obstacle they named: a new result takes the id of the previous obstacle it
+overlaps most.
 """
 
 from __future__ import annotations
@@ -185,9 +186,9 @@ class GlobalMap:
         parts, or still disagree by more than ``explain_m``, the group is
         refitted from its returns, each vehicle's moved by the same offsets
         (without them the refit of two views 7 m apart was the blur between
-        them).  Every group is decided in the same numpy
-        passes, all the best members' curves in one tree: one group at a time,
-        the fixed cost of each call made a cold fusion of 50 obstacles 50 ms of decisions.
+        them).  Every group is decided in the same numpy passes, all the best
+        members' curves in one tree (one group at a time was 61-71 ms for the
+        benchmark's 50, now 53: what is left is the tree's search per return).
         """
         s = self.settings
         out: list[tuple[FittedShape | None, dict[int, F64]]] = [(None, {})] * len(groups)
@@ -274,7 +275,7 @@ class GlobalMap:
         unit = np.repeat(np.arange(n), [len(v) for v in views])
         pts = np.concatenate(views)
         which = curve[unit]
-        first = moved = index.residuals(pts, which)
+        first = index.residuals(pts, which)
         base = first.spreads(s.align_gate_m, unit, n)
         usable = np.isfinite(start).all(axis=1)
         usable[usable] = np.hypot(start[usable, 0], start[usable, 1]) <= s.explain_max_shift_m

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import shapely
@@ -101,8 +101,8 @@ class MarkedCounts(RayCounts, Protocol):
     def marks(self, lo: F64, hi: F64) -> Hashable: ...
 
 
-Memo = tuple[Mapping[Hashable, list[tuple[tuple[int, ...], F64, float, NDArray[np.bool_]]]],
-             dict[Hashable, list[tuple[tuple[int, ...], F64, float, NDArray[np.bool_]]]]]
+# (the previous call's, this call's): per obstacle its probes and raster box, per raster its regions
+Memo = tuple[Mapping[Hashable, Any], dict[Hashable, Any]]
 
 
 def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequence[MarkedCounts],
@@ -117,28 +117,28 @@ def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequenc
     looked at one obstacle's raster at a time instead.
 
     ``keys[k]`` names obstacle k's returns and fit (the same key, the same returns and the same
-    ``shapes[k]``) and ``memo`` is (the
-    previous call's, this call's): a raster whose obstacles and rays (``grids``' `marks`) are as
-    they were is not looked at again; its regions are taken from the
-    first and every raster's are stored in the second (what no longer applies is dropped).  A live
-    fusion every 10 s then costs a raster only where something moved."""
+    ``shapes[k]``) and ``memo`` is (the previous call's, this call's): an obstacle, or a raster
+    whose obstacles and rays (``grids``' `marks`) are as they were, is not looked at again; what
+    the first holds is reused, and all this call used is stored in the second (what no longer
+    applies is dropped).  A live fusion every 10 s then costs a raster only where something moved."""
     s = settings
     if not len(points) or not grids:
         return []
+    # Without keys nothing can be known to be the same: a memo of this call only.
+    previous, current = memo if memo is not None and keys is not None else ({}, {})
+    names: Sequence[Hashable] = keys if keys is not None else range(len(points))
     k = max(1, round(s.cell_m / grids[0].cell))
     c = k * grids[0].cell
     probes: list[F64] = []
     boxes: list[tuple[F64, F64] | None] = []
-    for i, (p, o) in enumerate(zip(points, origins, strict=True)):
-        key = ("obstacle", keys[i]) if memo is not None and keys is not None else None
-        got = memo[0].get(key) if memo is not None and key is not None else None
+    for name, p, o in zip(names, points, origins, strict=True):
+        got = previous.get(("obstacle", name))
         if got is None:
             got = _raster_of(np.asarray(p, dtype=np.float64).reshape(-1, 2),
                              np.asarray(o, dtype=np.float64).reshape(-1, 2), s)
-        if memo is not None and key is not None:
-            memo[1][key] = got  # type: ignore[assignment]
-        probes.append(got[0])  # type: ignore[arg-type]
-        boxes.append(got[1])  # type: ignore[arg-type]
+        current["obstacle", name] = got
+        probes.append(got[0])
+        boxes.append(got[1])
     holes: list[Hole] = []
     for members in _overlapping(boxes):
         lo = np.floor(np.min([boxes[m][0] for m in members], axis=0) / c) * c  # type: ignore[index]
@@ -146,20 +146,17 @@ def enclosed_holes(points: Sequence[F64], origins: Sequence[F64], grids: Sequenc
         windows = [(lo, hi)] if np.prod(np.ceil((hi - lo) / c)) <= s.max_cells else \
             [(np.floor(boxes[m][0] / c) * c, boxes[m][1]) for m in members]  # type: ignore[index]
         for wlo, whi in windows:
-            if memo is None or keys is None:
-                holes.extend(_regions(wlo, whi, c, k, members, points, probes, grids, s, shapes))
-                continue
             # The cells `_regions` reads run to whole raster cells past whi (past a tile's edge, where
             # the raster's cell does not divide the tile's 64 m).
             edge = wlo + np.ceil((whi - wlo) / c) * c
-            key = (tuple(keys[m] for m in members), tuple(wlo.tolist()), tuple(whi.tolist()),
+            key = (tuple(names[m] for m in members), tuple(wlo.tolist()), tuple(whi.tolist()),
                    tuple(g.marks(wlo, edge) for g in grids))
-            found = memo[0].get(key)
+            found = previous.get(key)
             if found is None:  # stored by position in the cluster: the obstacles' indices change
                 where = {m: i for i, m in enumerate(members)}
                 found = [(tuple(where[m] for m in h.members), h.lo, h.cell, h.mask)
                          for h in _regions(wlo, whi, c, k, members, points, probes, grids, s, shapes)]
-            memo[1][key] = found
+            current[key] = found
             holes.extend(Hole(tuple(members[i] for i in who), lo_, cell, mask) for who, lo_, cell, mask in found)
     return holes
 
