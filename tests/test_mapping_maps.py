@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from gcs.mapping.association import AssociationSettings, CellTable, associate
 from gcs.mapping.builder import MapBuilder
-from gcs.mapping.global_map import GlobalMap
+from gcs.mapping.global_map import GlobalMap, _contradicted
 from gcs.mapping.local_map import LocalMap, MapSettings
 from sitl_stub.score import score_map
 from sitl_stub.world import load_world
@@ -477,3 +477,24 @@ def test_groups_decided_together_are_decided_as_each_alone() -> None:
     assert len(got) == len(alone) == len(scenes)
     for a, b in zip(got, alone, strict=True):
         assert shapely.hausdorff_distance(a, b) < 1e-9
+
+
+def test_a_wrong_offset_puts_one_vehicles_returns_where_anothers_rays_went() -> None:
+    # Two orbits of one disc, 3 m apart (their GPS biases).  Moved by the right offsets, hardly any
+    # return of either lies in a cell the other's rays crossed; unmoved, many do, and moved the
+    # wrong way more.  The final polish keeps the offsets that contradict the rays least.
+    maps = {}
+    for sysid, dx in ((1, 1.5), (2, -1.5)):
+        p, c, o = ring_points(100, 50, 25, 900, seed=sysid)
+        maps[sysid] = LocalMap(sysid)
+        maps[sysid].add(p + (dx, 0.0), c, o + (dx, 0.0), 1.0)
+        maps[sysid].update(1.0, force=True)
+    arrays = {v: lm.tracks[lm.obstacles()[0].id].arrays()[0] for v, lm in maps.items()}
+    p = np.concatenate(list(arrays.values()))
+    who = np.concatenate([np.full(len(a), v) for v, a in arrays.items()])
+
+    def contradicted(d: float) -> float:
+        return _contradicted(p, who, maps, {1: np.array([-d, 0.0]), 2: np.array([d, 0.0])})
+
+    right, none, wrong = contradicted(1.5), contradicted(0.0), contradicted(-1.5)
+    assert right < 0.05 and none > right + 0.2 and wrong > none, (right, none, wrong)

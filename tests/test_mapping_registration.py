@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import shapely
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -19,6 +20,16 @@ def _kidney() -> Splinegon:
     a = np.linspace(0, 2 * np.pi, 18, endpoint=False)
     rad = 30 + 8 * np.cos(2 * a) + 4 * np.sin(3 * a)
     return Splinegon.from_vertices(np.column_stack([rad * np.cos(a), rad * np.sin(a)]))
+
+
+def _steps(curve: CurveIndex, pts: np.ndarray, n: int = 6) -> np.ndarray:
+    """The offset ``n`` Gauss-Newton steps find for ``pts`` onto ``curve`` (each must exist)."""
+    shift = np.zeros(2)
+    for _ in range(n):
+        step = curve.residuals(pts + shift).translation(gate=6.0, max_condition=30.0)
+        assert step is not None
+        shift += step
+    return shift
 
 
 def test_residuals_are_the_signed_distance_near_the_curve() -> None:
@@ -40,11 +51,7 @@ def test_steps_recover_a_whole_views_offset(r: float, dx: float, dy: float, seed
     on = sg.sample(0.5)
     pts = on + (dx, dy) + rng.normal(0, 0.2, on.shape)
     curve = CurveIndex(sg)
-    shift = np.zeros(2)
-    for _ in range(6):
-        step = curve.residuals(pts + shift).translation(gate=6.0, max_condition=30.0)
-        assert step is not None
-        shift += step
+    shift = _steps(curve, pts)
     # The estimate's own noise: 0.2 m over the returns, half of them fixing each axis; 5 sigma.
     np.testing.assert_allclose(shift, (-dx, -dy), atol=5 * 0.2 * np.sqrt(2 / len(pts)) + 0.01)
     assert curve.residuals(pts + shift).spread(6.0) < 0.25
@@ -63,6 +70,21 @@ def test_a_corner_keeps_each_faces_normal() -> None:
     corner = np.min(np.hypot(*(pts[:, None, :] - sq.vertices[None]).transpose(2, 0, 1)), axis=1) < 3.0
     assert np.max(err[~corner]) < 1e-6
     assert np.percentile(err[corner], 90) < 0.5
+
+
+def test_a_plain_polygon_is_a_curve_too() -> None:
+    # A fit the guards left as the polygon through its vertices (clockwise here: orientation is the
+    # index's job) registers a view like a splinegon does.
+    poly = shapely.Polygon([(0.0, 0.0), (0.0, 30.0), (20.0, 45.0), (50.0, 30.0), (40.0, 0.0)])
+    rng = np.random.default_rng(3)
+    ring = poly.exterior
+    on = np.array([ring.interpolate(d).coords[0] for d in np.arange(0.0, ring.length, 0.4)])
+    r = CurveIndex(poly).residuals(on + rng.normal(0, 0.05, on.shape) + (0.0, 3.0))
+    top = on[:, 1] < 1.0  # the bottom edge, moved 3 m up into the polygon: inside, 3 m off
+    np.testing.assert_allclose(r.signed[top & (on[:, 0] > 5) & (on[:, 0] < 35)], -3.0, atol=0.2)
+    pts = on + (1.5, -2.0) + rng.normal(0, 0.2, on.shape)
+    shift = _steps(CurveIndex(poly), pts)
+    np.testing.assert_allclose(shift, (-1.5, 2.0), atol=0.1)
 
 
 def test_non_finite_returns_never_pull() -> None:

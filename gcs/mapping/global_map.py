@@ -36,7 +36,7 @@ from scipy.sparse.csgraph import connected_components
 from gcs.mapping.fit import FittedShape, fit_pieces
 from gcs.mapping.holes import Hole, enclosed_holes
 from gcs.mapping.local_map import LocalMap, MapSettings
-from gcs.mapping.registration import CurveIndex, Residuals
+from gcs.mapping.registration import Curve, CurveIndex, Residuals
 
 __all__ = ["GlobalObstacle", "GlobalMap"]
 
@@ -139,11 +139,12 @@ class GlobalMap:
                     results[-1].extend((s, m.observed_by, m.updated, key, None) for s in shapes)
                 continue
             todo.append((len(results) - 1, key, [(entries[i][0], entries[i][1]) for i in idx], around))
-        decisions = ([(None, {})] * len(todo) if polish
-                     else self._explained([m for _, _, m, _ in todo], local_maps))
+        decisions = self._explained([m for _, _, m, _ in todo], local_maps)
         for (slot, key, members, around), (shape, moves) in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
+            if polish:  # every group refitted and polished, its views moved by the decision's offsets
+                shape = None
             shapes = [shape] if shape is not None else []
             if shape is None:
                 shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves,
@@ -172,7 +173,7 @@ class GlobalMap:
                    local_maps: Mapping[int, LocalMap]) -> list[tuple[FittedShape | None, dict[int, F64]]]:
         """Per group (its members, (sysid, local obstacle)): the best-observed member's shape when it
         explains every other member's returns, else None; and how far to move each vehicle's returns
-        for a refit of the group (empty: nothing estimated, do not move).
+        for a refit of the group, explained or not (empty: nothing estimated, do not move).
 
         Deciding "one obstacle" this way costs a fraction of a refit (about
         10 ms): two vehicles that saw the same obstacle whole agree, up to the
@@ -208,10 +209,8 @@ class GlobalMap:
             if len(members) == 1:
                 out[gi] = (best.shape, {})
                 continue
-            if best.shape.splinegon is None:
-                continue
             ci = len(curves)
-            curves.append(best.shape.splinegon)
+            curves.append(_curve(best.shape))
             views: dict[int, list[F64]] = {}
             for sysid, ob in members:
                 if ob is not best:
@@ -253,10 +252,11 @@ class GlobalMap:
                 continue
             shifts = [np.zeros(2), *shift[units]]  # the best member's vehicle counts as zero
             off = -np.mean(shifts, axis=0)
+            moves = {v: sh + off for v, sh in zip(vehicles, shifts, strict=True)}
             if check_ok[checks].all():
-                out[gi] = (shape if not off.any() else _translate(shape, off), {})
+                out[gi] = (shape if not off.any() else _translate(shape, off), moves)
             else:
-                out[gi] = (None, {v: sh + off for v, sh in zip(vehicles, shifts, strict=True)})
+                out[gi] = (None, moves)
         return out
 
     def _offsets(self, index: CurveIndex, views: list[F64], curve: NDArray[np.int64],
@@ -302,7 +302,17 @@ class GlobalMap:
                polish: bool = False, moves: Mapping[int, F64] | None = None,
                fill: Sequence[Hole] = ()) -> list[FittedShape]:
         """The group's pieces, fitted from its members' returns, each vehicle's moved by ``moves``
-        (its GPS-bias offset, from `_explained`) or, with ``polish``, by `_align`'s."""
+        (its GPS-bias offset, from `_explained`) or, with ``polish``, by `_align`'s where the
+        vehicles' rays contradict those less (`_contradicted`).
+
+        Either estimate fails somewhere.  `_align` fits the union of the views
+        and may find no alignment worth keeping when the views are one-sided:
+        the copse, half of it seen by two search passes, lost 0.10-0.17 IoU
+        to the live map in three of eight recorded demo flights, unaligned.
+        The decision registers a view onto one member's curve, fill and all,
+        and two unbiased halves of a disc came out 2.4 m apart (IoU 0.94
+        where the union's alignment gives 0.998).  A wrong offset puts one
+        vehicle's returns where another's rays went through."""
         arrays = [local_maps[sysid].tracks[oid].arrays() for sysid, oid in members]
         p = np.concatenate([a[0] for a in arrays])
         o = np.concatenate([a[2] for a in arrays])
@@ -310,10 +320,15 @@ class GlobalMap:
         # Aligning costs several fits; it is part of the final polish, not of every live fusion.
         seen_by = [int(v) for v in np.unique(who)]
         shift = {v: np.zeros(2) for v in seen_by}
-        if polish and len(seen_by) > 1 and self.settings.align_iterations > 0:
-            p, o, shift = self._align(p, o, who)
-        elif moves:
+        if moves:
             shift.update((v, np.asarray(moves[v], dtype=np.float64)) for v in seen_by if v in moves)
+        if polish and len(seen_by) > 1 and self.settings.align_iterations > 0:
+            # Two estimates of the offsets: the decision's, from the best member's curve, and
+            # `_align`'s, from the union's fit.  The one the vehicles' rays contradict least is kept.
+            aligned = self._align(p, o, who)
+            if not moves or _contradicted(p, who, local_maps, aligned) < _contradicted(p, who, local_maps, shift):
+                shift = aligned
+        if any(d.any() for d in shift.values()):
             off = np.array([shift[int(v)] for v in who])
             p, o = p + off, o + off
         # Each vehicle's rays move with its returns (to the nearest cell: the grids' lattice).
@@ -321,9 +336,9 @@ class GlobalMap:
         pieces = fit_pieces(p, o, self.settings.fit, polish=polish, free=free, fill=fill)
         return [f for f in pieces if len(f.points) >= self.settings.min_points] or pieces[:1]
 
-    def _align(self, p: F64, o: F64, who: NDArray[np.int64]) -> tuple[F64, F64, dict[int, F64]]:
-        """Shift each vehicle's returns onto the others' (one translation per vehicle): the shifted
-        returns and sensor origins, and each vehicle's shift (zeros when the alignment is not kept).
+    def _align(self, p: F64, o: F64, who: NDArray[np.int64]) -> dict[int, F64]:
+        """The shift of each vehicle's returns ``p`` (seen from ``o``) onto the others' (one
+        translation per vehicle; zeros when the alignment is not kept).
 
         Every position message of a vehicle carries the same slowly wandering
         GPS bias, so each vehicle's returns are displaced as a whole, and the
@@ -343,9 +358,9 @@ class GlobalMap:
         for _ in range(s.align_iterations + 1):
             q = p + np.array([shift[int(v)] for v in who])
             pieces = fit_pieces(q, o, s.fit)
-            if not pieces or pieces[0].splinegon is None:
+            if not pieces:
                 break
-            curve = CurveIndex(pieces[0].splinegon)
+            curve = CurveIndex(_curve(pieces[0]))
             if base is None:  # how well the unaligned views agree: what the alignment must beat
                 base = curve.residuals(q).spread(s.align_gate_m)
             step = {}
@@ -366,12 +381,11 @@ class GlobalMap:
         q = p + np.array([shift[int(v)] for v in who])
         pieces = fit_pieces(q, o, s.fit)
         none = {int(v): np.zeros(2) for v in ids}
-        if base is None or not pieces or pieces[0].splinegon is None:
-            return p, o, none
-        if CurveIndex(pieces[0].splinegon).residuals(q).spread(s.align_gate_m) > s.align_gain * base:
-            return p, o, none
-        off = np.array([shift[int(v)] for v in who])
-        return p + off, o + off, shift
+        if base is None or not pieces:
+            return none
+        if CurveIndex(_curve(pieces[0])).residuals(q).spread(s.align_gate_m) > s.align_gain * base:
+            return none
+        return shift
 
     def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]],
                     new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]],
@@ -459,6 +473,28 @@ def _returns_key(lm: LocalMap, sysid: int, ob: Any) -> tuple[int, ...]:
     while returns arrive (the track's version) and the oldest are trimmed (its length)."""
     track = lm.tracks[ob.id]
     return sysid, ob.id, ob.version, track.version, track.total, len(track)
+
+
+def _contradicted(p: F64, who: NDArray[np.int64], local_maps: Mapping[int, LocalMap],
+                  shift: Mapping[int, F64]) -> float:
+    """The fraction of the returns ``p`` (of vehicles ``who``), each vehicle's moved by its ``shift``,
+    that lie in a cell another of them sent a ray through (its rays moved alike)."""
+    bad = 0
+    for v in np.unique(who).tolist():
+        free = [local_maps[w].free.shifted(shift[w]) for w in np.unique(who).tolist() if w != v]
+        q = p[who == v] + shift[v]
+        c = free[0].cell
+        lo = np.floor(q.min(axis=0) / c) * c
+        ij = np.floor((q - lo) / c).astype(np.int64)
+        shape = (int(ij[:, 1].max()) + 1, int(ij[:, 0].max()) + 1)
+        crossed = sum(f.window(lo, shape) for f in free)
+        bad += int(np.count_nonzero(crossed[ij[:, 1], ij[:, 0]]))
+    return bad / max(len(p), 1)
+
+
+def _curve(shape: FittedShape) -> Curve:
+    """The fitted boundary: its splinegon, or the plain polygon the guards fell back to."""
+    return shape.splinegon if shape.splinegon is not None else shape.polygon
 
 
 def _centroid(shape: FittedShape) -> F64:

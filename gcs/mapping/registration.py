@@ -12,9 +12,12 @@ outward normal.  A return's residual is its offset along the normal of
 its nearest chord: its signed distance to the curve up to the chord's
 sagitta, step^2 / (8 radius), and a little more off the curve (point-to-
 plane ICP).  A corner (an edge the splinegon's guard replaced by its
-chord) keeps each face's own normal, except on the one chord that spans
-it.  One least-squares step of the translation t then solves the 2x2
-normal equations of sum (r_i + n_i . t)^2.
+chord, or a vertex of a plain polygon) keeps each face's own normal,
+except on the one chord that spans it.  A fit the guards left as a plain
+polygon is a curve too, its edges sampled the same way (a group whose
+best fit was a polygon used to be refitted unaligned).  One least-squares
+step of the translation t then solves the 2x2 normal equations of
+sum (r_i + n_i . t)^2.
 
 This replaced two exact signed-distance queries of the splinegon per
 step (the value, and a finite-difference gradient), each ~0.3 ms of fixed
@@ -28,12 +31,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
+import shapely.geometry
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from gcs.geometry.splinegon import Splinegon
+from gcs.mapping.fit import resample_ring
 
-__all__ = ["CurveIndex", "Residuals"]
+__all__ = ["Curve", "CurveIndex", "Residuals"]
 
 F64 = NDArray[np.float64]
 
@@ -120,6 +126,17 @@ class Residuals:
         return Residuals(signed, dist, normal)
 
 
+Curve = Splinegon | shapely.Polygon  # a polygon: its exterior
+
+
+def _samples(curve: Curve) -> F64:
+    """Points along the closed curve, CCW, about `SAMPLE_STEP_M` apart (first not repeated)."""
+    if isinstance(curve, Splinegon):
+        return curve.sample(max(SAMPLE_STEP_M, curve.perimeter / MAX_SAMPLES))
+    ring = np.asarray(shapely.geometry.polygon.orient(curve).exterior.coords, dtype=np.float64)[:-1]
+    return resample_ring(ring, max(SAMPLE_STEP_M, curve.length / MAX_SAMPLES))[0]
+
+
 class CurveIndex:
     """The chords of one curve or several in one k-d tree, for residuals and translations of many returns.
 
@@ -129,12 +146,11 @@ class CurveIndex:
     (any other is at least the separation away).
     """
 
-    def __init__(self, curves: Splinegon | Sequence[Splinegon]) -> None:
-        seq = [curves] if isinstance(curves, Splinegon) else list(curves)
+    def __init__(self, curves: Curve | Sequence[Curve]) -> None:
+        seq = [curves] if isinstance(curves, Splinegon | shapely.Polygon) else list(curves)
         mids, normals = [], []
         for curve in seq:
-            step = max(SAMPLE_STEP_M, curve.perimeter / MAX_SAMPLES)
-            pts = curve.sample(step)
+            pts = _samples(curve)
             nxt = np.roll(pts, -1, axis=0)
             chord = nxt - pts
             chord /= np.maximum(np.hypot(chord[:, 0], chord[:, 1]), 1e-12)[:, None]
