@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.mapping.fit import fit_pieces
-from gcs.mapping.free_space import TILE, FreeSpace
+from gcs.mapping.free_space import TILE, FreeSpace, counts_at
 from gcs.mapping.local_map import LocalMap
 from gcs.mapping.outline import _fill_hull, _free_counts
 
@@ -163,3 +163,20 @@ def test_marks_change_only_where_a_ray_crosses_a_cell_none_had() -> None:
     fs.add(np.array([[1.0, 30.0]]), np.array([[50.0, 30.0]]))
     assert fs.marks(lo, hi) != first
     assert fs.marks(np.array([500.0, 500.0]), np.array([600.0, 600.0])) == ()  # no rays there
+
+
+def test_counts_at_points_read_a_tile_at_a_time_what_windows_hold() -> None:
+    # Two grids, rays kilometres apart: each point gets its own cell's count, summed over the grids,
+    # without a window over the whole span.
+    a, b = FreeSpace(0.5), FreeSpace(0.5)
+    a.add(np.array([[0.0, 10.0], [3000.0, -2000.0]]), np.array([[40.0, 10.0], [3000.0, -1960.0]]))
+    b.add(np.array([[20.25, -5.0]]), np.array([[20.25, 30.0]]))
+    pts = np.array([[10.1, 10.2], [20.3, 10.2], [3000.2, -1980.0], [500.0, 500.0], [-0.2, 10.2]])
+    got = counts_at([a, b.shifted(np.array([0.0, 0.0]))], pts)
+    lo = np.array([-1.0, 9.5])
+    near = a.window(lo, (2, 44)) + b.window(lo, (2, 44))
+    expect0 = near[int((10.2 - 9.5) // 0.5), int((10.1 + 1.0) // 0.5)]
+    expect1 = near[int((10.2 - 9.5) // 0.5), int((20.3 + 1.0) // 0.5)]
+    assert got[0] == expect0 > 0 and got[1] == expect1 > expect0  # two grids' rays cross there
+    assert got[2] > 0 and got[3] == 0 and got[4] == 0  # far rays counted; no ray, or behind the origin
+    assert counts_at([], pts).tolist() == [0] * 5 and len(counts_at([a], np.zeros((0, 2)))) == 0

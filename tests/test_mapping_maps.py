@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import shapely
 from hypothesis import given, settings
@@ -477,6 +479,26 @@ def test_groups_decided_together_are_decided_as_each_alone() -> None:
     assert len(got) == len(alone) == len(scenes)
     for a, b in zip(got, alone, strict=True):
         assert shapely.hausdorff_distance(a, b) < 1e-9
+
+
+def test_a_best_member_fitted_as_a_plain_polygon_registers_the_others_too() -> None:
+    # Where the guards fell back to the polygon through the vertices, that polygon is the curve the
+    # other vehicle's view is registered on: the pair is explained and sits between the two biases
+    # (before, such a group was refitted from the unaligned union).
+    maps = {}
+    for sysid, offset, n in ((1, 1.5, 1000), (2, -1.5, 900)):
+        p, c, o = ring_points(100, 50, 25, n, seed=sysid)
+        maps[sysid] = LocalMap(sysid)
+        maps[sysid].add(p + (offset, 0.0), c, o + (offset, 0.0), 1.0)
+        maps[sysid].update(1.0, force=True)
+        track = maps[sysid].tracks[maps[sysid].obstacles()[0].id]
+        fit = track.fit[0]
+        track.fit = [replace(fit, splinegon=None, kind="polygon", polygon=shapely.Polygon(fit.vertices))]
+    gm = GlobalMap()
+    gm.fuse(maps, 1.0)
+    (g,) = gm.obstacles.values()
+    assert gm.counters["group_refits"] == 0 and g.shape.kind == "polygon"
+    assert abs(g.shape.polygon.centroid.x - 100.0) < 0.3, g.shape.polygon.centroid.x
 
 
 def test_a_wrong_offset_puts_one_vehicles_returns_where_anothers_rays_went() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import shapely
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -85,6 +86,13 @@ def test_a_plain_polygon_is_a_curve_too() -> None:
     pts = on + (1.5, -2.0) + rng.normal(0, 0.2, on.shape)
     shift = _steps(CurveIndex(poly), pts)
     np.testing.assert_allclose(shift, (-1.5, 2.0), atol=0.1)
+
+
+def test_only_a_splinegon_or_a_polygon_without_holes_is_a_curve() -> None:
+    ring = shapely.box(0.0, 0.0, 10.0, 10.0)
+    for bad in (ring.difference(shapely.box(4.0, 4.0, 6.0, 6.0)), shapely.MultiPolygon([ring]), ring.exterior):
+        with pytest.raises(TypeError, match="a curve is"):
+            CurveIndex(bad)
 
 
 def test_non_finite_returns_never_pull() -> None:

@@ -20,6 +20,7 @@ own sampling would.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -28,7 +29,7 @@ from numpy.typing import NDArray
 # The outline's own sampler: a window over a track's own rays holds what sampling them there counts.
 from gcs.mapping.outline import _rays, _samples
 
-__all__ = ["TILE", "FreeSpace", "RayCounts", "ShiftedFreeSpace"]
+__all__ = ["TILE", "FreeSpace", "RayCounts", "ShiftedFreeSpace", "counts_at"]
 
 F64 = NDArray[np.float64]
 TILE = 128  # cells a side: 64 m at 0.5 m
@@ -188,3 +189,23 @@ class ShiftedFreeSpace:
 
     def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
         return self.base.window(np.asarray(lo, dtype=np.float64) - self._cells * self.cell, shape)
+
+
+def counts_at(grids: Sequence[RayCounts], pts: F64) -> NDArray[np.int64]:
+    """The ray samples in the cell of each of ``pts`` (n, 2), summed over ``grids`` (one lattice),
+    read a `TILE`-cell square at a time: the cells under a group of returns kilometres long, not
+    their bounding box (3 GB for a 10 km diagonal wall)."""
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(len(p), dtype=np.int64)
+    if not grids or not len(p):
+        return out
+    c = grids[0].cell
+    ij = np.floor(p / c).astype(np.int64)
+    tiles, which = np.unique(ij // TILE, axis=0, return_inverse=True)
+    for k, (tx, ty) in enumerate(tiles.tolist()):
+        sel = np.flatnonzero(which.ravel() == k)
+        lo = np.array([tx, ty], dtype=np.float64) * TILE * c
+        window = sum(g.window(lo, (TILE, TILE)) for g in grids)
+        local = ij[sel] - (tx * TILE, ty * TILE)
+        out[sel] = window[local[:, 1], local[:, 0]]
+    return out

@@ -34,6 +34,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from gcs.mapping.fit import FittedShape, fit_pieces
+from gcs.mapping.free_space import counts_at
 from gcs.mapping.holes import Hole, enclosed_holes
 from gcs.mapping.local_map import LocalMap, MapSettings
 from gcs.mapping.registration import Curve, CurveIndex, Residuals
@@ -143,7 +144,7 @@ class GlobalMap:
         for (slot, key, members, around), (shape, moves) in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
-            if polish:  # every group refitted and polished, its views moved by the decision's offsets
+            if polish:  # every group refitted and polished (`_refit` chooses the views' offsets)
                 shape = None
             shapes = [shape] if shape is not None else []
             if shape is None:
@@ -305,11 +306,11 @@ class GlobalMap:
         (its GPS-bias offset, from `_explained`) or, with ``polish``, by `_align`'s where the
         vehicles' rays contradict those less (`_contradicted`).
 
-        Either estimate fails somewhere.  `_align` fits the union of the views
-        and may find no alignment worth keeping when the views are one-sided:
-        the copse, half of it seen by two search passes, lost 0.10-0.17 IoU
-        to the live map in three of eight recorded demo flights, unaligned.
-        The decision registers a view onto one member's curve, fill and all,
+        Either estimate fails somewhere.  `_align` fits the union of the views,
+        and found no alignment worth keeping for the copse, half of it seen by
+        two search passes, whose union fitted only as a plain polygon: it lost
+        0.10-0.17 IoU to the live map in three of eight recorded demo flights,
+        unaligned.  The decision registers a view onto one member's curve, fill and all,
         and two unbiased halves of a disc came out 2.4 m apart (IoU 0.94
         where the union's alignment gives 0.998).  A wrong offset puts one
         vehicle's returns where another's rays went through."""
@@ -478,17 +479,14 @@ def _returns_key(lm: LocalMap, sysid: int, ob: Any) -> tuple[int, ...]:
 def _contradicted(p: F64, who: NDArray[np.int64], local_maps: Mapping[int, LocalMap],
                   shift: Mapping[int, F64]) -> float:
     """The fraction of the returns ``p`` (of vehicles ``who``), each vehicle's moved by its ``shift``,
-    that lie in a cell another of them sent a ray through (its rays moved alike)."""
+    that lie in a cell another of them sent a ray through (its rays moved alike, to the nearest
+    cell).  Any ray sample counts: a stricter score (four samples at least) was measured too, and
+    picked the worse offsets for three obstacles of two of the eight demo replays."""
+    vehicles = np.unique(who).tolist()
     bad = 0
-    for v in np.unique(who).tolist():
-        free = [local_maps[w].free.shifted(shift[w]) for w in np.unique(who).tolist() if w != v]
-        q = p[who == v] + shift[v]
-        c = free[0].cell
-        lo = np.floor(q.min(axis=0) / c) * c
-        ij = np.floor((q - lo) / c).astype(np.int64)
-        shape = (int(ij[:, 1].max()) + 1, int(ij[:, 0].max()) + 1)
-        crossed = sum(f.window(lo, shape) for f in free)
-        bad += int(np.count_nonzero(crossed[ij[:, 1], ij[:, 0]]))
+    for v in vehicles:
+        others = [local_maps[w].free.shifted(shift[w]) for w in vehicles if w != v]
+        bad += int(np.count_nonzero(counts_at(others, p[who == v] + shift[v])))
     return bad / max(len(p), 1)
 
 

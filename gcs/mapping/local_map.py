@@ -38,12 +38,14 @@ class MapSettings:
     ``explain_align_sample`` of its returns (a translation is two numbers); an offset
     over ``explain_max_shift_m`` is taken for another obstacle, not a bias, and the group refitted.  Tracks that stay under ``min_points`` for
     ``stray_after_s`` of vehicle time are dropped (stray returns must not pile up over a long run).
-    A group the final polish refits from several vehicles' returns is moved by those offsets, or,
-    where none were estimated, first aligned (``align_iterations`` rounds of
+    A group refitted live from several vehicles' returns is moved by those offsets first; the final
+    polish also aligns the views from the union's fit (``align_iterations`` rounds of
     one translation per vehicle, from the returns within ``align_gate_m`` of the fitted curve; a
     vehicle whose view fixes a shift in one direction only (normal equations' condition number above
     ``align_max_condition``) is not moved), and the alignment is kept only when it brings the median
-    distance of the returns to the fused curve below ``align_gain`` times its unaligned value."""
+    distance of the returns to the fused curve below ``align_gain`` times its unaligned value; of
+    the two sets of offsets it keeps the one the vehicles' rays contradict less (``align_iterations``
+    0: the decision's)."""
 
     association: AssociationSettings = field(default_factory=AssociationSettings)
     fit: FitSettings = field(default_factory=FitSettings)

@@ -133,6 +133,8 @@ def _samples(curve: Curve) -> F64:
     """Points along the closed curve, CCW, about `SAMPLE_STEP_M` apart (first not repeated)."""
     if isinstance(curve, Splinegon):
         return curve.sample(max(SAMPLE_STEP_M, curve.perimeter / MAX_SAMPLES))
+    if not isinstance(curve, shapely.Polygon) or curve.is_empty or len(curve.interiors):
+        raise TypeError(f"a curve is a Splinegon or a Polygon without holes, not {curve.geom_type}")
     ring = np.asarray(shapely.geometry.polygon.orient(curve).exterior.coords, dtype=np.float64)[:-1]
     return resample_ring(ring, max(SAMPLE_STEP_M, curve.length / MAX_SAMPLES))[0]
 
@@ -147,7 +149,7 @@ class CurveIndex:
     """
 
     def __init__(self, curves: Curve | Sequence[Curve]) -> None:
-        seq = [curves] if isinstance(curves, Splinegon | shapely.Polygon) else list(curves)
+        seq = [curves] if isinstance(curves, Splinegon | shapely.Geometry) else list(curves)
         mids, normals = [], []
         for curve in seq:
             pts = _samples(curve)
