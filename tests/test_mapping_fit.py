@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from gcs.mapping.fit import FitSettings, fit_pieces, refine_vertices
 from gcs.mapping.outline import outline
 from sitl_stub.world import load_world
-from tests.scenes import barn_and_silo, scan_world
+from sitl_stub.sensors import RayCaster
+from tests.scenes import barn_and_silo, orbit, scan_world
 
 
 def iou(a: shapely.Geometry, b: shapely.Geometry) -> float:
@@ -36,6 +37,34 @@ def test_every_convex_world_obstacle_is_fitted_with_twenty_vertices_and_beats_th
         sg, poly = iou(f.polygon, ob.polygon), iou(shapely.Polygon(f.vertices), ob.polygon)
         assert sg >= 0.97, (ob.name, sg)
         assert sg > poly, (ob.name, sg, poly)  # the arcs buy accuracy on curved shapes
+
+
+def _orbit_scan(poly: shapely.Polygon, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and sensor positions of one orbit 15 m out, 16 beams every 2 m of path."""
+    rng = np.random.default_rng(seed)
+    path = orbit(poly, 15.0, 2.0)
+    nxt = np.roll(path, -1, axis=0)
+    yaw = np.arctan2(nxt[:, 0] - path[:, 0], nxt[:, 1] - path[:, 1])
+    bearing = yaw[:, None] + np.arange(16)[None, :] * (2 * np.pi / 16)
+    d, _ = RayCaster([poly]).scan(path[:, 0], path[:, 1], yaw, np.arange(16) * (2 * np.pi / 16), 120.0)
+    hit = np.isfinite(d) & (d > 0)
+    r = np.where(hit, d, 0.0) + rng.normal(0, 0.05, d.shape)
+    pts = np.stack([path[:, 0, None] + r * np.sin(bearing), path[:, 1, None] + r * np.cos(bearing)], axis=-1)
+    return pts[hit], np.broadcast_to(path[:, None, :], d.shape + (2,))[hit]
+
+
+@pytest.mark.parametrize("poly", [shapely.box(0, 0, 60, 10), shapely.Point(0, 0).buffer(4, quad_segs=64),
+                                  shapely.Polygon([(0, 0), (60, 0), (30, 50)]), shapely.box(0, 0, 50, 50)],
+                         ids=["box 60x10", "disc r4", "triangle", "square 50"])
+def test_a_shape_with_few_corners_still_gets_twenty_vertices_spread_along_it(poly: shapely.Polygon) -> None:
+    # Their outlines thin to a handful of points (13-18 were kept): the rest are spread along the
+    # boundary, halving its longest runs between vertices.
+    f = fit_pieces(*_orbit_scan(poly))[0]
+    assert len(f.vertices) == FitSettings().vertices and shapely.Polygon(f.vertices).is_valid
+    at = np.sort(shapely.line_locate_point(f.polygon.exterior, shapely.points(f.vertices)))
+    gaps = np.diff(np.concatenate([at, [at[0] + f.polygon.exterior.length]]))
+    assert gaps.max() < 0.25 * f.polygon.exterior.length, gaps
+    assert iou(f.polygon, poly) > 0.97, iou(f.polygon, poly)
 
 
 def test_points_on_a_circle_give_the_circle_back() -> None:

@@ -499,6 +499,11 @@ def test_a_best_member_fitted_as_a_plain_polygon_registers_the_others_too() -> N
     (g,) = gm.obstacles.values()
     assert gm.counters["group_refits"] == 0 and g.shape.kind == "polygon"
     assert abs(g.shape.polygon.centroid.x - 100.0) < 0.3, g.shape.polygon.centroid.x
+    # In the map file its edges are the format's arcs too: straight segments, end to start, closed.
+    (feature,) = gm.to_geojson(lambda xy: xy)["features"]
+    arcs = feature["properties"]["arcs"]
+    assert len(arcs) == feature["properties"]["vertices"] == len(g.shape.vertices)
+    assert all(a["radius_m"] is None and a["end"] == b["start"] for a, b in zip(arcs, arcs[1:] + arcs[:1]))
 
 
 def test_a_wrong_offset_puts_one_vehicles_returns_where_anothers_rays_went() -> None:

@@ -7,7 +7,7 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.mapping.vertices import relevance, select_vertices
+from gcs.mapping.vertices import relevance, select_vertices, spread_vertices
 
 
 def star_ring(seed: int, n: int, noise: float) -> np.ndarray:
@@ -67,3 +67,18 @@ def test_the_kept_vertices_are_spread_and_sit_where_the_boundary_bends() -> None
     assert gaps.max() < 0.25 * len(ring)  # no quarter of the boundary without a vertex
     poly = shapely.Polygon(ring[idx])
     assert poly.symmetric_difference(shapely.Polygon(ring)).area / shapely.Polygon(ring).area < 0.06
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(3, 200), st.lists(st.integers(0, 400), max_size=30), st.integers(3, 40))
+def test_spread_vertices_keep_the_kept_and_halve_the_longest_runs(m: int, kept: list[int], target: int) -> None:
+    idx = spread_vertices(m, kept, target).tolist()
+    assert idx == sorted(set(idx)) and all(0 <= i < m for i in idx)
+    assert {k % m for k in kept} <= set(idx)
+    assert len(idx) == max(min(target, m), len({k % m for k in kept}))
+    if kept and len(idx) > len({k % m for k in kept}):
+        # Added points only ever split the longest run: no run is longer than the longest kept one.
+        base = sorted({k % m for k in kept})
+        longest = max(((base[(j + 1) % len(base)] - base[j]) % m or m) for j in range(len(base)))
+        runs = [((idx[(j + 1) % len(idx)] - idx[j]) % m or m) for j in range(len(idx))]
+        assert max(runs) <= longest

@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from gcs.geometry.biarc import vertex_tangents
 from gcs.geometry.splinegon import Splinegon
 from gcs.mapping.outline import OutlineSettings, Region, outline
-from gcs.mapping.vertices import select_vertices
+from gcs.mapping.vertices import select_vertices, spread_vertices
 
 if TYPE_CHECKING:
     from gcs.mapping.free_space import RayCounts
@@ -155,6 +155,8 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
     if len(coarse) < 3:
         return None
     v = coarse[select_vertices(coarse, s.vertices)]
+    if len(v) < s.vertices:
+        v = _more_vertices(smooth, v, s.vertices)
     if len(pts) >= s.min_points:
         v_fit, t_fit = refine_vertices(v, pts, s, smooth)
         t_fit = guard_tangents(v_fit, t_fit, s.max_turn_rad)
@@ -175,6 +177,20 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
             if poly_sg.is_valid:  # simple as arcs, but a chord could still graze: keep only valid shapes
                 return sg, np.asarray(sg.vertices), poly_sg, "splinegon"
     return None, v_fit, poly, "polygon"
+
+
+def _more_vertices(smooth: F64, v: F64, target: int) -> F64:
+    """``v`` (points of the ring ``smooth``, in its order) and more points of the ring, spread along
+    it (`spread_vertices`), ``target`` in all: 16-20 vertices however few corners the shape has.
+    ``v`` as it was when the added points would make the polygon cross itself."""
+    ring = smooth
+    if len(ring) < 2 * target:  # a small obstacle: finer than the smoothing's 1 m step
+        ring = resample_ring(smooth, shapely.LinearRing(smooth).length / (2 * target))[0]
+    at = cKDTree(ring).query(v)[1]
+    idx = spread_vertices(len(ring), at, target)
+    more = ring[idx]
+    more[np.searchsorted(idx, at)] = v  # the kept ones exactly where a finer ring only came near
+    return more if shapely.Polygon(more).is_valid else v
 
 
 def refine_vertices(vertices: F64, pts: F64, s: FitSettings = FitSettings(), ring: F64 | None = None) -> tuple[F64, F64]:

@@ -447,10 +447,12 @@ class GlobalMap:
                 features.append(g.shape.splinegon.to_feature(to_lonlat, **props))
             else:
                 poly = shapely.geometry.polygon.orient(g.shape.polygon, 1.0)  # RFC 7946: exterior CCW
-                ring = to_lonlat(np.asarray(poly.exterior.coords))
+                ring = to_lonlat(np.asarray(poly.exterior.coords)).tolist()
+                # The map format's arcs all the same: each edge a straight segment (no radius).
+                arcs = [{"start": a, "end": b, "radius_m": None, "ccw": False} for a, b in zip(ring, ring[1:])]
                 features.append({"type": "Feature",
-                                 "geometry": {"type": "Polygon", "coordinates": [ring.tolist()]},
-                                 "properties": {**props, "vertices": len(g.shape.vertices), "arcs": [],
+                                 "geometry": {"type": "Polygon", "coordinates": [ring]},
+                                 "properties": {**props, "vertices": len(g.shape.vertices), "arcs": arcs,
                                                 "area_m2": round(g.shape.polygon.area, 3)}})
         return {"type": "FeatureCollection", "features": features}
 

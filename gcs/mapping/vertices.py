@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["relevance", "select_vertices"]
+__all__ = ["relevance", "select_vertices", "spread_vertices"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -117,3 +117,19 @@ def select_vertices(ring: ArrayLike, keep: int = 20) -> I64:
                 heapq.heappush(heap, (_relevance_at(xy, prev[j], j, nxt[j]), j, stamp[j]))
         blocked.clear()
     return np.flatnonzero(alive).astype(np.int64)
+
+
+def spread_vertices(m: int, kept: ArrayLike, target: int) -> I64:
+    """``kept`` (ascending indices into a closed ring of ``m`` evenly spaced points) and more of the
+    ring's points, each one halving the longest run between two vertices, until ``target`` (or all
+    ``m``): the vertices a shape with few corners lacks (a box's outline thins to its four rounded
+    corners, 13-15 points, and DCE has nothing left to choose from)."""
+    idx = sorted({int(i) % m for i in np.asarray(kept, dtype=np.int64).tolist()})
+    if not idx:
+        idx = [0]
+    while len(idx) < min(target, m):
+        gaps = [(idx[(k + 1) % len(idx)] - idx[k]) % m or m for k in range(len(idx))]
+        k = int(np.argmax(gaps))
+        idx.append((idx[k] + gaps[k] // 2) % m)
+        idx.sort()
+    return np.array(idx, dtype=np.int64)
