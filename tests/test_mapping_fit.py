@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from gcs.mapping.fit import FitSettings, fit_pieces, refine_vertices
 from gcs.mapping.outline import outline
-from sitl_stub.world import load_world
 from sitl_stub.sensors import RayCaster
+from sitl_stub.world import load_world
 from tests.scenes import barn_and_silo, orbit, scan_world
 
 
