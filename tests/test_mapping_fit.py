@@ -231,6 +231,33 @@ def test_the_polish_pulls_a_wall_whose_ends_balloon_back_onto_its_returns() -> N
     assert poly.intersection(bar).area / poly.union(bar).area > 0.98
 
 
+def test_the_polish_keeps_each_vertex_near_the_returns_it_started_near() -> None:
+    # Where no return is, the distances pull nothing and a vertex could slide out past a wall's end
+    # (8 m past the S-wall's in one flight): no polished vertex ends farther from every return than
+    # it started, plus polish_leave_m (a penalty, so within a few centimetres more).  The ballooned
+    # start of the test above is still pulled back.
+    from scipy.spatial import cKDTree
+
+    from gcs.geometry.biarc import vertex_tangents
+    from gcs.geometry.splinegon import Splinegon
+    from gcs.mapping.fit import polish_splinegon
+
+    bar, pts, v = _bar_and_returns()
+    keep = ~((pts[:, 0] > 190) & (np.abs(pts[:, 1]) < 4.0))  # the east end's cap unseen
+    t = vertex_tangents(v)
+    ends = np.argsort(np.abs(v[:, 0] - 100))[-4:]
+    turn = np.array([[np.cos(1.0), np.sin(1.0)], [-np.sin(1.0), np.cos(1.0)]])
+    t[ends] = t[ends] @ turn
+    s = FitSettings(polish_leave_m=0.5)
+    out = polish_splinegon(Splinegon(v, t), pts[keep], s)
+    assert out is not None
+    tree = cKDTree(pts[keep])
+    before, after = tree.query(v)[0], tree.query(np.asarray(out.vertices))[0]
+    assert np.all(after <= before + s.polish_leave_m + 0.05), np.max(after - before)
+    poly = out.to_polygon(0.05)
+    assert poly.intersection(bar).area / poly.union(bar).area > 0.97
+
+
 def test_a_polish_that_folds_from_the_local_tangents_starts_again_from_chord_tangents(monkeypatch) -> None:
     from gcs.geometry.biarc import vertex_tangents
     from gcs.geometry.splinegon import Splinegon

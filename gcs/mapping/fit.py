@@ -64,6 +64,7 @@ class FitSettings:
     polish_prior_rad: float = 0.3
     polish_prior_weight: float = 0.1
     polish_turn_rad: float = np.radians(60.0)
+    polish_leave_m: float = 3.0
     outline: OutlineSettings = field(default_factory=OutlineSettings)
 
     def __post_init__(self) -> None:
@@ -258,7 +259,8 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     the curve and an edge fold into a loop that still passes near its
     points); and a penalty on a tangent turning more than
     ``polish_turn_rad`` from either neighbouring chord (what a loop at a
-    wall's end looks like).  Each return depends only on the two vertices
+    wall's end looks like), and one on a vertex going farther from every
+    return than it started plus ``polish_leave_m`` (a spike past a wall's end).  Each return depends only on the two vertices
     of its edge, so the Jacobian is sparse and scipy estimates it in a
     handful of evaluations instead of one per parameter.  The result is
     kept only when it is simple, its arcs stay within the sweep guard,
@@ -315,12 +317,21 @@ def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon
     nb = np.stack([(k - 1) % n, k, (k + 1) % n], axis=1)
     r_t = np.repeat(m + 3 * n + np.arange(2 * n), 9)
     c_t = np.concatenate([cols(nb).reshape(n, 9), cols(nb).reshape(n, 9)]).ravel()
-    rows = np.concatenate([r_d, r_p, r_t])
-    cols_ = np.concatenate([c_d, c_p, c_t])
-    sparsity = coo_matrix((np.ones(len(rows)), (rows, cols_)), shape=(m + 5 * n, 3 * n)).tocsr()
+    r_l = np.repeat(m + 5 * n + k, 2)  # a vertex leaving its returns: its own position
+    c_l = np.stack([2 * k, 2 * k + 1], axis=1).ravel()
+    rows = np.concatenate([r_d, r_p, r_t, r_l])
+    cols_ = np.concatenate([c_d, c_p, c_t, c_l])
+    sparsity = coo_matrix((np.ones(len(rows)), (rows, cols_)), shape=(m + 6 * n, 3 * n)).tocsr()
     sparsity.data[:] = 1
     w_prior = np.sqrt(m / (3 * n)) * s.polish_prior_weight
     w_turn = 3.0 * np.sqrt(m)
+    # Where no return is, the distances pull nothing: a vertex at a wall's end could slide out past
+    # it, the curve running out and back round returns it still passes near (the S-wall's tip went
+    # 8 m past its end in one flight, 4 % of its size in Hausdorff distance).  It may go no farther
+    # from every return than it started, plus ``polish_leave_m`` (1 m cost other flights' S-walls
+    # 0.02-0.05 IoU: the polish's few evaluations take other paths when held tighter).
+    returns = cKDTree(pts)
+    allowed = returns.query(v0)[0] + s.polish_leave_m
 
     def split(x: F64) -> tuple[F64, F64]:
         return x[: 2 * n].reshape(n, 2), x[2 * n:]
@@ -330,7 +341,7 @@ def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon
         try:
             cand = Splinegon(v, np.column_stack([np.cos(ph), np.sin(ph)]))
         except ValueError:
-            return np.full(m + 5 * n, 1e3)
+            return np.full(m + 6 * n, 1e3)
         dv = (x[: 2 * n] - x0[: 2 * n]) / s.polish_prior_m
         dp = np.angle(np.exp(1j * (ph - x0[2 * n:]))) / s.polish_prior_rad
         d_in = v - np.roll(v, 1, axis=0)
@@ -338,7 +349,9 @@ def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon
         a_in = np.abs(np.angle(np.exp(1j * (ph - np.arctan2(d_in[:, 1], d_in[:, 0])))))
         a_out = np.abs(np.angle(np.exp(1j * (ph - np.arctan2(d_out[:, 1], d_out[:, 0])))))
         turn = np.maximum(0.0, np.concatenate([a_in, a_out]) - s.polish_turn_rad)
-        return np.concatenate([cand.distance(pts), np.concatenate([dv, dp]) * w_prior, turn * w_turn])
+        leave = np.maximum(0.0, returns.query(v)[0] - allowed)
+        return np.concatenate([cand.distance(pts), np.concatenate([dv, dp]) * w_prior, turn * w_turn,
+                               leave * w_turn])
 
     scale = np.concatenate([np.ones(2 * n), np.full(n, 0.05)])
     # A fit that folds an edge (a long thin wall's end, mostly) is retried with a shorter budget, which
