@@ -14,7 +14,7 @@ filter can see from GPS alone), and with the default noise and three
 vehicles per obstacle spread round its orbit (``default_x3``: the global
 fusion aligns their views, and the map sits at the mean of their biases;
 ``MAPPING_PER_CLUSTER_MULTI=1`` skips it).  Figures: mean IoU, worst relative
-Hausdorff distance, obstacles found, per world and variant.  Set
+Hausdorff distance, obstacles found (with the fewest and most vertices of any), per world and variant.  Set
 ``MAPPING_WORLDS=default,convex`` to run fewer worlds.
 """
 
@@ -80,9 +80,12 @@ def score_world(world_name: str, workdir: Path, *stub_args: str, frame: str = "c
                            speedup=20.0 if per_cluster == 1 else 8.0)
     result = replay_tlog(tlog)
     w = load_world(world_name)
-    scores = {name: score_map(w, fc) for name, fc in variants(result).items()}
+    maps = variants(result)
+    scores = {name: score_map(w, fc) for name, fc in maps.items()}
+    counts = [f["properties"]["vertices"] for f in maps["splinegon"]["features"]]
     return scores, {"crashes": info.get("crashes"), "orbits_done": info.get("orbits_done"),
-                    "replay_s": result.summary["wall_time_s"], "hits": result.summary["hits"]}
+                    "replay_s": result.summary["wall_time_s"], "hits": result.summary["hits"],
+                    "vertices": [min(counts), max(counts)] if counts else None}
 
 
 def run() -> Iterator[dict[str, Any]]:
