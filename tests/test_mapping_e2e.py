@@ -59,6 +59,23 @@ def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path
     assert summary["obstacles_mapped"] == 6 and summary["hits"] > 5000
 
 
+@pytest.mark.e2e
+@pytest.mark.parametrize(("world", "floor"), [("convex", 0.97), ("concave", 0.97), ("thin", 0.94)])
+def test_every_bundled_world_is_mapped_to_the_goal(tmp_path: Path, world: str, floor: float) -> None:
+    # The goal, per world (GPS bias off): every obstacle found, Hausdorff <= 3 % of its size,
+    # 16-20 vertices each, and mean IoU >= 0.95.  The IoU is asserted as a regression floor: the thin
+    # world's walls scored 0.953-0.973 over eight flights (session 9), the others 0.99.
+    tlog, info = fly_world(world, tmp_path, "--no-gps-bias", frame="copter", speedup=20.0)
+    assert all(info["orbits_done"].values()), info["orbits_done"]
+    fc = replay_tlog(tlog).map_geojson()
+    rep = score_map(load_world(world), fc)
+    assert rep.found == rep.total and rep.false_positives == rep.merged == rep.split == 0, rep.to_dict()
+    assert rep.mean_iou >= floor, rep.to_dict()
+    for ob in rep.obstacles:
+        assert ob.hausdorff_rel is not None and ob.hausdorff_rel <= 0.03, ob
+    assert all(16 <= f["properties"]["vertices"] <= 20 for f in fc["features"])
+
+
 def test_replay_refuses_a_missing_tlog_and_a_bad_home(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert gcs_main(["replay", str(tmp_path / "nope.tlog"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
