@@ -61,7 +61,8 @@ def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path
 
 @pytest.mark.e2e
 @pytest.mark.parametrize(("world", "floor"), [("convex", 0.97), ("concave", 0.97), ("thin", 0.94)])
-def test_every_bundled_world_is_mapped_to_the_goal(tmp_path: Path, world: str, floor: float) -> None:
+def test_every_bundled_world_is_found_whole_within_the_hausdorff_goal(tmp_path: Path, world: str,
+                                                                       floor: float) -> None:
     # The goal, per world (GPS bias off): every obstacle found, Hausdorff <= 3 % of its size,
     # 16-20 vertices each, and mean IoU >= 0.95.  The IoU is asserted as a regression floor: the thin
     # world's walls scored 0.953-0.973 over eight flights (session 9), the others 0.99.

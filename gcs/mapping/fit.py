@@ -183,14 +183,15 @@ def _fit_ring(ring: F64, pts: F64, s: FitSettings) -> tuple[Splinegon | None, F6
 def _more_vertices(smooth: F64, v: F64, target: int) -> F64:
     """``v`` (points of the ring ``smooth``, in its order) and more points of the ring, spread along
     it (`spread_vertices`), ``target`` in all: 16-20 vertices however few corners the shape has.
-    ``v`` as it was when the added points would make the polygon cross itself."""
-    ring = smooth
-    if len(ring) < 2 * target:  # a small obstacle: finer than the smoothing's 1 m step
-        ring = resample_ring(smooth, shapely.LinearRing(smooth).length / (2 * target))[0]
-    at = cKDTree(ring).query(v)[1]
-    idx = spread_vertices(len(ring), at, target)
-    more = ring[idx]
-    more[np.searchsorted(idx, at)] = v  # the kept ones exactly where a finer ring only came near
+    ``v`` as it was when the added points would make the polygon cross itself (not seen in 315
+    random boxes and triangles; DCE's vertices are what is left then)."""
+    at = cKDTree(smooth).query(v)[1]  # exact: Douglas-Peucker keeps a subset of the ring's points
+    # A small obstacle's ring (the smoothing's 1 m step) is subdivided evenly; its own points keep
+    # their places, so two kept vertices never share one.
+    k = max(1, -(-2 * target // len(smooth)))
+    nxt = np.roll(smooth, -1, axis=0)
+    ring = (smooth[:, None, :] + (nxt - smooth)[:, None, :] * (np.arange(k) / k)[None, :, None]).reshape(-1, 2)
+    more = ring[spread_vertices(len(ring), at * k, target)]
     return more if shapely.Polygon(more).is_valid else v
 
 
@@ -260,7 +261,7 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     points); and a penalty on a tangent turning more than
     ``polish_turn_rad`` from either neighbouring chord (what a loop at a
     wall's end looks like), and one on a vertex going farther from every
-    return than it started plus ``polish_leave_m`` (a spike past a wall's end).  Each return depends only on the two vertices
+    return than it started plus ``polish_leave_m`` (a spike past a wall's end; a penalty, not a bound).  Each return depends only on the two vertices
     of its edge, so the Jacobian is sparse and scipy estimates it in a
     handful of evaluations instead of one per parameter.  The result is
     kept only when it is simple, its arcs stay within the sweep guard,
@@ -327,8 +328,8 @@ def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon
     w_turn = 3.0 * np.sqrt(m)
     # Where no return is, the distances pull nothing: a vertex at a wall's end could slide out past
     # it, the curve running out and back round returns it still passes near (the S-wall's tip went
-    # 8 m past its end in one flight, 4 % of its size in Hausdorff distance).  It may go no farther
-    # from every return than it started, plus ``polish_leave_m`` (1 m cost other flights' S-walls
+    # 8 m past its end in one flight, 4 % of its size in Hausdorff distance).  It is penalised for
+    # going farther from every return than it started plus ``polish_leave_m`` (1 m cost other flights' S-walls
     # 0.02-0.05 IoU: the polish's few evaluations take other paths when held tighter).
     returns = cKDTree(pts)
     allowed = returns.query(v0)[0] + s.polish_leave_m

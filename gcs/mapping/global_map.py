@@ -448,6 +448,8 @@ class GlobalMap:
             else:
                 poly = shapely.geometry.polygon.orient(g.shape.polygon, 1.0)  # RFC 7946: exterior CCW
                 ring = to_lonlat(np.asarray(poly.exterior.coords)).tolist()
+                if not shapely.LinearRing(ring).is_ccw:  # a mirroring projection, as `to_feature` checks
+                    ring = ring[::-1]
                 # The map format's arcs all the same: each edge a straight segment (no radius).
                 arcs = [{"start": a, "end": b, "radius_m": None, "ccw": False} for a, b in zip(ring, ring[1:])]
                 features.append({"type": "Feature",
