@@ -22,6 +22,7 @@ overlaps most.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -451,7 +452,7 @@ class GlobalMap:
                 if not shapely.LinearRing(ring).is_ccw:  # a mirroring projection, as `to_feature` checks
                     ring = ring[::-1]
                 # The map format's arcs all the same: each edge a straight segment (no radius).
-                arcs = [{"start": a, "end": b, "radius_m": None, "ccw": False} for a, b in zip(ring, ring[1:])]
+                arcs = [{"start": a, "end": b, "radius_m": None, "ccw": False} for a, b in itertools.pairwise(ring)]
                 features.append({"type": "Feature",
                                  "geometry": {"type": "Polygon", "coordinates": [ring]},
                                  "properties": {**props, "vertices": len(g.shape.vertices), "arcs": arcs,
