@@ -261,7 +261,8 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     points); and a penalty on a tangent turning more than
     ``polish_turn_rad`` from either neighbouring chord (what a loop at a
     wall's end looks like), and one on a vertex going farther from every
-    return than it started plus ``polish_leave_m`` (a spike past a wall's end; a penalty, not a bound).  Each return depends only on the two vertices
+    return than it started plus ``polish_leave_m`` (a spike past a wall's
+    end; a penalty, not a bound).  Each return depends only on the two vertices
     of its edge, so the Jacobian is sparse and scipy estimates it in a
     handful of evaluations instead of one per parameter.  The result is
     kept only when it is simple, its arcs stay within the sweep guard,
@@ -329,8 +330,8 @@ def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon
     # Where no return is, the distances pull nothing: a vertex at a wall's end could slide out past
     # it, the curve running out and back round returns it still passes near (the S-wall's tip went
     # 8 m past its end in one flight, 4 % of its size in Hausdorff distance).  It is penalised for
-    # going farther from every return than it started plus ``polish_leave_m`` (1 m cost other flights' S-walls
-    # 0.02-0.05 IoU: the polish's few evaluations take other paths when held tighter).
+    # going farther from every return than it started plus ``polish_leave_m`` (1 m cost other
+    # flights' S-walls 0.02-0.05 IoU: the polish's few evaluations take other paths when held tighter).
     returns = cKDTree(pts)
     allowed = returns.query(v0)[0] + s.polish_leave_m
 

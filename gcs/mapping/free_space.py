@@ -202,8 +202,9 @@ def counts_at(grids: Sequence[RayCounts], pts: F64) -> NDArray[np.int64]:
     c = grids[0].cell
     ij = np.floor(p / c).astype(np.int64)
     tiles, which = np.unique(ij // TILE, axis=0, return_inverse=True)
-    for k, (tx, ty) in enumerate(tiles.tolist()):
-        sel = np.flatnonzero(which.ravel() == k)
+    order = np.argsort(which.ravel(), kind="stable")  # the points of each tile together, tile by tile
+    for (tx, ty), sel in zip(tiles.tolist(), np.split(order, np.cumsum(np.bincount(which.ravel()))[:-1]),
+                             strict=True):
         lo = np.array([tx, ty], dtype=np.float64) * TILE * c
         window = sum(g.window(lo, (TILE, TILE)) for g in grids)
         local = ij[sel] - (tx * TILE, ty * TILE)

@@ -32,9 +32,8 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
+from gcs.mapping.association import components
 from gcs.mapping.free_space import RayCounts
 from gcs.mapping.outline import _surround
 
@@ -222,9 +221,7 @@ def _overlapping(boxes: Sequence[tuple[F64, F64] | None]) -> list[list[int]]:
     if not live:
         return []
     rects = shapely.box(*np.array([np.concatenate(boxes[i]) for i in live]).T)  # type: ignore[arg-type]
-    left, right = shapely.STRtree(rects).query(rects, predicate="intersects")
-    n = len(live)
-    _, comp = connected_components(coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n)), directed=False)
+    _, comp = components(len(live), shapely.STRtree(rects).query(rects, predicate="intersects").T)
     groups: dict[int, list[int]] = {}
     for k, i in zip(comp.tolist(), live, strict=True):
         groups.setdefault(k, []).append(i)
