@@ -41,8 +41,13 @@ def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path
     result = replay_tlog(tlog)
     # The live run and the replay saw the same messages in the same order.
     assert json.dumps(mapper.map_geojson()) == json.dumps(result.map_geojson())
-    # The global map was fused along the way (every 10 s of message time), live and in the replay alike.
-    assert result.builder.global_map.counters["fusions"] > 3
+    # The global map was fused along the way (where the orbits' obstacles met, and every 10 s of
+    # message time), live and in the replay alike.
+    built = result.builder
+    assert built.global_map.counters["fusions"] > 3
+    assert mapper.worker is not None
+    assert mapper.worker.builder.counters == built.counters
+    assert mapper.worker.builder.global_map.counters == built.global_map.counters
     rep = score_map(w, result.map_geojson())
     assert rep.found == rep.total == 6 and rep.false_positives == 0 and rep.merged == 0
     # Regression floors; the figures themselves are in docs/mapping.md.

@@ -122,6 +122,31 @@ def test_global_fusion_joins_halves_seen_by_two_vehicles_and_is_incremental() ->
     assert changed == [g.id]  # the same obstacle, refitted, keeps its id
 
 
+def test_a_waypoint_refit_that_meets_another_vehicles_obstacle_is_fused_at_once() -> None:
+    from gcs.estimation.range_points import RangeReturns
+
+    def returns(sysid: int, x: float, a0: float, a1: float, seed: int) -> RangeReturns:
+        p, c, o = ring_points(x, 50, 25, 700, a0, a1, seed)
+        n = len(p)
+        return RangeReturns(np.full(n, 1.0), np.full(n, sysid), o, p, c, np.ones(n, bool),
+                            np.hypot(*(p - o).T), np.zeros(n))
+
+    mb = MapBuilder()
+    mb.add(returns(1, 100, -0.2, np.pi + 0.2, 1))
+    assert mb.waypoint(1, 1.0, fuse=True) == [1]
+    assert mb.counters["fusions_on_update"] == 0 and not mb.global_map.obstacles  # nothing else to meet
+    mb.add(returns(2, 1000, 0.0, 2 * np.pi, 3))  # vehicle 2, far from vehicle 1's obstacle
+    mb.waypoint(2, 2.0, fuse=True)
+    assert mb.counters["fusions_on_update"] == 0
+    mb.add(returns(2, 100, np.pi - 0.2, 2 * np.pi + 0.2, 2))  # and now the other half of 1's
+    mb.waypoint(2, 3.0, fuse=True)
+    assert mb.counters["fusions_on_update"] == 1 and mb.global_map.counters["fusions"] == 1
+    shared = [g for g in mb.global_map.obstacles.values() if g.observed_by == {1, 2}]
+    assert len(shared) == 1 and len(mb.global_map.obstacles) == 2
+    mb.waypoint(2, 4.0, fuse=True)  # nothing refitted: nothing to fuse
+    assert mb.global_map.counters["fusions"] == 1
+
+
 def test_one_vehicles_obstacles_that_touch_stay_as_its_local_map_holds_them() -> None:
     # Its two fits touch (their unseen fills meet in the gap), so they are one group; a refit of
     # their union decided across nothing and joined them.

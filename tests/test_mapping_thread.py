@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
@@ -58,10 +59,10 @@ def test_a_waypoint_returns_before_its_refit_has_run() -> None:
     started = threading.Event()
 
     class Slow(MapBuilder):
-        def waypoint(self, sysid: int, t: float) -> list[int]:
+        def waypoint(self, sysid: int, t: float, **kw: Any) -> list[int]:
             started.set()
             release.wait(10)
-            return super().waypoint(sysid, t)
+            return super().waypoint(sysid, t, **kw)
 
     worker = MappingThread(Slow())
     try:
@@ -77,7 +78,7 @@ def test_a_waypoint_returns_before_its_refit_has_run() -> None:
 
 def test_a_call_that_raises_is_counted_said_once_and_the_next_ones_still_run(caplog) -> None:
     class Broken(MapBuilder):
-        def waypoint(self, sysid: int, t: float) -> list[int]:
+        def waypoint(self, sysid: int, t: float, **kw: Any) -> list[int]:
             raise RuntimeError("refit bug")
 
     worker = MappingThread(Broken())
@@ -113,9 +114,9 @@ def test_after_close_nothing_is_taken_and_nobody_waits_forever() -> None:
     release = threading.Event()
 
     class Slow(MapBuilder):
-        def waypoint(self, sysid: int, t: float) -> list[int]:
+        def waypoint(self, sysid: int, t: float, **kw: Any) -> list[int]:
             release.wait(10)
-            return super().waypoint(sysid, t)
+            return super().waypoint(sysid, t, **kw)
 
     worker = MappingThread(Slow())
     try:
@@ -163,9 +164,9 @@ def test_the_watch_map_line_says_when_the_map_lags_or_the_thread_stopped(tmp_pat
     release = threading.Event()
 
     class Slow(MapBuilder):
-        def waypoint(self, sysid: int, t: float) -> list[int]:
+        def waypoint(self, sysid: int, t: float, **kw: Any) -> list[int]:
             release.wait(10)
-            return super().waypoint(sysid, t)
+            return super().waypoint(sysid, t, **kw)
 
     mapper = LiveMapper(MappingSession(), thread=False)
     mapper.session.builder = mapper.worker = MappingThread(Slow())  # type: ignore[assignment]

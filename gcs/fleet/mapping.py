@@ -3,7 +3,7 @@
     async with Fleet(settings) as fleet:
         mapper = LiveMapper.attach(fleet, home=(lon, lat, alt))
         ...
-        fc = mapper.map_geojson()     # DESIGN.md map file: the latest fusion done (one every 10 s)
+        fc = mapper.map_geojson()     # DESIGN.md map file: the latest fusion done
         pose = mapper.pose(3)         # vehicle 3's EKF pose and covariance
         mapper.fuse(final=True)       # at the end: refit what changed and polish (waits)
         mapper.close()                # unsubscribe, stop the mapping thread
@@ -11,7 +11,8 @@
 It subscribes to the fleet's router, so it sees what the tlog records, in
 the same order: `gcs replay` of that tlog rebuilds the same map, and the
 same intermediate maps (the session refits at the vehicles' waypoints and
-fuses every 10 s of *message* time, never on the wall clock).
+fuses where two vehicles' obstacles meet and every 10 s, both on *message* time, never on the
+wall clock).
 
 The router calls us from the link's receive callback, on the event loop.
 The session's tracker (the EKF step, a range reading queued: about 12 us
@@ -90,8 +91,8 @@ class MappingThread:
     def add(self, returns: RangeReturns) -> None:
         self._put(self.builder.add, (returns,))
 
-    def waypoint(self, sysid: int, t: float) -> None:
-        self._put(self.builder.waypoint, (sysid, t))
+    def waypoint(self, sysid: int, t: float, *, fuse: bool = False) -> None:
+        self._put(self.builder.waypoint, (sysid, t), {"fuse": fuse})
 
     def fuse(self, t: float, *, final: bool = False) -> list[int]:
         if not final:

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
 from gcs.estimation.range_points import RangeReturns
@@ -27,7 +28,7 @@ class MapBuilder:
         self.settings = settings
         self.local: dict[int, LocalMap] = {}
         self.global_map = GlobalMap(settings)
-        self.counters = {"returns": 0, "hits": 0, "free": 0, "waypoints": 0}
+        self.counters = {"returns": 0, "hits": 0, "free": 0, "waypoints": 0, "fusions_on_update": 0}
 
     def local_map(self, sysid: int) -> LocalMap:
         lm = self.local.get(sysid)
@@ -51,10 +52,31 @@ class MapBuilder:
                 touched.add((sysid, oid))
         return touched
 
-    def waypoint(self, sysid: int, t: float) -> list[int]:
-        """``sysid`` reached a waypoint at ``t``: refit its changed obstacles; the local ids refitted."""
+    def waypoint(self, sysid: int, t: float, *, fuse: bool = False) -> list[int]:
+        """``sysid`` reached a waypoint at ``t``: refit its changed obstacles; the local ids refitted.
+
+        ``fuse``: when a refitted obstacle now lies within the association's ``link_m`` of another
+        vehicle's, fuse the global map at once, so that the two are decided as one obstacle or
+        several now, not at the next periodic fusion (the fusion's other groups come from its
+        cache: an unchanged group costs nothing).
+        """
         self.counters["waypoints"] += 1
-        return self.local_map(sysid).update(t)
+        lm = self.local_map(sysid)
+        refitted = lm.update(t)
+        if fuse and refitted and self._meets_another(sysid, refitted):
+            self.counters["fusions_on_update"] += 1
+            self.global_map.fuse(self.local, t)
+        return refitted
+
+    def _meets_another(self, sysid: int, ids: list[int]) -> bool:
+        mine = {ob.id: ob for ob in self.local[sysid].obstacles()}
+        others = [ob.shape.polygon for v, lm in self.local.items() if v != sysid for ob in lm.obstacles()]
+        if not others:
+            return False
+        tree = shapely.STRtree(others)
+        link = self.settings.association.link_m
+        return any(len(tree.query(mine[i].shape.polygon, predicate="dwithin", distance=link))
+                   for i in ids if i in mine)
 
     def fuse(self, t: float, *, final: bool = False) -> list[int]:
         """Fuse the local maps into the global map; the global ids new or changed.
