@@ -26,13 +26,15 @@ U16 = 65535
 I32 = 2**31 - 1
 
 
-def gpi(ms: int = 1000, lat: int = LAT, lon: int = LON, vx: int = 100, vy: int = 0, hdg: int = 9000):
-    return M.MAVLink_global_position_int_message(ms, lat, lon, 440000, 30000, vx, vy, 0, hdg)
+def gpi(ms: int = 1000, lat: int = LAT, lon: int = LON, vx: int = 100, vy: int = 0, hdg: int = 9000,
+        alt: int = 440000, vz: int = 0):
+    return M.MAVLink_global_position_int_message(ms, lat, lon, alt, 30000, vx, vy, vz, hdg)
 
 
 def raw(us: int = 1_000_000, fix: int = M.GPS_FIX_TYPE_3D_FIX, lat: int = LAT, lon: int = LON, eph: int = 269,
-        h_acc: int = 2692, vel: int = 1500, cog: int = 9000, vel_acc: int = 100):
-    return M.MAVLink_gps_raw_int_message(us, fix, lat, lon, 440000, eph, 200, vel, cog, 14, 440000, h_acc, 2000,
+        h_acc: int = 2692, vel: int = 1500, cog: int = 9000, vel_acc: int = 100, alt: int = 440000,
+        epv: int = 200, v_acc: int = 2000):
+    return M.MAVLink_gps_raw_int_message(us, fix, lat, lon, alt, eph, epv, vel, cog, 14, alt, h_acc, v_acc,
                                          vel_acc, 0, 0)
 
 
@@ -64,6 +66,7 @@ def test_global_position_int_units_and_heading_convention():
     assert isinstance(o, GlobalFix) and o.source == "global"
     assert (o.t, o.lat, o.lon, o.alt) == (1.0, 47.4, 8.55, 440.0)
     assert (o.vn, o.ve) == (3.0, -4.0)  # NED cm/s -> ENU m/s
+    assert MessageIngest().observe(gpi(vz=-250)).vu == 2.5  # down cm/s -> up m/s
     assert o.psi == pytest.approx(0.0)  # compass 90 deg (east) = math 0
     o2 = MessageIngest().observe(gpi(hdg=U16))  # unknown heading: the position is still good
     assert isinstance(o2, GlobalFix) and math.isnan(o2.psi)
@@ -77,6 +80,9 @@ def test_global_position_int_units_and_heading_convention():
     ({"lon": -1_800_000_001}, Reason.OUT_OF_RANGE),
     ({"vx": 20000}, Reason.OUT_OF_RANGE),
     ({"hdg": 36000}, Reason.OUT_OF_RANGE),
+    ({"alt": 60_000_000}, Reason.OUT_OF_RANGE),  # 60 km MSL
+    ({"alt": -2_000_000}, Reason.OUT_OF_RANGE),
+    ({"vz": -12000}, Reason.OUT_OF_RANGE),  # climbing at 120 m/s
 ])
 def test_global_position_int_rejections(kw, reason):
     ing = MessageIngest()
@@ -94,6 +100,10 @@ def test_gps_raw_int_accuracy_fields():
     assert math.isnan(o.h_acc_m) and o.hdop == pytest.approx(2.69)
     o = MessageIngest().observe(raw(cog=U16))  # no course: no velocity, position still used
     assert math.isnan(o.ve) and math.isnan(o.vn)
+    o = MessageIngest().observe(raw())  # v_acc (mm) and epv (VDOP x 100): the altitude's accuracy
+    assert o.alt == 440.0 and o.v_acc_m == pytest.approx(2.0) and o.vdop == pytest.approx(2.0)
+    o = MessageIngest().observe(raw(v_acc=0, epv=U16, alt=I32))  # none of the three sent
+    assert math.isnan(o.v_acc_m) and math.isnan(o.vdop) and math.isnan(o.alt)
 
 
 @pytest.mark.parametrize("kw,reason", [
@@ -105,6 +115,7 @@ def test_gps_raw_int_accuracy_fields():
     ({"lat": -900_000_001}, Reason.OUT_OF_RANGE),
     ({"cog": 36001}, Reason.OUT_OF_RANGE),
     ({"vel": 20000}, Reason.OUT_OF_RANGE),
+    ({"alt": 90_000_000}, Reason.OUT_OF_RANGE),
 ])
 def test_gps_raw_int_rejections(kw, reason):
     ing = MessageIngest()
@@ -133,8 +144,12 @@ def test_attitude_conventions_and_rejections():
 
 
 def test_local_position_ned_to_enu_and_rejections():
-    o = MessageIngest().observe(M.MAVLink_local_position_ned_message(500, 10.0, 20.0, -30.0, 1.0, 2.0, 0.0))
-    assert isinstance(o, LocalFix) and (o.x, o.y, o.z, o.vx, o.vy) == (20.0, 10.0, 30.0, 2.0, 1.0)
+    o = MessageIngest().observe(M.MAVLink_local_position_ned_message(500, 10.0, 20.0, -30.0, 1.0, 2.0, -0.5))
+    assert isinstance(o, LocalFix) and (o.x, o.y, o.z, o.vx, o.vy, o.vz) == (20.0, 10.0, 30.0, 2.0, 1.0, 0.5)
+    for bad, reason in ((math.nan, Reason.NAN), (-200.0, Reason.OUT_OF_RANGE)):  # vz: climbing at 200 m/s
+        ing = MessageIngest()
+        assert ing.observe(M.MAVLink_local_position_ned_message(500, 0.0, 0.0, 0.0, 0.0, 0.0, bad)) is None
+        only(ing, reason)
     ing = MessageIngest()
     assert ing.observe(M.MAVLink_local_position_ned_message(500, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)) is None
     only(ing, Reason.NAN)

@@ -12,13 +12,15 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # see tests/test_sim.py
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
 from gcs.estimation.ekf import (
+    IVZ,
+    IZ,
     EkfSettings,
     HeadingMeasurement,
     PositionMeasurement,
@@ -43,6 +45,7 @@ class Flight:
     log: list  # (sim t, sysid, decoded message)
     truth: dict[int, tuple[float, float, float]]  # tick -> (x, y, psi math)
     crashes: int
+    alt: dict[int, float] = field(default_factory=dict)  # tick -> true altitude above home, m
 
 
 def fly(seed: int, seconds: float, vehicles: int = 1) -> Flight:
@@ -58,16 +61,18 @@ def fly(seed: int, seconds: float, vehicles: int = 1) -> Flight:
         gcs.arm(v.sysid)
         gcs.command(M.MAV_CMD_MISSION_START, 0, 0, sysid=v.sysid)
     truth: dict[int, tuple[float, float, float]] = {}
+    alt: dict[int, float] = {}
 
     def each() -> None:
         k = round(sim.t * RATE)
         for v in sim.vehicles:
             s = v.state
             truth[k * 1000 + v.sysid] = (s.x, s.y, math.pi / 2 - s.yaw)
+            alt[k * 1000 + v.sysid] = s.alt
 
     start = len(gcs.log)
     gcs.run(seconds, each=each)
-    return Flight(gcs.log[start:], truth, sim.counters.crashes)
+    return Flight(gcs.log[start:], truth, sim.counters.crashes, alt)
 
 
 def _retarget(item, sysid: int):
@@ -452,3 +457,117 @@ def test_copter_yaw_snaps_keep_the_heading_consistent(capsys):
     with capsys.disabled():
         print(f"\n  copter heading NEES {np.mean(vals):.2f} (band [{lo:.2f}, {hi:.2f}]), rms {np.mean(rms):.2f} deg")
     assert lo <= np.mean(vals) <= hi and max(rms) < 0.5
+
+
+# ---------------------------------------------------------------- altitude
+
+
+@pytest.mark.parametrize("sigma_vz", [math.nan, 0.3])
+def test_altitude_block_is_consistent_on_its_own_model(sigma_vz):
+    # Truth drawn from the filter's own vertical model (white acceleration), measured at 5 Hz with
+    # sigma 2 m (and the climb rate with 0.3 m/s): the mean NEES of (z, vz) over seeded runs must sit
+    # in its chi-square band (an error in the block's update, or a wrong Q, moves it out).
+    s = EkfSettings()
+    q, dt, sz, steps, runs = s.vert_accel_sigma ** 2, 0.2, 2.0, 150, 40
+    Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    L = np.linalg.cholesky(Q)
+    total = 0.0
+    for seed in range(runs):
+        rng = np.random.default_rng(seed)
+        ekf = VehicleEkf(s)
+        xz = np.array([30.0, 1.0])
+        for k in range(steps):
+            if k:
+                xz = F @ xz + L @ rng.standard_normal(2)
+            t = k * dt
+            vz = xz[1] + sigma_vz * rng.standard_normal()
+            ekf.update_position(PositionMeasurement(t, 0.0, 0.0, 0.3, z=xz[0] + sz * rng.standard_normal(),
+                                                    sigma_z=sz, vz=vz, sigma_vz=sigma_vz))
+            ekf.update_heading(HeadingMeasurement(t, 0.0, 0.02))
+            if k >= 10:  # past the first fix's prior (velocity unknown)
+                e = ekf.x[[IZ, IVZ]] - xz
+                total += float(e @ np.linalg.solve(ekf.P[np.ix_([IZ, IVZ], [IZ, IVZ])], e))
+    # The band of an average over the runs (each run's steps are correlated: not n independent draws).
+    lo, hi = chi2.ppf([0.025, 0.975], 2 * runs) / runs
+    n = runs * (steps - 10)
+    assert lo <= total / n <= hi, (total / n, lo, hi)
+
+
+def _raw_at(ms: int, alt_m: float, *, epv: int = 0, v_acc_mm: int = 0):
+    lon, lat = HOME.to_lonlat(0.0, 0.0)
+    return GM.MAVLink_gps_raw_int_message(ms * 1000, 3, round(float(lat) * 1e7), round(float(lon) * 1e7),
+                                          round((HOME.alt + alt_m) * 1000), 100, epv or 65535, 0, 0, 14, 0,
+                                          1000, v_acc_mm, 0, 0, 0)
+
+
+@pytest.mark.parametrize("epv,v_acc_mm,sigma", [(100, 0, 1.0), (400, 0, 4.0), (400, 1000, 1.0)])
+def test_gps_raw_int_v_acc_or_else_epv_sets_the_altitude_noise(epv, v_acc_mm, sigma):
+    # v_acc is the receiver's own figure; without it VDOP (epv / 100) times the UERE (1 m).  One fix
+    # initialises the altitude with that variance exactly.
+    tr = FleetTracker(HOME)
+    tr.feed(1, _raw_at(1000, 30.0, epv=epv, v_acc_mm=v_acc_mm))
+    tr.feed(1, _att(1000))
+    p = tr.pose(1)
+    assert p is not None and p.z == pytest.approx(30.0, abs=1e-3) and p.var_z == pytest.approx(sigma ** 2)
+    tr.feed(1, _raw_at(1200, 30.0, epv=epv, v_acc_mm=v_acc_mm))
+    assert tr.pose(1).var_z < sigma ** 2  # a second fix of the same noise narrows it
+    assert tr.vehicles[1].ekf.counters.updates["gps_raw_alt"] == 2
+
+
+def test_no_altitude_yet_reads_nan_and_an_altitude_off_datum_never_costs_the_horizontal_fix():
+    tr = FleetTracker(HOME)
+    tr.feed(1, _att(1000))
+    tr.feed(1, GM.MAVLink_local_position_ned_message(1000, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0))  # refused: NaN
+    assert tr.pose(1) is None and tr.rejects(1).as_dict() == {"nan": 1}
+    no_alt = _raw_at(1000, 0.0, epv=100)
+    no_alt.alt = 2**31 - 1  # "unknown"
+    tr.feed(1, no_alt)
+    p = tr.pose(1)
+    assert p is not None and math.isnan(p.z) and math.isnan(p.vz) and math.isnan(p.var_z)
+    tr2 = FleetTracker(HOME, TrackerSettings(use_gps_raw=False))
+    tr2.feed(1, _att(1000))
+    tr2.feed(1, GM.MAVLink_local_position_ned_message(1000, 5.0, 5.0, 0.0, 0.0, 0.0, 0.0))
+    p = tr2.pose(1)
+    assert p is not None and p.z == pytest.approx(0.0)
+    for k in range(1, 30):  # a jump of 400 m: the other datum (MSL against the local origin)
+        tr2.feed(1, GM.MAVLink_local_position_ned_message(1000 + 100 * k, 5.0, 5.0, -400.0, 0.0, 0.0, 0.0))
+    ekf = tr2.vehicles[1].ekf
+    assert ekf.counters.updates["local"] == 30  # every horizontal fix used
+    assert ekf.counters.gated["local_alt"] == ekf.settings.gate_reset_after  # the altitudes refused ...
+    assert tr2.pose(1).z == pytest.approx(400.0, abs=0.5)  # ... until the run restarted the altitude
+
+
+def test_altitude_from_gps_raw_int_alone_is_consistent_and_beats_the_raw_altitude():
+    # The stub's GPS altitude error is white (sigma 2 m, sent as v_acc): fed GPS_RAW_INT and ATTITUDE
+    # only, the filter's altitude must be consistent (mean NEES inside the band of an average over
+    # the runs, as `consistency` takes it) and closer to the truth than the raw altitudes.
+    nees_z, err, raw_err = [], [], []
+    runs = 6
+    for seed in range(runs):
+        f = fly(seed, 20.0)
+        tr = FleetTracker(HOME)
+        pending = None
+        for _, sid, m in f.log:
+            kind = m.get_type()
+            if kind not in ("GPS_RAW_INT", "ATTITUDE"):
+                continue
+            tm = msg_time(m)
+            if pending is not None and tm > pending + 0.01:
+                p = tr.pose(1, pending)
+                if p is not None and not math.isnan(p.z) and pending > 3.0:
+                    e = p.z - f.alt[round(pending * RATE) * 1000 + 1]
+                    nees_z.append(e * e / p.var_z)
+                    err.append(e)
+                pending = None
+            tr.feed(sid, m)
+            if kind == "GPS_RAW_INT":
+                pending = m.time_usec / 1e6
+                raw_err.append(m.alt / 1000 - HOME.alt - f.alt[round(pending * RATE) * 1000 + 1])
+    n = len(nees_z)
+    lo, hi = chi2.ppf([0.025, 0.975], runs) / runs
+    rms, rms_raw = float(np.sqrt(np.mean(np.square(err)))), float(np.sqrt(np.mean(np.square(raw_err))))
+    print(f"\n  altitude: NEES {np.mean(nees_z):.2f} over {n} (band [{lo:.2f}, {hi:.2f}]), rms {rms:.2f} m "
+          f"against {rms_raw:.2f} m raw")
+    assert lo <= np.mean(nees_z) <= hi
+    assert rms < 0.8 * rms_raw

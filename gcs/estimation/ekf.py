@@ -1,9 +1,9 @@
-"""One Kalman filter per vehicle: position, velocity, GPS bias, heading and yaw rate (a pure module).
+"""One Kalman filter per vehicle: position, velocity, GPS bias, heading, yaw rate, altitude (a pure module).
 
 State (local ENU metres about the mission home, MATH angles as in
 `gcs.geometry.dubins`: radians counter-clockwise from east)::
 
-    0 x   1 y   2 vx   3 vy   4 bx   5 by   6 psi   7 r
+    0 x   1 y   2 vx   3 vy   4 bx   5 by   6 psi   7 r   8 z   9 vz
 
 ``(x, y)`` is the vehicle's *true* position, ``(bx, by)`` the slowly
 wandering error that every position message of that vehicle shares (its
@@ -28,6 +28,14 @@ Why this state (docs/estimation.md has the long form):
 * ``psi`` with ``r`` (white yaw acceleration): ATTITUDE carries both, and
   the rate state is what lets the filter average 1-degree heading noise
   through a turn without lag.
+* ``z`` (up, from the frame's altitude: MSL like the messages' ``alt``) with
+  ``vz`` (white vertical acceleration): GPS_RAW_INT's altitude weighted by
+  its ``v_acc``, or by its VDOP (``epv``) times the UERE, as ``h_acc`` and
+  ``eph`` weight the horizontal fix; GLOBAL_POSITION_INT's altitude and
+  climb rate; LOCAL_POSITION_NED's ``z``.  The map is 2-D and nothing in it
+  reads ``z``; the pose carries it for the fleet and the console.  No
+  vertical bias is carried: the white claim is taken whole (the stub's
+  vertical GPS error is white).
 
 Every model and measurement is then linear, so this is a linear Kalman
 filter (`filterpy.kalman.KalmanFilter`, the EKF with exact Jacobians): the
@@ -56,8 +64,10 @@ __all__ = [
     "IR",
     "IVX",
     "IVY",
+    "IVZ",
     "IX",
     "IY",
+    "IZ",
     "EkfCounters",
     "EkfSettings",
     "HeadingMeasurement",
@@ -68,8 +78,8 @@ __all__ = [
 ]
 
 F64 = NDArray[np.float64]
-IX, IY, IVX, IVY, IBX, IBY, IPSI, IR = range(8)
-N = 8
+IX, IY, IVX, IVY, IBX, IBY, IPSI, IR, IZ, IVZ = range(10)
+N = 10
 TWO_PI = 2.0 * math.pi
 
 
@@ -90,6 +100,8 @@ class EkfSettings:
     #: white acceleration spectral density sqrt(q), m/s^2/sqrt(Hz): a plane banking into a 40 m turn at
     #: 15 m/s pulls 5.6 m/s^2 within about a second; with velocity measured at 10 Hz this only bridges 0.1 s
     accel_sigma: float = 3.0
+    #: white vertical acceleration sqrt(q), m/s^2/sqrt(Hz): climb-outs and a copter's take-off
+    vert_accel_sigma: float = 2.0
     #: white yaw acceleration sqrt(q), rad/s^2/sqrt(Hz), on top of the rate-jump term of `_rate_step`
     #: (which carries a copter's yaw snaps and a plane's roll-in): fitted on stub flights, 0.02-0.1 all
     #: consistent, 0.05 best (heading NEES ~0.9)
@@ -102,10 +114,13 @@ class EkfSettings:
     #: filter is smooth; 1e-7 deg quantisation is 1 cm) and velocity noise, m/s
     fused_pos_sigma_m: float = 0.3
     fused_vel_sigma_mps: float = 0.15
+    #: ... their altitude (baro and GPS fused on board) and climb-rate noise, m and m/s
+    fused_alt_sigma_m: float = 0.5
+    fused_vz_sigma_mps: float = 0.2
     #: GPS_RAW_INT: the white part of the receiver's claimed accuracy is sqrt(h_acc^2 - bias_sigma^2),
     #: floored here (the receiver's h_acc covers bias + noise; the bias is already a state), m
     gps_white_min_m: float = 0.5
-    #: metres per unit of HDOP when only eph (HDOP x 100) is known (user equivalent range error)
+    #: metres per unit of HDOP (VDOP) when only eph (epv), DOP x 100, is known (user equivalent range error)
     gps_uere_m: float = 1.0
     #: GPS_RAW_INT velocity noise when vel_acc is not sent, m/s
     gps_vel_sigma_mps: float = 0.3
@@ -125,14 +140,15 @@ class EkfSettings:
     history_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("accel_sigma", "yaw_accel_sigma", "bias_sigma_m", "bias_tau_s", "fused_pos_sigma_m",
+        for name in ("accel_sigma", "vert_accel_sigma", "fused_alt_sigma_m", "fused_vz_sigma_mps", "yaw_accel_sigma", "bias_sigma_m", "bias_tau_s", "fused_pos_sigma_m",
                      "fused_vel_sigma_mps", "gps_white_min_m", "gps_uere_m", "gps_vel_sigma_mps",
                      "heading_sigma_deg", "yaw_rate_sigma", "init_vel_sigma_mps", "init_yaw_rate_sigma",
                      "history_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EkfSettings.{name} must be finite and >= 0, got {v!r}")
-        for name in ("bias_tau_s", "fused_pos_sigma_m", "fused_vel_sigma_mps", "gps_white_min_m",
+        for name in ("bias_tau_s", "fused_pos_sigma_m", "fused_vel_sigma_mps", "fused_alt_sigma_m",
+                     "fused_vz_sigma_mps", "gps_white_min_m",
                      "heading_sigma_deg", "yaw_rate_sigma"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"EkfSettings.{name} must be > 0 (a zero sigma makes S singular)")
@@ -154,6 +170,9 @@ class Pose:
     the error of the position relative to the vehicle's own GPS frame,
     which is what matters for the *shape* of what one vehicle maps over a
     few seconds (the bias shifts all of it together).
+
+    ``z`` (m up from the frame's altitude), ``vz`` (m/s) and ``var_z`` (m^2)
+    are NaN until a message has carried an altitude.
     """
 
     t: float
@@ -165,6 +184,9 @@ class Pose:
     cov: F64
     cov_rel: F64
     yaw_rate: float = 0.0
+    z: float = math.nan
+    vz: float = math.nan
+    var_z: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,7 +194,8 @@ class PositionMeasurement:
     """A horizontal position (and optionally velocity) in local ENU, from one message.
 
     ``sigma_pos`` is the white noise per axis beyond the shared bias (m);
-    velocity is used when ``vx`` and ``vy`` are finite.
+    velocity is used when ``vx`` and ``vy`` are finite, altitude ``z`` (m up,
+    ``sigma_z``) and climb rate ``vz`` (``sigma_vz``) when finite.
     """
 
     t: float
@@ -183,6 +206,10 @@ class PositionMeasurement:
     vy: float = math.nan
     sigma_vel: float = math.nan
     source: str = "position"
+    z: float = math.nan
+    sigma_z: float = math.nan
+    vz: float = math.nan
+    sigma_vz: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,13 +287,15 @@ class VehicleEkf:
         self.t: float = math.nan
         self.has_position = False
         self.has_heading = False
+        self.has_altitude = False
         self.counters = EkfCounters()
-        self._gate = {d: _chi2_quantile(s.gate_p, d) for d in (1, 2, 4)}
-        self._gated_run = {"position": 0, "heading": 0}
+        self._gate = {d: _chi2_quantile(s.gate_p, d) for d in range(1, 7)}
+        self._gated_run = {"position": 0, "heading": 0, "altitude": 0}
         self._t_rate: float | None = None  # time of the last yaw-rate measurement
         self._history: deque[tuple[float, F64, F64]] = deque()
         self._history_t: list[float] = []  # rebuilt lazily for bisect
         self._q_a = s.accel_sigma ** 2
+        self._q_z = s.vert_accel_sigma ** 2
         self._q_r = s.yaw_accel_sigma ** 2
 
     # ------------------------------------------------------------------ state
@@ -281,8 +310,8 @@ class VehicleEkf:
         self.kf.x = np.zeros(N)
         self.kf.P = np.eye(N)
         self.t = math.nan
-        self.has_position = self.has_heading = False
-        self._gated_run = {"position": 0, "heading": 0}
+        self.has_position = self.has_heading = self.has_altitude = False
+        self._gated_run = {"position": 0, "heading": 0, "altitude": 0}
         self._t_rate = None
         self._history.clear()
         self.counters.resets += 1
@@ -294,12 +323,11 @@ class VehicleEkf:
         s = self.settings
         F = np.eye(N)
         Q = np.zeros((N, N))
-        F[IX, IVX] = F[IY, IVY] = dt
+        F[IX, IVX] = F[IY, IVY] = F[IZ, IVZ] = dt
         F[IPSI, IR] = dt
         dt2, dt3 = dt * dt, dt * dt * dt
-        qa = self._q_a
         # white acceleration: [[dt^3/3, dt^2/2], [dt^2/2, dt]] q per axis
-        for p, v in ((IX, IVX), (IY, IVY)):
+        for p, v, qa in ((IX, IVX, self._q_a), (IY, IVY, self._q_a), (IZ, IVZ, self._q_z)):
             Q[p, p] = qa * dt3 / 3.0
             Q[p, v] = Q[v, p] = qa * dt2 / 2.0
             Q[v, v] = qa * dt
@@ -339,8 +367,9 @@ class VehicleEkf:
         kf = self.kf
         y = z - H @ kf.x
         S = H @ kf.P @ H.T + R
-        nis = float(y @ np.linalg.solve(S, y))
-        dof = len(z)
+        return self._refused(kind, source, float(y @ np.linalg.solve(S, y)), len(z))
+
+    def _refused(self, kind: str, source: str, nis: float, dof: int) -> bool:
         if nis > self._gate[dof]:
             c = self.counters.gated
             c[source] = c.get(source, 0) + 1
@@ -363,8 +392,16 @@ class VehicleEkf:
         return True
 
     def update_position(self, m: PositionMeasurement) -> bool:
-        """Fuse a position (and velocity) fix; True if used, False if gated out.  Initialises on the first."""
+        """Fuse a position (and velocity) fix; True if used, False if gated out.  Initialises on the first.
+
+        Its altitude (and climb rate), when it has one, is fused on its own
+        (`update_altitude`): gated apart, so that an altitude from another
+        datum (a LOCAL_POSITION_NED origin that is not the frame's height)
+        never costs the horizontal fix.
+        """
         s = self.settings
+        if math.isfinite(m.z) and math.isfinite(m.sigma_z):
+            self.update_altitude(m)
         has_vel = math.isfinite(m.vx) and math.isfinite(m.vy)
         if not self.has_position or self._gated_run["position"] >= s.gate_reset_after:
             self._init_position(m, has_vel)
@@ -377,6 +414,59 @@ class VehicleEkf:
             R = np.diag([r2, r2, v2, v2])
             return self._update("position", m.source, z, _H_POSVEL, R)
         return self._update("position", m.source, np.array([m.x, m.y]), _H_POS, np.diag([r2, r2]))
+
+    def update_altitude(self, m: PositionMeasurement) -> bool:
+        """Fuse ``m``'s altitude ``z`` (and climb rate ``vz`` when finite); True if used.
+
+        ``(z, vz)`` is a block of its own (no model or measurement couples it
+        to the rest), so the update works on that 2x2 block alone, exactly.
+        Counted under ``<source>_alt``; gated, and restarted after a run of
+        refusals, like the horizontal fix.  The pose history is written by
+        the horizontal update that follows in the same message.
+        """
+        s = self.settings
+        has_vz = math.isfinite(m.vz) and math.isfinite(m.sigma_vz)
+        self.predict_to(m.t)
+        source = m.source + "_alt"
+        if not self.has_altitude or self._gated_run["altitude"] >= s.gate_reset_after:
+            if self.has_altitude:
+                self.counters.resets += 1
+            self._init_altitude(m, has_vz)
+            u = self.counters.updates
+            u[source] = u.get(source, 0) + 1
+            return True
+        # Scalars, not numpy: a 2x2 update in numpy's small-array calls cost more than the whole
+        # horizontal update (+50-75 us a GLOBAL_POSITION_INT in benchmarks/bench_estimation.py).
+        kf = self.kf
+        X, P = kf.x, kf.P
+        z, v, a, b, c = float(X[IZ]), float(X[IVZ]), float(P[IZ, IZ]), float(P[IZ, IVZ]), float(P[IVZ, IVZ])
+        r1 = m.sigma_z * m.sigma_z
+        y1 = m.z - z
+        if has_vz:
+            r2 = m.sigma_vz * m.sigma_vz
+            y2 = m.vz - v
+            s11, s22 = a + r1, c + r2
+            det = s11 * s22 - b * b
+            nis = (s22 * y1 * y1 - 2.0 * b * y1 * y2 + s11 * y2 * y2) / det
+            # K = P S^-1; P' = (I - K) P, which for H = I is R S^-1 P: symmetric by construction
+            k11, k12 = (a * s22 - b * b) / det, b * r1 / det
+            k21, k22 = b * r2 / det, (c * s11 - b * b) / det
+            dz, dv = k11 * y1 + k12 * y2, k21 * y1 + k22 * y2
+            a2 = r1 * (s22 * a - b * b) / det
+            b2 = r1 * r2 * b / det
+            c2 = r2 * (s11 * c - b * b) / det
+        else:
+            s11 = a + r1
+            nis = y1 * y1 / s11
+            dz, dv = a / s11 * y1, b / s11 * y1
+            a2, b2, c2 = a * r1 / s11, b * r1 / s11, c - b * b / s11
+        if self._refused("altitude", source, nis, 2 if has_vz else 1):
+            return False
+        X[IZ], X[IVZ] = z + dz, v + dv
+        P[IZ, IZ], P[IZ, IVZ], P[IVZ, IZ], P[IVZ, IVZ] = a2, b2, b2, c2
+        u = self.counters.updates
+        u[source] = u.get(source, 0) + 1
+        return True
 
     def update_heading(self, m: HeadingMeasurement) -> bool:
         """Fuse a heading (and yaw rate); True if used.  Initialises on the first."""
@@ -456,6 +546,17 @@ class VehicleEkf:
         u[m.source] = u.get(m.source, 0) + 1
         self._remember()
 
+    def _init_altitude(self, m: PositionMeasurement, has_vz: bool) -> None:
+        kf = self.kf
+        x, P = kf.x.copy(), kf.P.copy()
+        P[IZ, :] = P[:, IZ] = P[IVZ, :] = P[:, IVZ] = 0.0
+        x[IZ], P[IZ, IZ] = m.z, m.sigma_z ** 2
+        x[IVZ] = m.vz if has_vz else 0.0
+        P[IVZ, IVZ] = m.sigma_vz ** 2 if has_vz else self.settings.init_vel_sigma_mps ** 2
+        kf.x, kf.P = x, P
+        self.has_altitude = True
+        self._gated_run["altitude"] = 0
+
     def _init_heading(self, m: HeadingMeasurement, has_rate: bool) -> None:
         s = self.settings
         kf = self.kf
@@ -525,8 +626,10 @@ class VehicleEkf:
         cov = P[np.ix_(_POSE_ROWS, _POSE_ROWS)]
         # relative to the vehicle's GPS frame: covariance of (x + bx, y + by, psi)
         cov_rel = _T_REL @ P @ _T_REL.T
+        z, vz, var_z = (float(x[IZ]), float(x[IVZ]), float(P[IZ, IZ])) if self.has_altitude else \
+            (math.nan, math.nan, math.nan)
         return Pose(t=tt, x=float(x[IX]), y=float(x[IY]), psi=float(x[IPSI]), vx=float(x[IVX]),
-                    vy=float(x[IVY]), cov=cov, cov_rel=cov_rel, yaw_rate=float(x[IR]))
+                    vy=float(x[IVY]), cov=cov, cov_rel=cov_rel, yaw_rate=float(x[IR]), z=z, vz=vz, var_z=var_z)
 
     @property
     def x(self) -> F64:

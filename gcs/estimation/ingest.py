@@ -154,6 +154,11 @@ class IngestSettings:
     max_speed_mps: float = 150.0
     #: LOCAL_POSITION_NED beyond this from its origin is out of range, m
     max_local_m: float = 1e6
+    #: altitudes (MSL) outside these, and climb rates beyond the last, are refused as out of range
+    #: (below the Dead Sea's shore; above any balloon; no small UAV climbs at 100 m/s), m and m/s
+    min_alt_m: float = -500.0
+    max_alt_m: float = 50_000.0
+    max_climb_mps: float = 100.0
     #: a range beam tilted more than this from the horizontal is not used by the 2-D map, deg
     max_beam_tilt_deg: float = 10.0
     #: take range messages while the heartbeat says disarmed (on the ground, or crashed)
@@ -168,8 +173,9 @@ class GlobalFix:
     """A geodetic fix: GLOBAL_POSITION_INT (``source="global"``) or GPS_RAW_INT (``"gps_raw"``).
 
     ``h_acc_m``: the receiver's claimed 1-sigma horizontal accuracy (GPS_RAW_INT h_acc, or HDOP times
-    the UERE when only eph is sent: ``hdop`` holds it then); NaN for GLOBAL_POSITION_INT.  ``ve``,
-    ``vn``: m/s, NaN if unknown.  ``psi``: heading (math rad) from GLOBAL_POSITION_INT.hdg, NaN if unknown.
+    the UERE when only eph is sent: ``hdop`` holds it then); NaN for GLOBAL_POSITION_INT.  ``v_acc_m``
+    and ``vdop`` (epv / 100) the same for ``alt`` (MSL, m; NaN if unknown).  ``ve``, ``vn``, ``vu``:
+    m/s, NaN if unknown.  ``psi``: heading (math rad) from GLOBAL_POSITION_INT.hdg, NaN if unknown.
     """
 
     t: float
@@ -183,6 +189,9 @@ class GlobalFix:
     hdop: float = math.nan
     vel_acc_mps: float = math.nan
     psi: float = math.nan
+    vu: float = math.nan
+    v_acc_m: float = math.nan
+    vdop: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,6 +204,7 @@ class LocalFix:
     z: float
     vx: float
     vy: float
+    vz: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -450,6 +460,10 @@ class MessageIngest:
         if math.hypot(vn, ve) > self.settings.max_speed_mps:
             self.reject(Reason.OUT_OF_RANGE)
             return None
+        vu = -m.vz * 0.01
+        alt = m.alt * 1e-3
+        if not self._altitude_ok(alt, vu):
+            return None
         hdg = m.hdg
         if hdg == UINT16_MAX:
             psi = math.nan  # heading unknown: the position is still good
@@ -461,7 +475,7 @@ class MessageIngest:
         t = self._boot_time("GLOBAL_POSITION_INT", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
-        return GlobalFix(t, ll[0], ll[1], m.alt * 1e-3, ve, vn, "global", psi=psi)
+        return GlobalFix(t, ll[0], ll[1], alt, ve, vn, "global", psi=psi, vu=vu)
 
     def _gps_raw_int(self, m: Any) -> GlobalFix | None:
         if m.fix_type < M.GPS_FIX_TYPE_2D_FIX:
@@ -495,8 +509,21 @@ class MessageIngest:
         if t is None:
             return None
         alt = m.alt * 1e-3 if m.alt != INT32_MAX else math.nan
+        if not math.isnan(alt) and not self._altitude_ok(alt, 0.0):
+            return None
+        # v_acc (mm) and epv (VDOP x 100) are to the altitude what h_acc and eph are to the position
+        v_acc = getattr(m, "v_acc", 0) or 0
         return GlobalFix(t, ll[0], ll[1], alt, ve, vn, "gps_raw", h_acc_m=h_acc_m, hdop=hdop,
-                         vel_acc_mps=vel_acc * 1e-3 if vel_acc > 0 else math.nan)
+                         vel_acc_mps=vel_acc * 1e-3 if vel_acc > 0 else math.nan,
+                         v_acc_m=v_acc * 1e-3 if v_acc > 0 else math.nan,
+                         vdop=m.epv * 0.01 if 0 < m.epv < UINT16_MAX else math.nan)
+
+    def _altitude_ok(self, alt: float, climb: float) -> bool:
+        s = self.settings
+        if not (s.min_alt_m <= alt <= s.max_alt_m) or abs(climb) > s.max_climb_mps:
+            self.reject(Reason.OUT_OF_RANGE)
+            return False
+        return True
 
     def _attitude(self, m: Any) -> AttitudeObs | None:
         yaw, rate = m.yaw, m.yawspeed
@@ -513,18 +540,19 @@ class MessageIngest:
         return AttitudeObs(t, HALF_PI - yaw, -rate)
 
     def _local_position_ned(self, m: Any) -> LocalFix | None:
-        vals = (m.x, m.y, m.z, m.vx, m.vy)
+        vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
         if not all(math.isfinite(v) for v in vals):
             self.reject(Reason.NAN)
             return None
         s = self.settings
-        if max(abs(m.x), abs(m.y)) > s.max_local_m or math.hypot(m.vx, m.vy) > s.max_speed_mps:
+        if max(abs(m.x), abs(m.y), abs(m.z)) > s.max_local_m or math.hypot(m.vx, m.vy) > s.max_speed_mps \
+                or abs(m.vz) > s.max_climb_mps:
             self.reject(Reason.OUT_OF_RANGE)
             return None
         t = self._boot_time("LOCAL_POSITION_NED", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
-        return LocalFix(t, m.y, m.x, -m.z, m.vy, m.vx)
+        return LocalFix(t, m.y, m.x, -m.z, m.vy, m.vx, -m.vz)
 
     def _home_position(self, m: Any) -> HomeFix | None:
         ll = self._latlon(m.latitude, m.longitude)

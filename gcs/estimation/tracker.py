@@ -281,15 +281,19 @@ class FleetTracker:
         assert self._enu is not None
         x, y = self._enu(o.lat, o.lon)
         es = v.ekf.settings
+        z = o.alt - self._frame.alt if self._frame is not None else math.nan
         if o.source == "global":
             v.last_seen[_FUSED] = t
-            m = PositionMeasurement(t, x, y, es.fused_pos_sigma_m, o.ve, o.vn, es.fused_vel_sigma_mps, "global")
+            m = PositionMeasurement(t, x, y, es.fused_pos_sigma_m, o.ve, o.vn, es.fused_vel_sigma_mps, "global",
+                                    z, es.fused_alt_sigma_m, o.vu, es.fused_vz_sigma_mps)
         else:
             # the receiver's claim covers bias + noise; the bias is a state, the rest is white
             claim = o.hdop * es.gps_uere_m if math.isnan(o.h_acc_m) else o.h_acc_m
             white = math.sqrt(max(claim * claim - es.bias_sigma_m ** 2, es.gps_white_min_m ** 2))
             sv = es.gps_vel_sigma_mps if math.isnan(o.vel_acc_mps) else o.vel_acc_mps
-            m = PositionMeasurement(t, x, y, white, o.ve, o.vn, sv, "gps_raw")
+            # no vertical bias state: the vertical claim is taken whole (floored like the horizontal)
+            sz = max(o.vdop * es.gps_uere_m if math.isnan(o.v_acc_m) else o.v_acc_m, es.gps_white_min_m)
+            m = PositionMeasurement(t, x, y, white, o.ve, o.vn, sv, "gps_raw", z, sz)
         v.ekf.update_position(m)
         if o.source == "global" and not math.isnan(o.psi) and not self._superseded(v, "attitude", t, "hdg"):
             v.ekf.update_heading(HeadingMeasurement(t, o.psi, es.heading_sigma_rad, source="hdg"))
@@ -303,7 +307,8 @@ class FleetTracker:
         es = v.ekf.settings
         ox, oy = self.settings.local_origin_enu
         v.ekf.update_position(PositionMeasurement(t, o.x + ox, o.y + oy, es.fused_pos_sigma_m, o.vx, o.vy,
-                                                  es.fused_vel_sigma_mps, "local"))
+                                                  es.fused_vel_sigma_mps, "local", o.z, es.fused_alt_sigma_m,
+                                                  o.vz, es.fused_vz_sigma_mps))
 
     def _attitude(self, v: VehicleTrack, o: AttitudeObs) -> None:
         t = self._when(v, o.t)
