@@ -411,9 +411,9 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
     """Write the map file atomically (a reader never sees half a file); ``final`` fuses first.
 
     Mid-run, the map is the latest fusion the mapping thread has finished
-    (the session fuses where a refit meets another vehicle's obstacle, and every 10 s of
-    message time), one of the maps `gcs
-    replay` of the tlog rebuilds.
+    (the session fuses where a refit meets another vehicle's obstacle, and
+    every 10 s of message time), one of the maps `gcs replay` of the tlog
+    rebuilds.
     """
     import json
 

@@ -87,16 +87,18 @@ class ReplayResult:
 
 def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                 settings: MapSettings | None = None, update_every_s: float = 10.0,
-                progress: bool = False) -> ReplayResult:
+                fuse_on_update: bool = True, progress: bool = False) -> ReplayResult:
     """Stream a tlog through a `MappingSession` (the I/O shell round the pure layers); ``settings``
-    default to `MapSettings()`."""
+    default to `MapSettings()`; ``update_every_s`` and ``fuse_on_update`` are `SessionSettings`'
+    (a live run with other settings is rebuilt with the same ones)."""
     from gcs.estimation.frames import LocalFrame
     from gcs.link.tlog import decode_tlog
     from gcs.mapping.local_map import MapSettings
     from gcs.mapping.session import MappingSession, SessionSettings
 
     session = MappingSession(LocalFrame(*home) if home is not None else None,
-                             SessionSettings(map=settings or MapSettings(), update_every_s=update_every_s))
+                             SessionSettings(map=settings or MapSettings(), update_every_s=update_every_s,
+                                             fuse_on_update=fuse_on_update))
     t0 = time.perf_counter()
     last_report = t0
     size = path.stat().st_size

@@ -80,9 +80,6 @@ def test_global_position_int_units_and_heading_convention():
     ({"lon": -1_800_000_001}, Reason.OUT_OF_RANGE),
     ({"vx": 20000}, Reason.OUT_OF_RANGE),
     ({"hdg": 36000}, Reason.OUT_OF_RANGE),
-    ({"alt": 60_000_000}, Reason.OUT_OF_RANGE),  # 60 km MSL
-    ({"alt": -2_000_000}, Reason.OUT_OF_RANGE),
-    ({"vz": -12000}, Reason.OUT_OF_RANGE),  # climbing at 120 m/s
 ])
 def test_global_position_int_rejections(kw, reason):
     ing = MessageIngest()
@@ -115,12 +112,25 @@ def test_gps_raw_int_accuracy_fields():
     ({"lat": -900_000_001}, Reason.OUT_OF_RANGE),
     ({"cog": 36001}, Reason.OUT_OF_RANGE),
     ({"vel": 20000}, Reason.OUT_OF_RANGE),
-    ({"alt": 90_000_000}, Reason.OUT_OF_RANGE),
 ])
 def test_gps_raw_int_rejections(kw, reason):
     ing = MessageIngest()
     assert ing.observe(raw(**kw)) is None
     only(ing, reason)
+
+
+@pytest.mark.parametrize("msg", [gpi(alt=60_000_000), gpi(alt=-2_000_000), gpi(vz=-12000),  # 60 km, -2 km, 120 m/s
+                                 raw(alt=90_000_000)])
+def test_a_bad_altitude_or_climb_rate_is_dropped_and_counted_the_fix_kept(msg):
+    ing = MessageIngest()
+    o = ing.observe(msg)
+    assert isinstance(o, GlobalFix) and o.lat == 47.4 and math.isnan(o.alt) and math.isnan(o.vu)
+    assert ing.counters.altitudes_dropped == 1 and not ing.rejects.as_dict()
+
+
+def test_a_2d_gps_fix_has_no_altitude():
+    o = MessageIngest().observe(raw(fix=M.GPS_FIX_TYPE_2D_FIX))
+    assert isinstance(o, GlobalFix) and math.isnan(o.alt) and o.lat == 47.4
 
 
 def test_gps_raw_int_epoch_time_takes_the_vehicle_clock():
@@ -146,10 +156,11 @@ def test_attitude_conventions_and_rejections():
 def test_local_position_ned_to_enu_and_rejections():
     o = MessageIngest().observe(M.MAVLink_local_position_ned_message(500, 10.0, 20.0, -30.0, 1.0, 2.0, -0.5))
     assert isinstance(o, LocalFix) and (o.x, o.y, o.z, o.vx, o.vy, o.vz) == (20.0, 10.0, 30.0, 2.0, 1.0, 0.5)
-    for bad, reason in ((math.nan, Reason.NAN), (-200.0, Reason.OUT_OF_RANGE)):  # vz: climbing at 200 m/s
+    for z, vz in ((math.nan, 0.0), (0.0, math.nan), (0.0, -200.0)):  # vz -200: climbing at 200 m/s
         ing = MessageIngest()
-        assert ing.observe(M.MAVLink_local_position_ned_message(500, 0.0, 0.0, 0.0, 0.0, 0.0, bad)) is None
-        only(ing, reason)
+        o = ing.observe(M.MAVLink_local_position_ned_message(500, 1.0, 2.0, z, 0.0, 0.0, vz))
+        assert isinstance(o, LocalFix) and (o.x, o.y) == (2.0, 1.0) and math.isnan(o.z) and math.isnan(o.vz)
+        assert ing.counters.altitudes_dropped == 1 and not ing.rejects.as_dict()
     ing = MessageIngest()
     assert ing.observe(M.MAVLink_local_position_ned_message(500, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)) is None
     only(ing, Reason.NAN)

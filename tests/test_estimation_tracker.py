@@ -518,24 +518,74 @@ def test_gps_raw_int_v_acc_or_else_epv_sets_the_altitude_noise(epv, v_acc_mm, si
 def test_no_altitude_yet_reads_nan_and_an_altitude_off_datum_never_costs_the_horizontal_fix():
     tr = FleetTracker(HOME)
     tr.feed(1, _att(1000))
-    tr.feed(1, GM.MAVLink_local_position_ned_message(1000, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0))  # refused: NaN
-    assert tr.pose(1) is None and tr.rejects(1).as_dict() == {"nan": 1}
-    no_alt = _raw_at(1000, 0.0, epv=100)
-    no_alt.alt = 2**31 - 1  # "unknown"
-    tr.feed(1, no_alt)
+    tr.feed(1, GM.MAVLink_local_position_ned_message(1000, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0))  # z NaN
     p = tr.pose(1)
-    assert p is not None and math.isnan(p.z) and math.isnan(p.vz) and math.isnan(p.var_z)
+    assert p is not None and math.isnan(p.z) and math.isnan(p.vz) and math.isnan(p.var_z)  # the fix, no altitude
+    assert tr.vehicles[1].ingest.counters.altitudes_dropped == 1 and not tr.rejects(1).as_dict()
+    tr.feed(1, GM.MAVLink_local_position_ned_message(1100, 0.0, 0.0, -30.0, 0.0, 0.0, 0.0))
+    assert tr.pose(1).z == pytest.approx(30.0) and math.isnan(tr.pose(1, 1.05).z)  # none before the first
     tr2 = FleetTracker(HOME, TrackerSettings(use_gps_raw=False))
     tr2.feed(1, _att(1000))
     tr2.feed(1, GM.MAVLink_local_position_ned_message(1000, 5.0, 5.0, 0.0, 0.0, 0.0, 0.0))
-    p = tr2.pose(1)
-    assert p is not None and p.z == pytest.approx(0.0)
+    assert tr2.pose(1).z == pytest.approx(0.0)
     for k in range(1, 30):  # a jump of 400 m: the other datum (MSL against the local origin)
         tr2.feed(1, GM.MAVLink_local_position_ned_message(1000 + 100 * k, 5.0, 5.0, -400.0, 0.0, 0.0, 0.0))
     ekf = tr2.vehicles[1].ekf
     assert ekf.counters.updates["local"] == 30  # every horizontal fix used
     assert ekf.counters.gated["local_alt"] == ekf.settings.gate_reset_after  # the altitudes refused ...
     assert tr2.pose(1).z == pytest.approx(400.0, abs=0.5)  # ... until the run restarted the altitude
+    assert ekf.counters.alt_resets == 1 and ekf.counters.resets == 0  # the track itself never restarted
+
+
+def test_the_altitude_datum_is_the_first_altitude_heard_when_the_frame_had_none():
+    no_alt = _raw_at(1000, 0.0, epv=100)
+    no_alt.alt = 2**31 - 1  # "unknown": the frame is taken from this fix, at altitude 0
+    tr = FleetTracker()
+    tr.feed(1, no_alt)
+    tr.feed(1, _att(1000))
+    assert math.isnan(tr.pose(1).z)
+    tr.feed(1, _raw_at(1200, 0.0, epv=100))  # HOME.alt + 0 m: the datum, not z = HOME.alt
+    assert tr.pose(1).z == pytest.approx(0.0)
+    tr.feed(1, _raw_at(1400, 12.0, epv=100))
+    assert 0.0 < tr.pose(1).z < 12.0
+
+
+def test_the_altitude_update_is_the_kalman_update_of_its_block():
+    # The scalar update against a generic Kalman update of the (z, vz) block: mean, covariance and
+    # NIS to rounding, with and without the climb rate, and the pose history keeps the altitude when
+    # the same message's horizontal fix is refused.
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        ekf = VehicleEkf()
+        ekf.update_position(PositionMeasurement(0.0, 0.0, 0.0, 0.3, z=rng.normal(0, 5), sigma_z=rng.uniform(0.3, 3)))
+        ekf.update_heading(HeadingMeasurement(0.0, 0.0, 0.02))
+        ekf.predict_to(rng.uniform(0.05, 2.0))
+        x0, P0 = ekf.x[[IZ, IVZ]], ekf.P[np.ix_([IZ, IVZ], [IZ, IVZ])]
+        with_vz = bool(rng.integers(2))
+        m = PositionMeasurement(ekf.t, 0.0, 0.0, 0.3, z=float(x0[0] + rng.normal(0, 2)), sigma_z=rng.uniform(0.3, 3),
+                                vz=float(x0[1] + rng.normal(0, 1)) if with_vz else math.nan,
+                                sigma_vz=rng.uniform(0.1, 1) if with_vz else math.nan)
+        H = np.eye(2) if with_vz else np.array([[1.0, 0.0]])
+        z = np.array([m.z, m.vz][:len(H)])
+        R = np.diag([m.sigma_z ** 2, m.sigma_vz ** 2][:len(H)])
+        S = H @ P0 @ H.T + R
+        K = P0 @ H.T @ np.linalg.inv(S)
+        y = z - H @ x0
+        nis = ekf.counters.nis_sum.get("position_alt", 0.0)
+        assert ekf.update_altitude(m)
+        assert np.allclose(ekf.x[[IZ, IVZ]], x0 + K @ y, rtol=1e-9, atol=1e-9)
+        # (the generic form cancels digits: the prior's velocity is 20 m/s wide)
+        assert np.allclose(ekf.P[np.ix_([IZ, IVZ], [IZ, IVZ])], (np.eye(2) - K @ H) @ P0, rtol=1e-9,
+                           atol=1e-10 * np.abs(P0).max())
+        assert ekf.counters.nis_sum["position_alt"] - nis == pytest.approx(float(y @ np.linalg.solve(S, y)))
+        assert ekf.pose(ekf.t).z == pytest.approx(float(ekf.x[IZ]))  # in the history at once
+    ekf = VehicleEkf()
+    ekf.update_position(PositionMeasurement(0.0, 0.0, 0.0, 0.3, z=0.0, sigma_z=1.0))
+    ekf.update_heading(HeadingMeasurement(0.0, 0.0, 0.02))
+    assert not ekf.update_position(PositionMeasurement(1.0, 900.0, 0.0, 0.3, z=1.0, sigma_z=1.0))  # gated
+    assert ekf.pose(1.0).z == pytest.approx(float(ekf.x[IZ])) and ekf.pose(1.0).z > 0.3
+    with pytest.raises(ValueError):
+        ekf.update_altitude(PositionMeasurement(2.0, 0.0, 0.0, 0.3, z=math.nan, sigma_z=1.0))
 
 
 def test_altitude_from_gps_raw_int_alone_is_consistent_and_beats_the_raw_altitude():

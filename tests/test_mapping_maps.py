@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -145,6 +146,57 @@ def test_a_waypoint_refit_that_meets_another_vehicles_obstacle_is_fused_at_once(
     assert len(shared) == 1 and len(mb.global_map.obstacles) == 2
     mb.waypoint(2, 4.0, fuse=True)  # nothing refitted: nothing to fuse
     assert mb.global_map.counters["fusions"] == 1
+
+
+@pytest.mark.parametrize("gap,fused", [(2.0, True), (4.5, False)])
+def test_obstacles_meet_within_the_link_distance(gap: float, fused: bool) -> None:
+    from gcs.estimation.range_points import RangeReturns
+
+    def disc(sysid: int, x: float) -> RangeReturns:  # seen whole: its fit is the disc, 25 m round
+        p, c, o = ring_points(x, 50, 25, 700, 0.0, 2 * np.pi, sysid)
+        n = len(p)
+        return RangeReturns(np.full(n, 1.0), np.full(n, sysid), o, p, c, np.ones(n, bool),
+                            np.hypot(*(p - o).T), np.zeros(n))
+
+    mb = MapBuilder()
+    mb.add(disc(1, 100.0))
+    mb.waypoint(1, 1.0, fuse=True)
+    mb.add(disc(2, 150.0 + gap))  # link_m is 3 m
+    mb.waypoint(2, 2.0, fuse=True)
+    a, b = (lm.obstacles()[0].shape.polygon for lm in (mb.local[1], mb.local[2]))
+    assert a.distance(b) == pytest.approx(gap, abs=0.5)
+    assert mb.counters["fusions_on_update"] == int(fused)
+
+
+def test_the_session_asks_for_fusions_at_waypoints_as_its_settings_say() -> None:
+    from gcs.mapping.session import MappingSession, SessionSettings
+    from gcs.protocol.dialect import mavlink as GM
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.fuse_flags: list[bool] = []
+
+        def add(self, returns: object) -> None:
+            pass
+
+        def waypoint(self, sysid: int, t: float, *, fuse: bool = False) -> None:
+            self.fuse_flags.append(fuse)
+
+        def fuse(self, t: float, *, final: bool = False) -> list[int]:
+            return []
+
+    enc, dec = GM.MAVLink(None, 1, 1), GM.MAVLink(None)
+    msgs = [GM.MAVLink_global_position_int_message(1000, 474000000, 85500000, 440000, 30000, 0, 0, 0, 0),
+            GM.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            GM.MAVLink_mission_item_reached_message(1)]
+    wire = [dec.decode(bytearray(m.pack(enc))) for m in msgs]
+    for flag in (True, False):
+        session = MappingSession(settings=SessionSettings(fuse_on_update=flag))
+        rec = Recorder()
+        session.builder = rec  # type: ignore[assignment]
+        for m in wire:
+            session.feed(1, m)
+        assert rec.fuse_flags == [flag]
 
 
 def test_one_vehicles_obstacles_that_touch_stay_as_its_local_map_holds_them() -> None:

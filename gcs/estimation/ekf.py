@@ -28,14 +28,15 @@ Why this state (docs/estimation.md has the long form):
 * ``psi`` with ``r`` (white yaw acceleration): ATTITUDE carries both, and
   the rate state is what lets the filter average 1-degree heading noise
   through a turn without lag.
-* ``z`` (up, from the frame's altitude: MSL like the messages' ``alt``) with
-  ``vz`` (white vertical acceleration): GPS_RAW_INT's altitude weighted by
-  its ``v_acc``, or by its VDOP (``epv``) times the UERE, as ``h_acc`` and
-  ``eph`` weight the horizontal fix; GLOBAL_POSITION_INT's altitude and
-  climb rate; LOCAL_POSITION_NED's ``z``.  The map is 2-D and nothing in it
-  reads ``z``; the pose carries it for the fleet and the console.  No
-  vertical bias is carried: the white claim is taken whole (the stub's
-  vertical GPS error is white).
+* ``z`` (m up from the tracker's datum: the frame's altitude, MSL like the
+  messages' ``alt``) with ``vz`` (white vertical acceleration): GPS_RAW_INT's
+  altitude weighted by its ``v_acc``, or by its VDOP (``epv``) times the
+  UERE, as ``h_acc`` and ``eph`` weight the horizontal fix;
+  GLOBAL_POSITION_INT's altitude and climb rate; LOCAL_POSITION_NED's
+  ``z``.  The map is 2-D and reads no altitude; `Pose` carries it for its
+  callers (`gcs.fleet.mapping.LiveMapper.pose`).  No vertical bias is
+  carried: the white claim is taken whole (the stub's vertical GPS error is
+  white).
 
 Every model and measurement is then linear, so this is a linear Kalman
 filter (`filterpy.kalman.KalmanFilter`, the EKF with exact Jacobians): the
@@ -140,7 +141,8 @@ class EkfSettings:
     history_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("accel_sigma", "vert_accel_sigma", "fused_alt_sigma_m", "fused_vz_sigma_mps", "yaw_accel_sigma", "bias_sigma_m", "bias_tau_s", "fused_pos_sigma_m",
+        for name in ("accel_sigma", "vert_accel_sigma", "fused_alt_sigma_m", "fused_vz_sigma_mps",
+                     "yaw_accel_sigma", "bias_sigma_m", "bias_tau_s", "fused_pos_sigma_m",
                      "fused_vel_sigma_mps", "gps_white_min_m", "gps_uere_m", "gps_vel_sigma_mps",
                      "heading_sigma_deg", "yaw_rate_sigma", "init_vel_sigma_mps", "init_yaw_rate_sigma",
                      "history_s"):
@@ -229,7 +231,8 @@ class EkfCounters:
     predicts: int = 0
     updates: dict[str, int] = field(default_factory=dict)
     gated: dict[str, int] = field(default_factory=dict)
-    resets: int = 0
+    resets: int = 0  # the horizontal track or the heading restarted (a lost track, a reboot)
+    alt_resets: int = 0  # the altitude restarted after a run of refused altitudes (another datum)
     #: sum and count of NIS per source: on real data (no truth) mean NIS ~ its dimension says the
     #: noise settings fit
     nis_sum: dict[str, float] = field(default_factory=dict)
@@ -268,6 +271,29 @@ _T_REL[1, IY] = _T_REL[1, IBY] = 1.0
 _T_REL[2, IPSI] = 1.0
 
 
+def _gain_z(a: float, b: float, c: float, r: float, y: float) -> tuple[float, ...]:
+    """A Kalman update of the block P = [[a, b], [b, c]] by z alone (variance r, innovation y):
+    (NIS, the state's step dz, dvz, and the posterior a, b, c).
+
+    Scalars, not numpy: numpy's small-array calls made the 2x2 update cost more than the whole
+    horizontal one (+50-75 us a GLOBAL_POSITION_INT in benchmarks/bench_estimation.py).
+    """
+    s = a + r
+    return y * y / s, a / s * y, b / s * y, a * r / s, b * r / s, c - b * b / s
+
+
+def _gain_z_vz(a: float, b: float, c: float, r1: float, r2: float, y1: float, y2: float) -> tuple[float, ...]:
+    """`_gain_z` by z and vz (variances r1, r2, innovations y1, y2): K = P S^-1, and the posterior
+    (I - K) P, which for H = I is R S^-1 P (symmetric as written)."""
+    s11, s22 = a + r1, c + r2
+    det = s11 * s22 - b * b
+    nis = (s22 * y1 * y1 - 2.0 * b * y1 * y2 + s11 * y2 * y2) / det
+    k11, k12 = (a * s22 - b * b) / det, b * r1 / det
+    k21, k22 = b * r2 / det, (c * s11 - b * b) / det
+    return (nis, k11 * y1 + k12 * y2, k21 * y1 + k22 * y2,
+            r1 * (s22 * a - b * b) / det, r1 * r2 * b / det, r2 * (s11 * c - b * b) / det)
+
+
 class VehicleEkf:
     """The filter of one vehicle.  Not initialised until its first position and first heading.
 
@@ -288,8 +314,9 @@ class VehicleEkf:
         self.has_position = False
         self.has_heading = False
         self.has_altitude = False
+        self._t_altitude = math.inf  # the first altitude: poses before it have none
         self.counters = EkfCounters()
-        self._gate = {d: _chi2_quantile(s.gate_p, d) for d in range(1, 7)}
+        self._gate = {d: _chi2_quantile(s.gate_p, d) for d in (1, 2, 4)}
         self._gated_run = {"position": 0, "heading": 0, "altitude": 0}
         self._t_rate: float | None = None  # time of the last yaw-rate measurement
         self._history: deque[tuple[float, F64, F64]] = deque()
@@ -311,6 +338,7 @@ class VehicleEkf:
         self.kf.P = np.eye(N)
         self.t = math.nan
         self.has_position = self.has_heading = self.has_altitude = False
+        self._t_altitude = math.inf
         self._gated_run = {"position": 0, "heading": 0, "altitude": 0}
         self._t_rate = None
         self._history.clear()
@@ -418,54 +446,38 @@ class VehicleEkf:
     def update_altitude(self, m: PositionMeasurement) -> bool:
         """Fuse ``m``'s altitude ``z`` (and climb rate ``vz`` when finite); True if used.
 
-        ``(z, vz)`` is a block of its own (no model or measurement couples it
-        to the rest), so the update works on that 2x2 block alone, exactly.
-        Counted under ``<source>_alt``; gated, and restarted after a run of
-        refusals, like the horizontal fix.  The pose history is written by
-        the horizontal update that follows in the same message.
+        ``(z, vz)`` is a block of its own: no model or measurement couples it
+        to the rest, and every initialisation zeroes its cross-covariances,
+        so they stay zero and the update works on that 2x2 block alone,
+        exactly (it would not be exact if anything coupled them).  Counted
+        under ``<source>_alt``; gated, and restarted after a run of refusals
+        (`EkfCounters.alt_resets`), like the horizontal fix.
         """
-        s = self.settings
-        has_vz = math.isfinite(m.vz) and math.isfinite(m.sigma_vz)
+        if not (math.isfinite(m.z) and math.isfinite(m.sigma_z) and m.sigma_z > 0.0):
+            raise ValueError(f"update_altitude: z={m.z!r}, sigma_z={m.sigma_z!r} (finite, sigma > 0)")
+        has_vz = math.isfinite(m.vz) and math.isfinite(m.sigma_vz) and m.sigma_vz > 0.0
         self.predict_to(m.t)
         source = m.source + "_alt"
-        if not self.has_altitude or self._gated_run["altitude"] >= s.gate_reset_after:
+        if not self.has_altitude or self._gated_run["altitude"] >= self.settings.gate_reset_after:
             if self.has_altitude:
-                self.counters.resets += 1
+                self.counters.alt_resets += 1
             self._init_altitude(m, has_vz)
-            u = self.counters.updates
-            u[source] = u.get(source, 0) + 1
-            return True
-        # Scalars, not numpy: a 2x2 update in numpy's small-array calls cost more than the whole
-        # horizontal update (+50-75 us a GLOBAL_POSITION_INT in benchmarks/bench_estimation.py).
-        kf = self.kf
-        X, P = kf.x, kf.P
-        z, v, a, b, c = float(X[IZ]), float(X[IVZ]), float(P[IZ, IZ]), float(P[IZ, IVZ]), float(P[IVZ, IVZ])
-        r1 = m.sigma_z * m.sigma_z
-        y1 = m.z - z
-        if has_vz:
-            r2 = m.sigma_vz * m.sigma_vz
-            y2 = m.vz - v
-            s11, s22 = a + r1, c + r2
-            det = s11 * s22 - b * b
-            nis = (s22 * y1 * y1 - 2.0 * b * y1 * y2 + s11 * y2 * y2) / det
-            # K = P S^-1; P' = (I - K) P, which for H = I is R S^-1 P: symmetric by construction
-            k11, k12 = (a * s22 - b * b) / det, b * r1 / det
-            k21, k22 = b * r2 / det, (c * s11 - b * b) / det
-            dz, dv = k11 * y1 + k12 * y2, k21 * y1 + k22 * y2
-            a2 = r1 * (s22 * a - b * b) / det
-            b2 = r1 * r2 * b / det
-            c2 = r2 * (s11 * c - b * b) / det
         else:
-            s11 = a + r1
-            nis = y1 * y1 / s11
-            dz, dv = a / s11 * y1, b / s11 * y1
-            a2, b2, c2 = a * r1 / s11, b * r1 / s11, c - b * b / s11
-        if self._refused("altitude", source, nis, 2 if has_vz else 1):
-            return False
-        X[IZ], X[IVZ] = z + dz, v + dv
-        P[IZ, IZ], P[IZ, IVZ], P[IVZ, IZ], P[IVZ, IVZ] = a2, b2, b2, c2
+            X, P = self.kf.x, self.kf.P
+            z, v = float(X[IZ]), float(X[IVZ])
+            a, b, c = float(P[IZ, IZ]), float(P[IZ, IVZ]), float(P[IVZ, IVZ])
+            r1, y1 = m.sigma_z * m.sigma_z, m.z - z
+            if has_vz:
+                nis, dz, dv, a, b, c = _gain_z_vz(a, b, c, r1, m.sigma_vz * m.sigma_vz, y1, m.vz - v)
+            else:
+                nis, dz, dv, a, b, c = _gain_z(a, b, c, r1, y1)
+            if self._refused("altitude", source, nis, 2 if has_vz else 1):
+                return False
+            X[IZ], X[IVZ] = z + dz, v + dv
+            P[IZ, IZ], P[IZ, IVZ], P[IVZ, IZ], P[IVZ, IVZ] = a, b, b, c
         u = self.counters.updates
         u[source] = u.get(source, 0) + 1
+        self._remember()  # the horizontal update of the same message, if any, replaces this entry
         return True
 
     def update_heading(self, m: HeadingMeasurement) -> bool:
@@ -555,6 +567,7 @@ class VehicleEkf:
         P[IVZ, IVZ] = m.sigma_vz ** 2 if has_vz else self.settings.init_vel_sigma_mps ** 2
         kf.x, kf.P = x, P
         self.has_altitude = True
+        self._t_altitude = self.t
         self._gated_run["altitude"] = 0
 
     def _init_heading(self, m: HeadingMeasurement, has_rate: bool) -> None:
@@ -626,7 +639,7 @@ class VehicleEkf:
         cov = P[np.ix_(_POSE_ROWS, _POSE_ROWS)]
         # relative to the vehicle's GPS frame: covariance of (x + bx, y + by, psi)
         cov_rel = _T_REL @ P @ _T_REL.T
-        z, vz, var_z = (float(x[IZ]), float(x[IVZ]), float(P[IZ, IZ])) if self.has_altitude else \
+        z, vz, var_z = (float(x[IZ]), float(x[IVZ]), float(P[IZ, IZ])) if tt >= self._t_altitude else \
             (math.nan, math.nan, math.nan)
         return Pose(t=tt, x=float(x[IX]), y=float(x[IY]), psi=float(x[IPSI]), vx=float(x[IVX]),
                     vy=float(x[IVY]), cov=cov, cov_rel=cov_rel, yaw_rate=float(x[IR]), z=z, vz=vz, var_z=var_z)

@@ -154,7 +154,7 @@ class IngestSettings:
     max_speed_mps: float = 150.0
     #: LOCAL_POSITION_NED beyond this from its origin is out of range, m
     max_local_m: float = 1e6
-    #: altitudes (MSL) outside these, and climb rates beyond the last, are refused as out of range
+    #: altitudes (MSL) outside these, and climb rates beyond the last, are dropped as out of range
     #: (below the Dead Sea's shore; above any balloon; no small UAV climbs at 100 m/s), m and m/s
     min_alt_m: float = -500.0
     max_alt_m: float = 50_000.0
@@ -341,6 +341,9 @@ class IngestCounters:
     reboots: int = 0
     sectors_unknown: int = 0
     sectors_invalid: int = 0
+    #: an altitude or climb rate NaN or out of range: the message is used without them (the
+    #: horizontal fix does not pay for a bad vertical field)
+    altitudes_dropped: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -460,10 +463,7 @@ class MessageIngest:
         if math.hypot(vn, ve) > self.settings.max_speed_mps:
             self.reject(Reason.OUT_OF_RANGE)
             return None
-        vu = -m.vz * 0.01
-        alt = m.alt * 1e-3
-        if not self._altitude_ok(alt, vu):
-            return None
+        alt, vu = self._vertical(m.alt * 1e-3, -m.vz * 0.01)
         hdg = m.hdg
         if hdg == UINT16_MAX:
             psi = math.nan  # heading unknown: the position is still good
@@ -508,9 +508,10 @@ class MessageIngest:
         t = self._usec_time("GPS_RAW_INT", 0, m.time_usec)
         if t is None:
             return None
-        alt = m.alt * 1e-3 if m.alt != INT32_MAX else math.nan
-        if not math.isnan(alt) and not self._altitude_ok(alt, 0.0):
-            return None
+        # a 2-D fix measured no altitude (its field is held or zero)
+        alt = m.alt * 1e-3 if m.alt != INT32_MAX and m.fix_type >= M.GPS_FIX_TYPE_3D_FIX else math.nan
+        if not math.isnan(alt):
+            alt = self._vertical(alt, 0.0)[0]
         # v_acc (mm) and epv (VDOP x 100) are to the altitude what h_acc and eph are to the position
         v_acc = getattr(m, "v_acc", 0) or 0
         return GlobalFix(t, ll[0], ll[1], alt, ve, vn, "gps_raw", h_acc_m=h_acc_m, hdop=hdop,
@@ -518,12 +519,14 @@ class MessageIngest:
                          v_acc_m=v_acc * 1e-3 if v_acc > 0 else math.nan,
                          vdop=m.epv * 0.01 if 0 < m.epv < UINT16_MAX else math.nan)
 
-    def _altitude_ok(self, alt: float, climb: float) -> bool:
+    def _vertical(self, alt: float, climb: float) -> tuple[float, float]:
+        """(altitude MSL, climb rate), both NaN and counted (`altitudes_dropped`) when either is NaN or
+        out of range."""
         s = self.settings
-        if not (s.min_alt_m <= alt <= s.max_alt_m) or abs(climb) > s.max_climb_mps:
-            self.reject(Reason.OUT_OF_RANGE)
-            return False
-        return True
+        if s.min_alt_m <= alt <= s.max_alt_m and abs(climb) <= s.max_climb_mps:  # False for NaN too
+            return alt, climb
+        self.counters.altitudes_dropped += 1
+        return math.nan, math.nan
 
     def _attitude(self, m: Any) -> AttitudeObs | None:
         yaw, rate = m.yaw, m.yawspeed
@@ -540,19 +543,22 @@ class MessageIngest:
         return AttitudeObs(t, HALF_PI - yaw, -rate)
 
     def _local_position_ned(self, m: Any) -> LocalFix | None:
-        vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+        vals = (m.x, m.y, m.vx, m.vy)
         if not all(math.isfinite(v) for v in vals):
             self.reject(Reason.NAN)
             return None
         s = self.settings
-        if max(abs(m.x), abs(m.y), abs(m.z)) > s.max_local_m or math.hypot(m.vx, m.vy) > s.max_speed_mps \
-                or abs(m.vz) > s.max_climb_mps:
+        if max(abs(m.x), abs(m.y)) > s.max_local_m or math.hypot(m.vx, m.vy) > s.max_speed_mps:
             self.reject(Reason.OUT_OF_RANGE)
             return None
+        up, climb = -m.z, -m.vz
+        if not (abs(up) <= s.max_local_m and abs(climb) <= s.max_climb_mps):  # NaN fails too
+            self.counters.altitudes_dropped += 1
+            up = climb = math.nan
         t = self._boot_time("LOCAL_POSITION_NED", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
-        return LocalFix(t, m.y, m.x, -m.z, m.vy, m.vx, -m.vz)
+        return LocalFix(t, m.y, m.x, up, m.vy, m.vx, climb)
 
     def _home_position(self, m: Any) -> HomeFix | None:
         ll = self._latlon(m.latitude, m.longitude)

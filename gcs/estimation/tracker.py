@@ -14,7 +14,8 @@ its claimed variance.  So, per vehicle:
 
 * GLOBAL_POSITION_INT is the position/velocity source; LOCAL_POSITION_NED
   is used only while no GLOBAL_POSITION_INT arrived within `supersede_s`
-  (its NED origin is assumed to be `local_origin_enu` in our frame).
+  (its NED origin is assumed to be `local_origin_enu` in our frame, at
+  `local_origin_up` above the frame's altitude).
 * ATTITUDE is the heading source; GLOBAL_POSITION_INT.hdg only without it.
 * GPS_RAW_INT (the receiver) is fused as well (`use_gps_raw`): its white
   noise is independent of the autopilot's smoothing, its bias is the
@@ -120,6 +121,8 @@ class TrackerSettings:
     min_batch: int = 1
     #: where LOCAL_POSITION_NED's origin lies in our frame (east, north), m
     local_origin_enu: tuple[float, float] = (0.0, 0.0)
+    #: ... and its height above the frame's altitude, m (LOCAL_POSITION_NED's z is from its origin)
+    local_origin_up: float = 0.0
     #: a measurement at most this much older than the filter is fused at the filter's time instead of
     #: refused: messages of one autopilot tick may carry stamps a millisecond apart (ms truncation vs
     #: us; the stub does this too), and 5 ms at 15 m/s is 7 cm, far below the noise, s
@@ -169,6 +172,11 @@ class FleetTracker:
         self.settings = settings if settings is not None else TrackerSettings()
         self._frame = frame
         self._enu: FastEnu | None = FastEnu(frame) if frame is not None else None
+        # The altitude that z = 0 stands for (MSL, as the messages' altitudes): the frame's, unless the
+        # frame came from a fix without one; then the first altitude heard (or HOME_POSITION's).
+        # pymap3d takes the frame's altitude as ellipsoidal: tens of metres of geoid move the
+        # horizontal positions by micrometres.
+        self._z0: float | None = frame.alt if frame is not None else None
         self.vehicles: dict[int, VehicleTrack] = {}
         self.counters = TrackerCounters()
         # closed groups waiting for conversion, as flat columns (converted min_batch at a time)
@@ -231,8 +239,11 @@ class FleetTracker:
             self._sectors(v, obs)
         elif isinstance(obs, LocalFix):
             self._local(v, obs)
-        elif isinstance(obs, HomeFix) and self._frame is None:
-            self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
+        elif isinstance(obs, HomeFix):
+            if self._frame is None:
+                self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
+            elif self._z0 is None:
+                self._z0 = obs.alt
         if self._pending >= self.settings.min_batch:
             return self._convert()
         return None
@@ -246,9 +257,10 @@ class FleetTracker:
 
     # ------------------------------------------------------------------ frame
 
-    def _set_frame(self, frame: LocalFrame) -> None:
+    def _set_frame(self, frame: LocalFrame, *, alt_known: bool = True) -> None:
         self._frame = frame
         self._enu = FastEnu(frame)
+        self._z0 = frame.alt if alt_known else None
 
     def _when(self, v: VehicleTrack, t: float) -> float | None:
         """The time to fuse a measurement stamped ``t`` at, or None (refused as stale)."""
@@ -272,7 +284,10 @@ class FleetTracker:
 
     def _global(self, v: VehicleTrack, o: GlobalFix) -> None:
         if self._frame is None:
-            self._set_frame(LocalFrame(o.lon, o.lat, 0.0 if math.isnan(o.alt) else o.alt))
+            known = not math.isnan(o.alt)
+            self._set_frame(LocalFrame(o.lon, o.lat, o.alt if known else 0.0), alt_known=known)
+        elif self._z0 is None and not math.isnan(o.alt):
+            self._z0 = o.alt
         if o.source == "gps_raw" and not self.settings.use_gps_raw:
             return
         t = self._when(v, o.t)
@@ -281,7 +296,7 @@ class FleetTracker:
         assert self._enu is not None
         x, y = self._enu(o.lat, o.lon)
         es = v.ekf.settings
-        z = o.alt - self._frame.alt if self._frame is not None else math.nan
+        z = o.alt - self._z0 if self._z0 is not None else math.nan  # NaN: no altitude in this fix
         if o.source == "global":
             v.last_seen[_FUSED] = t
             m = PositionMeasurement(t, x, y, es.fused_pos_sigma_m, o.ve, o.vn, es.fused_vel_sigma_mps, "global",
@@ -291,8 +306,11 @@ class FleetTracker:
             claim = o.hdop * es.gps_uere_m if math.isnan(o.h_acc_m) else o.h_acc_m
             white = math.sqrt(max(claim * claim - es.bias_sigma_m ** 2, es.gps_white_min_m ** 2))
             sv = es.gps_vel_sigma_mps if math.isnan(o.vel_acc_mps) else o.vel_acc_mps
-            # no vertical bias state: the vertical claim is taken whole (floored like the horizontal)
-            sz = max(o.vdop * es.gps_uere_m if math.isnan(o.v_acc_m) else o.v_acc_m, es.gps_white_min_m)
+            # No vertical bias state: the vertical claim is taken whole (floored like the horizontal).
+            # Fused beside GLOBAL_POSITION_INT's altitude as independent, like the horizontal fix: the
+            # autopilot's altitude is mostly its barometer's, the receiver's white noise its own.
+            vclaim = o.vdop * es.gps_uere_m if math.isnan(o.v_acc_m) else o.v_acc_m
+            sz = math.nan if math.isnan(vclaim) else max(vclaim, es.gps_white_min_m)  # NaN: not used
             m = PositionMeasurement(t, x, y, white, o.ve, o.vn, sv, "gps_raw", z, sz)
         v.ekf.update_position(m)
         if o.source == "global" and not math.isnan(o.psi) and not self._superseded(v, "attitude", t, "hdg"):
@@ -307,7 +325,8 @@ class FleetTracker:
         es = v.ekf.settings
         ox, oy = self.settings.local_origin_enu
         v.ekf.update_position(PositionMeasurement(t, o.x + ox, o.y + oy, es.fused_pos_sigma_m, o.vx, o.vy,
-                                                  es.fused_vel_sigma_mps, "local", o.z, es.fused_alt_sigma_m,
+                                                  es.fused_vel_sigma_mps, "local",
+                                                  o.z + self.settings.local_origin_up, es.fused_alt_sigma_m,
                                                   o.vz, es.fused_vz_sigma_mps))
 
     def _attitude(self, v: VehicleTrack, o: AttitudeObs) -> None:

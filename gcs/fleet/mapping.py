@@ -10,9 +10,9 @@
 
 It subscribes to the fleet's router, so it sees what the tlog records, in
 the same order: `gcs replay` of that tlog rebuilds the same map, and the
-same intermediate maps (the session refits at the vehicles' waypoints and
-fuses where two vehicles' obstacles meet and every 10 s, both on *message* time, never on the
-wall clock).
+same intermediate maps (the session refits at the vehicles' waypoints,
+fuses where two vehicles' obstacles meet and every 10 s, all on *message*
+time, never on the wall clock).
 
 The router calls us from the link's receive callback, on the event loop.
 The session's tracker (the EKF step, a range reading queued: about 12 us

@@ -3,7 +3,8 @@
 Fed `RangeReturns` batches (from `gcs.estimation.tracker.FleetTracker`),
 "vehicle reached a waypoint" events and the time; each vehicle's local map
 is refitted at its waypoints, and the global map is fused from the local
-maps when asked (`fuse`).  The live application and `gcs replay` drive the
+maps when asked (`fuse`), or at a waypoint whose refit meets another
+vehicle's obstacle (`waypoint` with ``fuse``).  The live application and `gcs replay` drive the
 same object, so a replayed tlog rebuilds the same map.
 """
 
@@ -58,17 +59,19 @@ class MapBuilder:
         ``fuse``: when a refitted obstacle now lies within the association's ``link_m`` of another
         vehicle's, fuse the global map at once, so that the two are decided as one obstacle or
         several now, not at the next periodic fusion (the fusion's other groups come from its
-        cache: an unchanged group costs nothing).
+        cache: an unchanged group costs nothing).  Only direct meetings count: a group joined
+        through an enclosed region, or through the vehicle's own obstacles, waits for the
+        periodic fusion.
         """
         self.counters["waypoints"] += 1
-        lm = self.local_map(sysid)
-        refitted = lm.update(t)
+        refitted = self.local_map(sysid).update(t)
         if fuse and refitted and self._meets_another(sysid, refitted):
             self.counters["fusions_on_update"] += 1
-            self.global_map.fuse(self.local, t)
+            self.fuse(t)
         return refitted
 
     def _meets_another(self, sysid: int, ids: list[int]) -> bool:
+        """Whether one of ``sysid``'s obstacles ``ids`` lies within ``link_m`` of another vehicle's."""
         mine = {ob.id: ob for ob in self.local[sysid].obstacles()}
         others = [ob.shape.polygon for v, lm in self.local.items() if v != sysid for ob in lm.obstacles()]
         if not others:

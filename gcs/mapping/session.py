@@ -18,9 +18,10 @@ vehicle time heard) whatever happened, for what changes between refits
 All of it runs on message time, so the schedule, and with it every
 intermediate map and every global id, is the same live and in a replay.
 
-Fusing on the event costs little: on a recorded demo flight (4 planes,
-900 s) it made 61 fusions instead of 32, about 1 s more of the replay's
-11-13 s, and the same live and final maps.
+Fusing on the event costs little: on the recording of a `scripts/demo`
+flight (4 planes, 286 s) 55 fusions instead of 28, 0.65 s more fusion
+CPU (2.36 -> 3.01 s; the replay 10.2 -> 11.0 s), the same final map;
+on a 900 s one 61 instead of 32 (2.7 -> 3.8 s).
 """
 
 from __future__ import annotations
@@ -100,8 +101,8 @@ class MappingSession:
         """The global map from the local maps now; the global ids new or changed (with the builder on
         a `gcs.fleet.mapping.MappingThread`, a fusion that is not ``final`` is queued and returns []).
 
-        The session fuses by itself every ``fuse_every_s`` of message time;
-        call this for the final map (``final``), or for an extra fusion (which
+        The session fuses by itself (where a refit meets another vehicle's
+        obstacle, and every ``fuse_every_s`` of message time); call this for the final map (``final``), or for an extra fusion (which
         a replay will not repeat: its global ids may then differ).
 
         Only ``final`` flushes the tracker's half-filled batch: a flush closes
