@@ -1,10 +1,12 @@
 """``gcs replay``: rebuild the EKF tracks and the obstacle map from a recorded tlog.
 
-    gcs replay TLOG --out DIR [--home LON,LAT[,ALT]] [--vertices N] [--quiet]
+    gcs replay TLOG --out DIR [--home LON,LAT[,ALT]] [--vertices N] [--track-step S] [--quiet]
 
 Writes ``DIR/map.geojson`` (the map file of DESIGN.md: one Polygon per
-obstacle, arcs in the properties) and ``DIR/replay.json`` (what was read,
-what was rejected and why, what was mapped, how long it took).  The map
+obstacle, arcs in the properties), ``DIR/tracks.csv`` (each vehicle's EKF
+pose every ``--track-step`` seconds of its time: `gcs.formats.tracks`)
+and ``DIR/replay.json`` (what was read, what was rejected and why, what
+was mapped, how long it took).  The map
 is a function of the telemetry: the same tlog gives the same map, because
 every step downstream of the tlog reader is pure and runs on the
 vehicles' own message time.
@@ -31,11 +33,12 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.cli_args import positive, whole
+from gcs.cli_args import non_negative, positive, whole
 
 # The mapping stack (scipy, shapely, filterpy) is imported by the replay itself, not with the parser:
 # every `gcs` command builds the parser, and these took most of a second of its start.
 if TYPE_CHECKING:
+    from gcs.formats.tracks import TrackLog
     from gcs.mapping.local_map import MapSettings
     from gcs.mapping.session import MappingSession
 
@@ -62,24 +65,30 @@ def _home(text: str) -> tuple[float, float, float]:
 def add_parser(sub: Any) -> None:
     r = sub.add_parser("replay", help="rebuild tracks and the obstacle map from a .tlog")
     r.add_argument("tlog", type=Path, help="a .tlog (8-byte big-endian microseconds + raw MAVLink frame)")
-    r.add_argument("--out", type=Path, required=True, help="directory for map.geojson and replay.json")
+    r.add_argument("--out", type=Path, required=True, help="directory for map.geojson, tracks.csv and replay.json")
     r.add_argument("--home", type=_home, default=None,
                    help="local frame origin LON,LAT[,ALT] (default: the first HOME_POSITION or fix heard)")
     r.add_argument("--vertices", type=whole(16, 64, " (splinegon vertices per obstacle)"), default=20,
                    help="splinegon vertices per obstacle (16-64, default 20)")
     r.add_argument("--update-every", type=positive, default=10.0,
                    help="refit a vehicle's local map after this many seconds without a waypoint (default 10)")
+    r.add_argument("--track-step", type=non_negative, default=0.2,
+                   help="seconds of a vehicle's time between two rows of tracks.csv (default 0.2; 0: every fix)")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
 class ReplayResult:
-    """What a replay produced: the session (tracker, map builder) and a summary dict."""
+    """What a replay produced: the session (tracker, map builder), the EKF tracks and a summary dict."""
 
-    def __init__(self, session: MappingSession, summary: dict[str, Any]) -> None:
+    def __init__(self, session: MappingSession, tracks: TrackLog, summary: dict[str, Any]) -> None:
         self.session = session
         self.tracker = session.tracker
         self.builder = session.builder
+        self.tracks = tracks
         self.summary = summary
+
+    def tracks_csv(self) -> str:
+        return self.tracks.csv(self.tracker.frame, self.tracker.altitude_datum)
 
     def map_geojson(self) -> dict[str, Any]:
         return self.session.map_geojson()
@@ -87,11 +96,12 @@ class ReplayResult:
 
 def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                 settings: MapSettings | None = None, update_every_s: float = 10.0,
-                fuse_on_update: bool = True, progress: bool = False) -> ReplayResult:
+                fuse_on_update: bool = True, track_step_s: float = 0.2, progress: bool = False) -> ReplayResult:
     """Stream a tlog through a `MappingSession` (the I/O shell round the pure layers); ``settings``
     default to `MapSettings()`; ``update_every_s`` and ``fuse_on_update`` are `SessionSettings`'
     (a live run with other settings is rebuilt with the same ones)."""
     from gcs.estimation.frames import LocalFrame
+    from gcs.formats.tracks import TrackLog
     from gcs.link.tlog import decode_tlog
     from gcs.mapping.local_map import MapSettings
     from gcs.mapping.session import MappingSession, SessionSettings
@@ -99,18 +109,27 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     session = MappingSession(LocalFrame(*home) if home is not None else None,
                              SessionSettings(map=settings or MapSettings(), update_every_s=update_every_s,
                                              fuse_on_update=fuse_on_update))
+    tracks = TrackLog(track_step_s)
+    tracker = session.tracker
     t0 = time.perf_counter()
     last_report = t0
     size = path.stat().st_size
     for _, msg in decode_tlog(path):
-        session.feed(msg.get_srcSystem(), msg)
+        sysid = msg.get_srcSystem()
+        session.feed(sysid, msg)
+        if msg.get_type() in _POSITION_MESSAGES:
+            t = tracker.time(sysid)
+            if t is not None and tracks.due(sysid, t):
+                pose = tracker.pose(sysid)
+                if pose is not None:
+                    tracks.offer(sysid, pose)
         if progress and time.perf_counter() - last_report > 2.0:
             last_report = time.perf_counter()
             print(f"replay: {session.counters['messages']} messages, {len(session.tracker.sysids())} vehicles, "
                   f"{session.builder.counters['hits']} hits", file=sys.stderr)
     session.fuse(final=True)
     wall = time.perf_counter() - t0
-    tracker, builder = session.tracker, session.builder
+    builder = session.builder
     rejects = {str(s): dict(tracker.rejects(s).items()) for s in tracker.sysids()}
     obstacles = builder.global_map.obstacles
     summary: dict[str, Any] = {
@@ -125,6 +144,10 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "hits": builder.counters["hits"],
         "waypoint_updates": builder.counters["waypoints"],
         "rejected": rejects,
+        # a bad altitude or climb rate, the rest of its message used
+        "altitudes_dropped": {str(s): tracker.vehicles[s].ingest.counters.altitudes_dropped
+                              for s in tracker.sysids()},
+        "track_rows": len(tracks),
         "obstacles_mapped": len(obstacles),
         "obstacles": [{"id": g.id, "kind": g.shape.kind, "vertices": len(g.shape.vertices),
                        "area_m2": round(g.shape.polygon.area, 1), "observed_by": sorted(g.observed_by)}
@@ -132,7 +155,10 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "sim_time_s": round(session.t_end, 3),
         "wall_time_s": round(wall, 3),
     }
-    return ReplayResult(session, summary)
+    return ReplayResult(session, tracks, summary)
+
+
+_POSITION_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POSITION_NED"})
 
 
 class _Refused(Exception):
@@ -163,7 +189,7 @@ def _run(args: argparse.Namespace) -> int:
         raise _Refused(str(exc)) from None
     try:
         result = replay_tlog(args.tlog, home=args.home, settings=settings, update_every_s=args.update_every,
-                             progress=not args.quiet)
+                             track_step_s=args.track_step, progress=not args.quiet)
     except BrokenPipeError:
         raise  # the progress lines' reader went away: `gcs` stops quietly
     except OSError as exc:
@@ -177,9 +203,11 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise _Refused(f"--out {args.out}: cannot create the directory: {exc.strerror or exc}") from None
     _write(args.out / "map.geojson", json.dumps(result.map_geojson()))
+    _write(args.out / "tracks.csv", result.tracks_csv())
     _write(args.out / "replay.json", json.dumps(result.summary, indent=2))
     print(f"gcs replay: {s['messages']} messages from {len(s['vehicles'])} vehicle(s), {s['hits']} obstacle "
-          f"returns -> {s['obstacles_mapped']} obstacle(s) in {args.out / 'map.geojson'} "
+          f"returns -> {s['obstacles_mapped']} obstacle(s) in {args.out / 'map.geojson'}, "
+          f"{s['track_rows']} track rows in {args.out / 'tracks.csv'} "
           f"({s['wall_time_s']:.1f} s)")
     return 0
 

@@ -7,6 +7,7 @@ from nothing but the recorded MAVLink telemetry.
 
 from __future__ import annotations
 
+import csv
 import json
 import time
 from pathlib import Path
@@ -112,6 +113,12 @@ def test_a_tlog_without_range_data_still_gives_an_empty_map(tmp_path: Path,
     fc = json.loads((tmp_path / "new" / "out" / "map.geojson").read_text())
     assert fc["type"] == "FeatureCollection" and fc["features"] == []
     assert json.loads((tmp_path / "new" / "out" / "replay.json").read_text())["vehicles"] == [3]
+    # The EKF track: a row every 0.2 s of the vehicle's time, its altitude from the fixes (490 m MSL).
+    rows = list(csv.DictReader((tmp_path / "new" / "out" / "tracks.csv").open()))
+    assert len(rows) == 25 and {r["sysid"] for r in rows} == {"3"}
+    assert [float(r["t_s"]) for r in rows[:3]] == [0.0, 0.2, 0.4]
+    assert float(rows[-1]["alt_m"]) == pytest.approx(490.0, abs=0.5) and float(rows[-1]["sigma_z_m"]) < 0.5
+    assert float(rows[-1]["lat"]) > float(rows[0]["lat"]) and float(rows[-1]["vy_mps"]) == pytest.approx(1.0, abs=0.1)
 
 
 @pytest.mark.parametrize("content", [b"", bytes(range(256)) * 20, b'{"fileType": "Plan", "mission": {}}'])
@@ -157,6 +164,8 @@ def test_an_out_that_cannot_be_a_directory_is_refused_before_the_replay(
     (["--update-every", "0"], "argument --update-every: must be a finite number > 0"),
     (["--vertices", "-5"], "argument --vertices: must be 16-64"),
     (["--vertices", "65"], "argument --vertices: must be 16-64"),
+    (["--track-step", "-0.1"], "argument --track-step: must be a finite number >= 0"),
+    (["--track-step", "inf"], "argument --track-step: must be a finite number >= 0"),
 ])
 def test_replay_options_out_of_range_are_refused_by_argparse(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], words: str) -> None:

@@ -206,6 +206,11 @@ class FleetTracker:
         except ValueError:
             return None
 
+    @property
+    def altitude_datum(self) -> float | None:
+        """The altitude (MSL, m) that a pose's ``z`` = 0 stands for; None before one was heard."""
+        return self._z0
+
     def time(self, sysid: int) -> float | None:
         """The vehicle's filter time (its message time, s); None before it has a pose."""
         v = self.vehicles.get(sysid)
