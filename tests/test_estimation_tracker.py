@@ -48,8 +48,9 @@ class Flight:
     alt: dict[int, float] = field(default_factory=dict)  # tick -> true altitude above home, m
 
 
-def fly(seed: int, seconds: float, vehicles: int = 1) -> Flight:
-    sim = Simulation(WORLD, SimConfig(autopilot="px4", frame="plane", noise=NoiseConfig(), seed=seed, streams=True,
+def fly(seed: int, seconds: float, vehicles: int = 1, noise: NoiseConfig | None = None) -> Flight:
+    noise = noise if noise is not None else NoiseConfig()
+    sim = Simulation(WORLD, SimConfig(autopilot="px4", frame="plane", noise=noise, seed=seed, streams=True,
                                       vehicles=vehicles))
     gcs = Gcs(sim)
     rows = [(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 30.0, {"p1": 10.0})]
@@ -134,8 +135,8 @@ def nees(E: np.ndarray, C: np.ndarray, dims: list[int]) -> np.ndarray:
     return np.einsum("ni,nij,nj->n", e, np.linalg.inv(c), e)
 
 
-def consistency(seeds: range, seconds: float) -> dict[str, float]:
-    runs = [fly(s, seconds) for s in seeds]
+def consistency(seeds: range, seconds: float, noise: NoiseConfig | None = None) -> dict[str, float]:
+    runs = [fly(s, seconds, noise=noise) for s in seeds]
     assert all(f.crashes == 0 for f in runs)
     per_run = [errors(f) for f in runs]
     k = min(len(E) for E, _, _, _ in per_run)
@@ -621,3 +622,24 @@ def test_altitude_from_gps_raw_int_alone_is_consistent_and_beats_the_raw_altitud
           f"against {rms_raw:.2f} m raw")
     assert lo <= np.mean(nees_z) <= hi
     assert rms < 0.8 * rms_raw
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(("name", "noise"), [
+    ("bias 1.25 m", NoiseConfig(gps_bias_walk_m_per_sqrt_s=0.2041 / 2)),
+    ("bias 5 m", NoiseConfig(gps_bias_walk_m_per_sqrt_s=0.2041 * 2)),
+    ("bias tau 60 s", NoiseConfig(gps_bias_walk_m_per_sqrt_s=2.5 * math.sqrt(2 / 60), gps_bias_tau_s=60.0)),
+])
+def test_a_receiver_whose_bias_is_not_the_filters_model(capsys, name, noise):
+    # The filter's bias prior (2.5 m, 300 s) is the stub's default model, which makes the consistency
+    # tests above favourable by construction.  A real receiver's bias is not known that well: with
+    # half or twice the bias, or one that wanders five times faster, the filter must still beat raw
+    # GPS, and claim no more than the mismatch explains: a bias of k times the prior's sigma can
+    # make the position NEES k^2 times its 2 dof, not more (with a factor 2 for 8 short runs).
+    r = consistency(range(8), 30.0, noise)
+    k2 = max(1.0, (noise.gps_bias_steady_sigma_m / EkfSettings().bias_sigma_m) ** 2)
+    with capsys.disabled():
+        print(f"\n  {name}: NEES {r['nees_pos']:.2f} (consistent: 2), rms {r['rms_ekf']:.2f} m against "
+              f"{r['rms_raw']:.2f} m raw, better in {r['paired_better']:.0%} of runs")
+    assert r["rms_ekf"] < r["rms_raw"] and r["paired_better"] >= 0.75
+    assert r["nees_pos"] <= 2.0 * 2 * k2
