@@ -36,7 +36,7 @@ from .vehicle import COMPONENT_ID, SimVehicle
 
 M = mavlink
 MAX_DATAGRAM = 1200  # bytes of frames packed into one datagram
-MAX_TICKS_PER_TURN = 25  # physics steps between two looks at the sockets
+MAX_TICKS_PER_TURN = 25  # flat out (--speedup 0): physics steps between two looks at the sockets
 SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamps count from here
 
 
@@ -449,16 +449,27 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
     wall0, cpu0 = time.monotonic(), time.process_time()
     t0 = sim.t
     horizon = Horizon.of(duration, sim, wall0, None if flat_out else speedup)
+    sched_wall, sched_tick = wall0, int(t0 * rate)  # the schedule: this step is due at this wall time
     stopped = loop.create_task(stop.wait())
     next_progress = wall0 + 1.0
     try:
         while not stop.is_set():
             now = time.monotonic()
             target = sim.counters.ticks + MAX_TICKS_PER_TURN if flat_out else \
-                int((now - wall0) * speedup * rate) + int(t0 * rate)
+                int((now - sched_wall) * speedup * rate) + sched_tick
+            if not flat_out and target - sim.counters.ticks > MAX_TICKS_PER_TURN:
+                # Further behind than that (a busy machine), the clock slips: catching up would send
+                # seconds of flight at many times the speed-up, faster than a ground station reads.
+                sched_wall, sched_tick = now, sim.counters.ticks + MAX_TICKS_PER_TURN
+                target = sched_tick
+                horizon = Horizon.of(duration, sim, now, speedup)
             target = horizon.cap(target, now)
             n = 0
-            while sim.counters.ticks < target and n < MAX_TICKS_PER_TURN:
+            # Paced, the sockets are looked at after every step, behind time too (a busy machine): 25
+            # steps in a row held back their first steps' telemetry and any command sent meanwhile by
+            # up to 0.5 s of flight, and a command that came during them waited for the next 25 too.
+            limit = MAX_TICKS_PER_TURN if flat_out else 1
+            while sim.counters.ticks < target and n < limit:
                 for v, msgs in sim.tick():
                     ep_of[v.sysid].queue(v, msgs, now)
                 n += 1
@@ -484,10 +495,13 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
             if progress is not None and now >= next_progress:
                 progress(sim, now - wall0)
                 next_progress = now + 1.0
-            if flat_out or n >= MAX_TICKS_PER_TURN:
+            if flat_out or (n >= limit and sim.counters.ticks < target):
+                # Twice: the loop's next turn polls the sockets and queues their callbacks behind this
+                # task; only the second lets them run (deliver a command) before the next steps.
+                await asyncio.sleep(0)
                 await asyncio.sleep(0)
                 continue
-            wake = horizon.wake(wall0 + (sim.counters.ticks + 1 - int(t0 * rate)) / (rate * speedup))
+            wake = horizon.wake(sched_wall + (sim.counters.ticks + 1 - sched_tick) / (rate * speedup))
             if deadline is not None:
                 wake = min(wake, deadline)
             await asyncio.wait((stopped,), timeout=max(0.0, wake - time.monotonic()))
