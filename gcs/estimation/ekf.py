@@ -428,8 +428,8 @@ class VehicleEkf:
         never costs the horizontal fix.
         """
         s = self.settings
-        if math.isfinite(m.z) and math.isfinite(m.sigma_z):
-            self.update_altitude(m)
+        # The horizontal update below writes the pose history; only a refused one leaves it to us.
+        alt = math.isfinite(m.z) and math.isfinite(m.sigma_z) and self.update_altitude(m, remember=False)
         has_vel = math.isfinite(m.vx) and math.isfinite(m.vy)
         if not self.has_position or self._gated_run["position"] >= s.gate_reset_after:
             self._init_position(m, has_vel)
@@ -438,12 +438,15 @@ class VehicleEkf:
         r2 = m.sigma_pos * m.sigma_pos
         if has_vel:
             v2 = m.sigma_vel * m.sigma_vel
-            z = np.array([m.x, m.y, m.vx, m.vy])
-            R = np.diag([r2, r2, v2, v2])
-            return self._update("position", m.source, z, _H_POSVEL, R)
-        return self._update("position", m.source, np.array([m.x, m.y]), _H_POS, np.diag([r2, r2]))
+            used = self._update("position", m.source, np.array([m.x, m.y, m.vx, m.vy]), _H_POSVEL,
+                                np.diag([r2, r2, v2, v2]))
+        else:
+            used = self._update("position", m.source, np.array([m.x, m.y]), _H_POS, np.diag([r2, r2]))
+        if alt and not used:
+            self._remember()
+        return used
 
-    def update_altitude(self, m: PositionMeasurement) -> bool:
+    def update_altitude(self, m: PositionMeasurement, *, remember: bool = True) -> bool:
         """Fuse ``m``'s altitude ``z`` (and climb rate ``vz`` when finite); True if used.
 
         ``(z, vz)`` is a block of its own: no model or measurement couples it
@@ -451,7 +454,8 @@ class VehicleEkf:
         so they stay zero and the update works on that 2x2 block alone,
         exactly (it would not be exact if anything coupled them).  Counted
         under ``<source>_alt``; gated, and restarted after a run of refusals
-        (`EkfCounters.alt_resets`), like the horizontal fix.
+        (`EkfCounters.alt_resets`), like the horizontal fix.  ``remember``
+        False leaves the pose history to the caller (`update_position`).
         """
         if not (math.isfinite(m.z) and math.isfinite(m.sigma_z) and m.sigma_z > 0.0):
             raise ValueError(f"update_altitude: z={m.z!r}, sigma_z={m.sigma_z!r} (finite, sigma > 0)")
@@ -477,7 +481,8 @@ class VehicleEkf:
             P[IZ, IZ], P[IZ, IVZ], P[IVZ, IZ], P[IVZ, IVZ] = a, b, b, c
         u = self.counters.updates
         u[source] = u.get(source, 0) + 1
-        self._remember()  # the horizontal update of the same message, if any, replaces this entry
+        if remember:
+            self._remember()
         return True
 
     def update_heading(self, m: HeadingMeasurement) -> bool:
