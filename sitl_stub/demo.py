@@ -168,7 +168,8 @@ class Client:
         self.texts: list[tuple[int, str]] = []
         self.beams: dict[int, dict[float, float]] = {}  # sysid -> beam angle (deg, from the nose) -> metres
         self.heading: dict[int, float] = {}
-        self.unread: collections.deque = collections.deque()  # parsed from the last datagram, not yet tracked
+        # parsed from the last datagram, not yet tracked
+        self.unread: collections.deque[mavutil.mavlink.MAVLink_message] = collections.deque()
         # The simulated clock, as the vehicles' messages tell it: the avoidance's timers are simulated
         # seconds of what it has read, and a stub that falls behind x speedup (its summary says what it
         # reached) leaves the wall clock's estimate ahead of the flight.

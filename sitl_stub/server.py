@@ -37,6 +37,7 @@ from .vehicle import COMPONENT_ID, SimVehicle
 M = mavlink
 MAX_DATAGRAM = 1200  # bytes of frames packed into one datagram
 MAX_TICKS_PER_TURN = 25  # flat out (--speedup 0): physics steps between two looks at the sockets
+MAX_LAG_TICKS = 25  # paced: further behind the schedule than this, the clock slips (see `run`)
 SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamps count from here
 
 
@@ -457,12 +458,15 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
             now = time.monotonic()
             target = sim.counters.ticks + MAX_TICKS_PER_TURN if flat_out else \
                 int((now - sched_wall) * speedup * rate) + sched_tick
-            if not flat_out and target - sim.counters.ticks > MAX_TICKS_PER_TURN:
+            if not flat_out and target - sim.counters.ticks > MAX_LAG_TICKS:
                 # Further behind than that (a busy machine), the clock slips: catching up would send
                 # seconds of flight at many times the speed-up, faster than a ground station reads.
-                sched_wall, sched_tick = now, sim.counters.ticks + MAX_TICKS_PER_TURN
+                # It catches up MAX_LAG_TICKS steps at most, so the catch-up grows with the lag up to
+                # there and stays there.  The end moves with the schedule: from the wall time the
+                # current step is due at, not from now (25 steps later: the loop spun till then).
+                sched_wall, sched_tick = now, sim.counters.ticks + MAX_LAG_TICKS
                 target = sched_tick
-                horizon = Horizon.of(duration, sim, now, speedup)
+                horizon = Horizon.of(duration, sim, now - MAX_LAG_TICKS / (rate * speedup), speedup)
             target = horizon.cap(target, now)
             n = 0
             # Paced, the sockets are looked at after every step, behind time too (a busy machine): 25

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_stub.server import NetConfig, RunResult, parse_udp_address, run
+from sitl_stub.server import Horizon, NetConfig, RunResult, parse_udp_address, run
 from sitl_stub.sim import SimConfig, Simulation
 from sitl_stub.world import load_world
 
@@ -54,6 +54,43 @@ def test_a_duration_ends_on_the_last_step_at_or_before_it(speedup: float) -> Non
     assert whole.sim.counters.ticks == 10 and whole.sim.t == pytest.approx(0.2)
     part, _ = _run(50.0, speedup=speedup, duration=0.21)
     assert part.sim.counters.ticks == 10  # never simulated past the duration
+
+
+def test_after_a_stall_the_clock_slips_and_the_run_still_ends_on_time() -> None:
+    # A 1 s stall of one step at x1 (the machine was busy): the stub does not race through the 49
+    # steps it fell behind, it runs at most 25 of them at once and then keeps its pace; the run ends
+    # on its last step, with about one loop turn per step (a horizon left 25 steps behind the schedule
+    # had the loop spin 0.5 s and 28,000 turns before ending).
+    sim = Simulation(WORLD, SimConfig(rate_hz=50.0))
+    tick, stamps = sim.tick, []
+
+    def slow_tick():  # type: ignore[no-untyped-def]
+        out = tick()
+        stamps.append(time.monotonic())
+        if sim.counters.ticks == 50:
+            time.sleep(1.0)
+        return out
+
+    sim.tick = slow_tick  # type: ignore[method-assign]
+    turns = [0]
+    cap = Horizon.cap
+
+    def counted(self, target: int, now: float) -> int:  # type: ignore[no-untyped-def]
+        turns[0] += 1
+        return cap(self, target, now)
+
+    start = time.monotonic()
+    try:
+        Horizon.cap = counted  # type: ignore[method-assign]
+        asyncio.run(run(sim, DISCARD, speedup=1.0, duration=2.0))
+    finally:
+        Horizon.cap = cap  # type: ignore[method-assign]
+    wall = time.monotonic() - start
+    assert sim.counters.ticks == 100
+    burst = sum(1 for t in stamps[50:] if t - stamps[49] < 1.05)  # within 50 ms of the stall's end
+    assert 24 <= burst <= 29  # the 25 caught up (and a step or two of the pace), not 49
+    assert 2.4 < wall < 2.8 and stamps[-1] - start > 2.4  # 1 s late, as slipped; not ended early
+    assert turns[0] < 300
 
 
 def test_sigterm_stops_a_slow_stub_at_once() -> None:
