@@ -300,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
         last_print = 0.0
         avoider = Avoider(client, world, lambda: client.sim_s, args.avoid_m)
         while True:
-            client.pump(0.02)
+            # 5 ms of wall time is 0.1 s of flight at x20 (20 ms was 0.4 s: 6 m before a turn begins)
+            client.pump(0.005)
             for sysid in range(1, args.vehicles + 1):
                 avoider.step(sysid)
             sim_t = client.sim_s
