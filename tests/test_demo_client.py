@@ -1,0 +1,47 @@
+"""The demo's mavutil client reads whole datagrams (sitl_stub/demo.py `Client.pump`)."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from sitl_stub.demo import Client, M
+from sitl_stub.mavlink_ext import mavlink
+
+
+def _frames(*msgs: object) -> bytes:
+    enc = mavlink.MAVLink(None, 3, 1)
+    return b"".join(m.pack(enc) for m in msgs)  # type: ignore[attr-defined]
+
+
+def test_a_datagram_of_many_frames_is_read_whole_and_replies_go_to_its_sender() -> None:
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    client = Client(f"udpin:127.0.0.1:{port}")
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.settimeout(2.0)
+    try:
+        gpi = mavlink.MAVLink_global_position_int_message(5000, 474000000, 85500000, 440000, 30000, 0, 0, 0, 0)
+        ack = mavlink.MAVLink_command_ack_message(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED)
+        hb = mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3)
+        vehicle.sendto(_frames(hb, gpi, ack, hb), ("127.0.0.1", port))
+        got = client.pump(2.0, ["COMMAND_ACK"])
+        assert got is not None and got.get_type() == "COMMAND_ACK"
+        assert client.pos[3] == pytest.approx((47.4, 8.55, 30.0)) and client.sim_s == 5.0  # the frames before it: tracked
+        assert client.pump(0.2, ["HEARTBEAT"]) is not None  # the one after it was kept, not dropped
+        # A frame cut across two datagrams is put back together.
+        whole = _frames(ack)
+        vehicle.sendto(whole[:7], ("127.0.0.1", port))
+        vehicle.sendto(whole[7:], ("127.0.0.1", port))
+        assert client.pump(2.0, ["COMMAND_ACK"]) is not None
+        assert client.pump(0.05) is None  # nothing left: returns after its timeout
+        client.conn.mav.command_long_send(3, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+        data, _ = vehicle.recvfrom(4096)  # the reply went to where the datagrams came from
+        (msg,) = mavlink.MAVLink(None).parse_buffer(data)
+        assert msg.get_type() == "COMMAND_LONG" and msg.command == M.MAV_CMD_MISSION_START
+    finally:
+        vehicle.close()
+        client.conn.close()
