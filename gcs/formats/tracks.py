@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from array import array
 
 import numpy as np
 
@@ -25,18 +26,25 @@ COLUMNS = ("sysid", "t_s", "lon", "lat", "alt_m", "x_m", "y_m", "z_m", "heading_
            "vz_mps", "sigma_x_m", "sigma_y_m", "sigma_z_m", "sigma_heading_deg")
 
 
+# what a row keeps of a `Pose`, in this order (the CSV's columns are made from them at the end)
+_KEPT = ("sysid", "t", "x", "y", "z", "psi", "vx", "vy", "vz", "var_x", "var_y", "var_z", "var_psi")
+
+
 class TrackLog:
-    """Pose samples of many vehicles, at most one per vehicle per ``step_s`` of its own time."""
+    """Pose samples of many vehicles, at most one per vehicle per ``step_s`` of its own time.
+
+    Kept as columns of doubles, about 110 bytes a row: `Pose` objects (two 3x3 arrays each) took
+    560 (tracemalloc), and an hour of 100 vehicles at 5 Hz is 1.8 million rows."""
 
     def __init__(self, step_s: float = 0.2) -> None:
         if not (math.isfinite(step_s) and step_s >= 0.0):
             raise ValueError(f"TrackLog step_s must be finite and >= 0, got {step_s!r}")
         self.step_s = step_s
         self._last: dict[int, float] = {}
-        self._rows: list[tuple[int, Pose]] = []
+        self._cols = {name: array("d") for name in _KEPT}
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return len(self._cols["t"])
 
     def due(self, sysid: int, t: float) -> bool:
         """Whether a pose of ``sysid`` at ``t`` would be kept (cheap: ask before computing the pose).
@@ -50,7 +58,12 @@ class TrackLog:
         if not self.due(sysid, pose.t):
             return False
         self._last[sysid] = pose.t
-        self._rows.append((sysid, pose))
+        c, cov = self._cols, pose.cov
+        for name, v in (("sysid", sysid), ("t", pose.t), ("x", pose.x), ("y", pose.y), ("z", pose.z),
+                        ("psi", pose.psi), ("vx", pose.vx), ("vy", pose.vy), ("vz", pose.vz),
+                        ("var_x", cov[0, 0]), ("var_y", cov[1, 1]), ("var_z", pose.var_z),
+                        ("var_psi", cov[2, 2])):
+            c[name].append(float(v))
         return True
 
     def csv(self, frame: LocalFrame | None, datum: float | None) -> str:
@@ -59,18 +72,22 @@ class TrackLog:
         out = io.StringIO()
         w = csv.writer(out, lineterminator="\n")
         w.writerow(COLUMNS)
-        if not self._rows:
+        if not len(self):
             return out.getvalue()
-        xy = np.array([(p.x, p.y) for _, p in self._rows], dtype=np.float64)
-        lonlat = frame.lonlat(xy) if frame is not None else np.full((len(xy), 2), math.nan)
-        for (sysid, p), (lon, lat) in zip(self._rows, lonlat.tolist(), strict=True):
-            alt = p.z + datum if datum is not None else math.nan
-            w.writerow((sysid, _f(p.t, 3), _f(lon, 7), _f(lat, 7), _f(alt, 2), _f(p.x, 2), _f(p.y, 2),
-                        _f(p.z, 2), _f((90.0 - math.degrees(p.psi)) % 360.0, 2), _f(p.vx, 2), _f(p.vy, 2),
-                        _f(p.vz, 2), _f(math.sqrt(p.cov[0, 0]), 2), _f(math.sqrt(p.cov[1, 1]), 2),
-                        _f(math.sqrt(p.var_z), 2), _f(math.degrees(math.sqrt(p.cov[2, 2])), 3)))
+        c = {name: np.frombuffer(col, dtype=np.float64) for name, col in self._cols.items()}
+        lonlat = frame.lonlat(np.column_stack([c["x"], c["y"]])) if frame is not None else \
+            np.full((len(self), 2), math.nan)
+        alt = c["z"] + datum if datum is not None else np.full(len(self), math.nan)
+        heading = (90.0 - np.degrees(c["psi"])) % 360.0
+        sx, sy, sz = np.sqrt(c["var_x"]), np.sqrt(c["var_y"]), np.sqrt(c["var_z"])
+        spsi = np.degrees(np.sqrt(c["var_psi"]))
+        for k in range(len(self)):
+            w.writerow((int(c["sysid"][k]), _f(c["t"][k], 3), _f(lonlat[k, 0], 7), _f(lonlat[k, 1], 7),
+                        _f(alt[k], 2), _f(c["x"][k], 2), _f(c["y"][k], 2), _f(c["z"][k], 2), _f(heading[k], 2),
+                        _f(c["vx"][k], 2), _f(c["vy"][k], 2), _f(c["vz"][k], 2), _f(sx[k], 2), _f(sy[k], 2),
+                        _f(sz[k], 2), _f(spsi[k], 3)))
         return out.getvalue()
 
 
 def _f(v: float, digits: int) -> str:
-    return f"{v:.{digits}f}" if math.isfinite(v) else ""
+    return f"{v:.{digits}f}" if math.isfinite(v) else ""  # NaN: the filter has no value there
