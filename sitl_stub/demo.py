@@ -198,6 +198,17 @@ class Client:
             if time.monotonic() >= end:
                 return None
 
+    def drain(self) -> None:
+        """Track what has arrived and not been read yet: the parsed rest of the last datagram and
+        what waits on the socket (after the stub stopped, the flight's last telemetry)."""
+        while True:
+            while self.unread:
+                self._track(self.unread.popleft())
+            data = self.conn.recv()
+            if not data:
+                return
+            self.unread.extend(self.conn.mav.parse_buffer(data) or ())
+
     def _track(self, msg) -> None:
         if self.tlog is not None:  # the standard tlog record: big-endian microseconds, then the frame
             self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
@@ -325,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                 stub.wait(15)
             except subprocess.TimeoutExpired:
                 stub.kill()
+        client.drain()  # into the tlog too: nothing received is lost
     crashes = [t for t in client.texts if "Crash" in t[1]]
     turns = f"{avoider.events} avoidance turns, {avoider.skipped} waypoints given up; " if avoider else ""
     print(f"demo: {sum(client.returns.values())} range returns received; {turns}"

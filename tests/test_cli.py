@@ -232,4 +232,8 @@ def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path) -> None:
     out, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "Traceback" not in err, err
     assert "interrupted at" in out and f"gcs replay {tlog}" in out
-    assert tlog.stat().st_size > 10_000
+    # What was received up to the interrupt is in the tlog: both vehicles' positions, decodable.
+    from gcs.link.tlog import decode_tlog
+
+    seen = {(m.get_srcSystem(), m.get_type()) for _, m in decode_tlog(tlog)}
+    assert {(1, "GLOBAL_POSITION_INT"), (2, "GLOBAL_POSITION_INT"), (1, "HEARTBEAT")} <= seen, sorted(seen)
