@@ -183,9 +183,7 @@ class Client:
         end = time.monotonic() + timeout
         while True:
             while not self.unread:
-                data = self.conn.recv()  # mavutil's UDP link notes the sender here (its replies go there)
-                if data:
-                    self.unread.extend(self.conn.mav.parse_buffer(data) or ())
+                if self._read():
                     continue
                 left = end - time.monotonic()
                 if left <= 0:
@@ -204,10 +202,16 @@ class Client:
         while True:
             while self.unread:
                 self._track(self.unread.popleft())
-            data = self.conn.recv()
-            if not data:
+            if not self._read():
                 return
-            self.unread.extend(self.conn.mav.parse_buffer(data) or ())
+
+    def _read(self) -> bool:
+        """Parse the next datagram waiting on the socket into `unread`; False when none waits."""
+        data = self.conn.recv()  # mavutil's UDP link notes the sender here (its replies go there)
+        if not data:
+            return False
+        self.unread.extend(self.conn.mav.parse_buffer(data) or ())
+        return True
 
     def _track(self, msg) -> None:
         if self.tlog is not None:  # the standard tlog record: big-endian microseconds, then the frame

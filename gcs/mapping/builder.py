@@ -72,14 +72,13 @@ class MapBuilder:
 
     def _meets_another(self, sysid: int, ids: list[int]) -> bool:
         """Whether one of ``sysid``'s obstacles ``ids`` lies within ``link_m`` of another vehicle's."""
-        mine = {ob.id: ob for ob in self.local[sysid].obstacles()}
+        tracks = self.local[sysid].tracks
+        mine = [tracks[i].fit[0].polygon for i in ids if i in tracks and tracks[i].fit]  # a refit may empty one
         others = [ob.shape.polygon for v, lm in self.local.items() if v != sysid for ob in lm.obstacles()]
-        if not others:
+        if not mine or not others:
             return False
-        tree = shapely.STRtree(others)
-        link = self.settings.association.link_m
-        return any(len(tree.query(mine[i].shape.polygon, predicate="dwithin", distance=link))
-                   for i in ids if i in mine)
+        _, hit = shapely.STRtree(others).query(mine, predicate="dwithin", distance=self.settings.association.link_m)
+        return len(hit) > 0
 
     def fuse(self, t: float, *, final: bool = False) -> list[int]:
         """Fuse the local maps into the global map; the global ids new or changed.
