@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -19,16 +20,22 @@ os.environ.setdefault("MAVLINK20", "1")  # before anything imports mavutil (PEER
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default; macOS's range starts higher still
+
+
 def free_udp_port(count: int = 1) -> int:
-    """A base port with `count` consecutive free UDP ports on loopback."""
+    """A base port with `count` consecutive free UDP ports on loopback.
+
+    Drawn below the kernel's ephemeral range: a port the kernel handed out and we closed could be
+    handed again to the next socket bound to port 0 (the stub's own sending socket) before our
+    peer binds it, and a CI run failed once with "Address already in use" that way."""
+    low = _ephemeral_low()
     for _ in range(200):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        base = s.getsockname()[1]
-        s.close()
-        if base + count >= 65535:
-            continue
-        ok = True
+        base = random.randrange(10_000, low - count)
         socks = []
         try:
             for i in range(count):
@@ -36,12 +43,11 @@ def free_udp_port(count: int = 1) -> int:
                 socks.append(t)
                 t.bind(("127.0.0.1", base + i))
         except OSError:
-            ok = False
+            continue
         finally:
             for t in socks:
                 t.close()
-        if ok:
-            return base
+        return base
     raise RuntimeError("no free UDP ports")
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from sitl_stub.demo import Client, M
 from sitl_stub.mavlink_ext import mavlink
+from tests.conftest import free_udp_port
 
 
 def _frames(*msgs: object) -> bytes:
@@ -16,10 +17,7 @@ def _frames(*msgs: object) -> bytes:
 
 
 def test_a_datagram_of_many_frames_is_read_whole_and_replies_go_to_its_sender() -> None:
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
+    port = free_udp_port()
     client = Client(f"udpin:127.0.0.1:{port}")
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vehicle.settimeout(2.0)
