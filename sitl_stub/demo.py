@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from .datagrams import parse_datagram  # noqa: E402
 from .world import World, load_world  # noqa: E402
 
 M = mavutil.mavlink
@@ -170,6 +171,7 @@ class Client:
         self.heading: dict[int, float] = {}
         # parsed from the last datagram, not yet tracked
         self.unread: collections.deque[mavutil.mavlink.MAVLink_message] = collections.deque()
+        self.rx_bad = 0  # damaged pieces of datagrams dropped: bad CRC or length, garbage, a frame cut short
         # The simulated clock, as the vehicles' messages tell it: the avoidance's timers are simulated
         # seconds of what it has read, and a stub that falls behind x speedup (its summary says what it
         # reached) leaves the wall clock's estimate ahead of the flight.
@@ -206,11 +208,23 @@ class Client:
                 return
 
     def _read(self) -> bool:
-        """Parse the next datagram waiting on the socket into `unread`; False when none waits."""
+        """Parse the next datagram waiting on the socket into `unread`; False when none waits.
+
+        Each datagram on its own (see `datagrams`): fed on into mavutil's parser, a frame cut short
+        at the end of one took the next datagram's first frame with it.  Damaged pieces are counted
+        in `rx_bad` and kept out of `unread` and so out of the tlog, as mavutil keeps BAD_DATA out
+        of its own logs.
+        """
         data = self.conn.recv()  # mavutil's UDP link notes the sender here (its replies go there)
         if not data:
             return False
-        self.unread.extend(self.conn.mav.parse_buffer(data) or ())
+        msgs, cut = parse_datagram(self.conn.mav, data)
+        self.rx_bad += cut
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.rx_bad += 1
+            else:
+                self.unread.append(msg)
         return True
 
     def _track(self, msg) -> None:
@@ -345,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
     turns = f"{avoider.events} avoidance turns, {avoider.skipped} waypoints given up; " if avoider else ""
     print(f"demo: {sum(client.returns.values())} range returns received; {turns}"
           f"{len(crashes)} vehicle(s) reported a crash")
+    if client.rx_bad:  # the stub's --corrupt fault, or a sick link: what was lost is only these pieces
+        print(f"demo: {client.rx_bad} damaged frame(s) or datagram tail(s) received and dropped")
     if crashes and args.speedup > 5:
         # Beside two CPU hogs, 2-4 of 4 planes crashed in every flight while this client read a datagram
         # per message (its backlog hid in mavutil's buffer) and the stub ran 25 steps between looks at

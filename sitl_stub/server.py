@@ -29,6 +29,7 @@ from typing import Callable
 
 import numpy as np
 
+from .datagrams import parse_datagram, reset_parser
 from .faults import FaultConfig, FaultyChannel
 from .mavlink_ext import mavlink
 from .sim import Simulation
@@ -232,13 +233,13 @@ class Endpoint(asyncio.DatagramProtocol):
         badsig0, reject0 = sig.badsig_count, sig.reject_count
         # A UDP datagram holds whole frames: start every datagram afresh, so a
         # truncated or lying frame at the end of one cannot swallow the next.
-        self._reset_parser()
         try:
-            msgs = self.parser.parse_buffer(data) or []
+            msgs, cut = parse_datagram(self.parser, data)
         except Exception:  # pymavlink raises on some malformed input even in robust mode
+            reset_parser(self.parser)
             self.stats.rx_bad += 1
             return
-        if self.parser.buf_len() > 0:
+        if cut:
             self.stats.rx_bad += 1  # a partial frame left at the end of the datagram
         badsig = sig.badsig_count - badsig0
         unsigned = (sig.reject_count - reject0) - badsig
@@ -271,13 +272,6 @@ class Endpoint(asyncio.DatagramProtocol):
                         print(f"sitl-stub: vehicle {v.sysid} could not handle {kind}: {exc!r}", file=sys.stderr)
                     continue
                 self.queue(v, replies, now)
-
-    def _reset_parser(self) -> None:
-        p = self.parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = M.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
 
     # -- outgoing ---------------------------------------------------------------
     def queue(self, v: SimVehicle, msgs: list[M.MAVLink_message], now: float) -> None:

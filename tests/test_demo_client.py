@@ -1,4 +1,4 @@
-"""The demo's mavutil client reads whole datagrams (sitl_stub/demo.py `Client.pump`)."""
+"""The demo's mavutil client reads whole datagrams (sitl_stub/demo.py `Client.pump`), each on its own."""
 
 from __future__ import annotations
 
@@ -30,16 +30,40 @@ def test_a_datagram_of_many_frames_is_read_whole_and_replies_go_to_its_sender() 
         assert got is not None and got.get_type() == "COMMAND_ACK"
         assert client.pos[3] == pytest.approx((47.4, 8.55, 30.0)) and client.sim_s == 5.0  # the frames before it: tracked
         assert client.pump(0.2, ["HEARTBEAT"]) is not None  # the one after it was kept, not dropped
-        # A frame cut across two datagrams is put back together.
-        whole = _frames(ack)
-        vehicle.sendto(whole[:7], ("127.0.0.1", port))
-        vehicle.sendto(whole[7:], ("127.0.0.1", port))
-        assert client.pump(2.0, ["COMMAND_ACK"]) is not None
         assert client.pump(0.05) is None  # nothing left: returns after its timeout
         client.conn.mav.command_long_send(3, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
         data, _ = vehicle.recvfrom(4096)  # the reply went to where the datagrams came from
         (msg,) = mavlink.MAVLink(None).parse_buffer(data)
         assert msg.get_type() == "COMMAND_LONG" and msg.command == M.MAV_CMD_MISSION_START
+    finally:
+        vehicle.close()
+        client.conn.close()
+
+
+def test_a_damaged_datagram_never_costs_the_next_datagrams_frames() -> None:
+    # Over UDP a datagram holds whole frames, so what is left of one at its end is dropped, not joined
+    # with the next: fed on into mavutil's parser, a cut frame took the next datagram's first frame.
+    port = free_udp_port()
+    client = Client(f"udpin:127.0.0.1:{port}")
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ack = _frames(mavlink.MAVLink_command_ack_message(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED))
+        hb = _frames(mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3))
+        lying = bytearray(hb)
+        lying[1] += 40  # a corrupted length byte: the frame claims more bytes than the datagram holds
+        damaged = [[hb + ack[:7]],  # a whole frame, then one cut short
+                   [bytes(lying)],
+                   [ack[:7], ack[7:]]]  # a frame split across two datagrams: not MAVLink over UDP, both dropped
+        for i, datagrams in enumerate(damaged):
+            for bad in datagrams:
+                vehicle.sendto(bad, ("127.0.0.1", port))
+            good = mavlink.MAVLink_statustext_message(M.MAV_SEVERITY_INFO, f"good {i}".encode(), 0, 0)
+            vehicle.sendto(_frames(good, mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3)), ("127.0.0.1", port))
+        last = client.pump(2.0, ["STATUSTEXT"], lambda m: m.text == "good 2")
+        assert last is not None
+        assert [text for _, text in client.texts] == ["good 0", "good 1", "good 2"]  # none lost
+        assert client.rx_bad >= 4  # each damaged datagram counted (the split's tail may be more than one piece)
+        assert client.conn.mav.buf_len() == 0
     finally:
         vehicle.close()
         client.conn.close()
