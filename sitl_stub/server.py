@@ -39,6 +39,7 @@ M = mavlink
 MAX_DATAGRAM = 1200  # bytes of frames packed into one datagram
 MAX_TICKS_PER_TURN = 25  # flat out (--speedup 0): physics steps between two looks at the sockets
 MAX_LAG_TICKS = 25  # paced: further behind the schedule than this, the clock slips (see `run`)
+MAX_READ_PER_TURN = 1000  # datagrams read from one socket between two steps: a flood must not stop the flight
 SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamps count from here
 
 
@@ -164,6 +165,7 @@ class Endpoint(asyncio.DatagramProtocol):
         self.parser.robust_parsing = True
         self.encoders = {v.sysid: M.MAVLink(None, v.sysid, COMPONENT_ID) for v in vehicles}
         self.transport: asyncio.DatagramTransport | None = None
+        self.sock: socket.socket | None = None  # the transport's socket, which `read_waiting` reads too
         self._ready: list[bytes] = []
         # How long the ground station takes to answer a mission item request: from the datagram
         # holding the request leaving this socket to the datagram with that item (vehicle, seq)
@@ -222,6 +224,26 @@ class Endpoint(asyncio.DatagramProtocol):
         self.inbound.submit(data, now)
         self.deliver_inbound(now)
         self.flush(now)
+
+    def read_waiting(self) -> None:
+        """Handle every datagram waiting on the socket now (up to MAX_READ_PER_TURN).
+
+        asyncio's selector loop reads one datagram per socket per loop iteration, and a busy run
+        loop (flat out, or behind its pace) lets it iterate only once between two turns of physics:
+        a burst of 20 commands sent together took 10 steps to be read, 250 flat out.  Read here,
+        before the next step, they all take effect in it (as uvloop, which reads a socket dry, did).
+        """
+        if self.sock is None or self.transport is None or self.transport.is_closing():
+            return
+        for _ in range(MAX_READ_PER_TURN):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return  # dry
+            except OSError as exc:  # as asyncio's own read does
+                self.error_received(exc)
+                return
+            self.datagram_received(data, addr)
 
     # -- incoming ---------------------------------------------------------------
     def deliver_inbound(self, now: float) -> None:
@@ -364,6 +386,23 @@ class RunResult:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
 
 
+def bound_socket(local: tuple[str, int]) -> socket.socket:
+    """A non-blocking UDP socket bound to ``local`` (its first address, as `address_family` takes).
+
+    Made here, not by asyncio, so that the endpoint can read it itself (`Endpoint.read_waiting`):
+    the socket a transport hands out does not read.
+    """
+    family, kind, proto, _, addr = socket.getaddrinfo(local[0], local[1], type=socket.SOCK_DGRAM)[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.bind(addr)
+    except OSError:
+        sock.close()
+        raise
+    sock.setblocking(False)
+    return sock
+
+
 async def open_endpoints(sim: Simulation, net: NetConfig, clock: Clock) -> list[Endpoint]:
     loop = asyncio.get_running_loop()
     endpoints: list[Endpoint] = []
@@ -377,8 +416,11 @@ async def open_endpoints(sim: Simulation, net: NetConfig, clock: Clock) -> list[
     for name, vehicles, remote, local in groups:
         ep = Endpoint(name, vehicles, remote, net.faults, net.seed, net.signing_key, clock)
         try:
-            await loop.create_datagram_endpoint(lambda ep=ep: ep, local_addr=local)
+            ep.sock = bound_socket(local)
+            await loop.create_datagram_endpoint(lambda ep=ep: ep, sock=ep.sock)  # the transport closes it
         except OSError as exc:
+            if ep.sock is not None:
+                ep.sock.close()
             for other in endpoints:
                 if other.transport:
                     other.transport.close()
@@ -449,6 +491,8 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
     next_progress = wall0 + 1.0
     try:
         while not stop.is_set():
+            for ep in endpoints:  # what came while we were away takes effect in the next step, all of it
+                ep.read_waiting()
             now = time.monotonic()
             target = sim.counters.ticks + MAX_TICKS_PER_TURN if flat_out else \
                 int((now - sched_wall) * speedup * rate) + sched_tick
@@ -494,9 +538,8 @@ async def run(sim: Simulation, net: NetConfig, *, speedup: float = 1.0, duration
                 progress(sim, now - wall0)
                 next_progress = now + 1.0
             if flat_out or (n >= limit and sim.counters.ticks < target):
-                # Twice: the loop's next turn polls the sockets and queues their callbacks behind this
-                # task; only the second lets them run (deliver a command) before the next steps.
-                await asyncio.sleep(0)
+                # Let the loop run what else is due (the stop, signals, timers); the sockets are read
+                # dry at the top of the next turn, not only a datagram per loop iteration as asyncio does.
                 await asyncio.sleep(0)
                 continue
             wake = horizon.wake(sched_wall + (sim.counters.ticks + 1 - sched_tick) / (rate * speedup))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -11,9 +12,12 @@ from pathlib import Path
 
 import pytest
 
+from sitl_stub.datagrams import parse_datagram
+from sitl_stub.mavlink_ext import mavlink
 from sitl_stub.server import Horizon, NetConfig, RunResult, parse_udp_address, run
 from sitl_stub.sim import SimConfig, Simulation
 from sitl_stub.world import load_world
+from tests.conftest import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 WORLD = load_world("default")
@@ -91,6 +95,67 @@ def test_after_a_stall_the_clock_slips_and_the_run_still_ends_on_time() -> None:
     assert 24 <= burst <= 29  # the 25 caught up (and a step or two of the pace), not 49
     assert 2.4 < wall < 2.8 and stamps[-1] - start > 2.4  # 1 s late, as slipped; not ended early
     assert turns[0] < 300
+
+
+@pytest.mark.parametrize("speedup, tick_s", [(0.0, 0.0), (20.0, 0.002)])
+def test_a_burst_of_requests_is_handled_in_the_step_it_arrived_before(speedup: float, tick_s: float) -> None:
+    # asyncio's selector loop reads one datagram per socket per loop iteration, and a busy stub (flat
+    # out, or here behind its pace: a 2 ms step due every 1 ms) iterates it once between two turns of
+    # physics: 20 requests sent together took 10 steps to be read paced, 250 flat out (25 steps a
+    # turn).  Read dry before each turn, all 20 are answered at the step that was next when they came.
+    # TIMESYNC's answer carries the simulated time it was handled at (tc1, ns).
+    sim = Simulation(WORLD, SimConfig(rate_hz=50.0))
+    if tick_s:
+        tick = sim.tick
+
+        def slow_tick():  # type: ignore[no-untyped-def]
+            time.sleep(tick_s)  # a busy machine
+            return tick()
+
+        sim.tick = slow_tick  # type: ignore[method-assign]
+    port = free_udp_port()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # room for the telemetry besides
+    gcs.bind(("127.0.0.1", port))
+    gcs.setblocking(False)
+    enc, parser = mavlink.MAVLink(None, 255, 190), mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    stub: list[tuple[str, int]] = []
+    answered: dict[int, int] = {}  # ts1 -> the step it was handled at
+    sent_at = [-1]
+
+    async def gcs_side(stop: asyncio.Event) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            await asyncio.sleep(0.2)  # the run is under way
+            sent_at[0] = sim.counters.ticks  # the stub waits in its loop turn's yield: no step till it is back
+            for i in range(20):
+                gcs.sendto(mavlink.MAVLink_timesync_message(0, 1000 + i).pack(enc), stub[0])
+            while len(answered) < 20:
+                data = await asyncio.wait_for(loop.sock_recv(gcs, 65535), 5.0)
+                for msg in parse_datagram(parser, data)[0]:
+                    if msg.get_type() == "TIMESYNC" and msg.ts1 >= 1000:
+                        answered[msg.ts1] = round(msg.tc1 / 1e9 * 50.0)
+        finally:
+            stop.set()
+
+    async def go() -> None:
+        stop = asyncio.Event()
+        tasks = []
+
+        def ready(endpoints: list) -> None:  # type: ignore[type-arg]
+            stub.append(endpoints[0].transport.get_extra_info("sockname"))
+            tasks.append(asyncio.get_running_loop().create_task(gcs_side(stop)))
+
+        await run(sim, NetConfig(gcs=("127.0.0.1", port)), speedup=speedup, stop=stop, ready=ready)
+        await tasks[0]
+
+    try:
+        asyncio.run(go())
+    finally:
+        gcs.close()
+    assert sent_at[0] > 0 and len(answered) == 20
+    assert set(answered.values()) == {sent_at[0]}, sorted(answered.values())
 
 
 def test_sigterm_stops_a_slow_stub_at_once() -> None:
