@@ -17,9 +17,15 @@ its time without one (a loitering or a manually flown vehicle still gets
 a map); the global map is fused at the end.  Progress goes to stderr.
 
 Bad input ends with exit status 2 and one line saying what is wrong, and
-nothing written: a file from which no MAVLink frame decodes (not a tlog),
-or an ``--out`` that is not and cannot be made a writable directory,
-which is checked before the replay.
+nothing written: a file from which no MAVLink frame decodes, or most of
+whose bytes are in no tlog record (not a tlog; a raw MAVLink stream is
+refused from its first byte), a ``--home`` over 50 km from the vehicles'
+first fixes, or an ``--out`` that is not and cannot be made a writable
+directory, which is checked before the replay.  A damaged tlog is
+replayed from the records that are whole, with a warning saying how many
+bytes and frames were passed over (and ``replay.json`` counting them).
+The three outputs are put in place together, after all were written;
+Ctrl-C writes none of them.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,6 +52,9 @@ if TYPE_CHECKING:
 __all__ = ["add_parser", "run", "replay_tlog", "ReplayResult"]
 
 
+MIN_ALT_M, MAX_ALT_M = -500.0, 50_000.0  # what the EKF takes from a fix (`gcs.estimation.ingest`)
+
+
 def _home(text: str) -> tuple[float, float, float]:
     try:
         parts = [float(p) for p in text.split(",")]
@@ -57,8 +67,9 @@ def _home(text: str) -> tuple[float, float, float]:
     if not (math.isfinite(lon) and abs(lon) <= 180.0 and math.isfinite(lat) and abs(lat) <= 90.0):
         raise argparse.ArgumentTypeError(
             f"LON,LAT must be within -180..180, -90..90 degrees (longitude first), got {text!r}")
-    if not math.isfinite(alt):
-        raise argparse.ArgumentTypeError(f"ALT must be a finite number of metres, got {text!r}")
+    if not (math.isfinite(alt) and MIN_ALT_M <= alt <= MAX_ALT_M):
+        raise argparse.ArgumentTypeError(
+            f"ALT must be {MIN_ALT_M:.0f}..{MAX_ALT_M:.0f} metres above mean sea level, got {text!r}")
     return lon, lat, alt
 
 
@@ -67,7 +78,8 @@ def add_parser(sub: Any) -> None:
     r.add_argument("tlog", type=Path, help="a .tlog (8-byte big-endian microseconds + raw MAVLink frame)")
     r.add_argument("--out", type=Path, required=True, help="directory for map.geojson, tracks.csv and replay.json")
     r.add_argument("--home", type=_home, default=None,
-                   help="local frame origin LON,LAT[,ALT] (default: the first HOME_POSITION or fix heard)")
+                   help="local frame origin LON,LAT[,ALT] in degrees and metres MSL (ALT default 0; default: "
+                        "the first HOME_POSITION or fix heard); refused when the vehicles are over 50 km from it")
     r.add_argument("--vertices", type=whole(16, 64, " (splinegon vertices per obstacle)"), default=20,
                    help="splinegon vertices per obstacle (16-64, default 20)")
     r.add_argument("--update-every", type=positive, default=10.0,
@@ -102,7 +114,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     (a live run with other settings is rebuilt with the same ones)."""
     from gcs.estimation.frames import LocalFrame
     from gcs.formats.tracks import TrackLog
-    from gcs.link.tlog import decode_tlog
+    from gcs.link.tlog import TlogStats, decode_tlog
     from gcs.mapping.local_map import MapSettings
     from gcs.mapping.session import MappingSession, SessionSettings
 
@@ -113,8 +125,9 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     tracker = session.tracker
     t0 = time.perf_counter()
     last_report = t0
-    size = path.stat().st_size
-    for _, msg in decode_tlog(path):
+    stats = TlogStats()
+    near_home: set[int] = set()  # vehicles whose first pose was checked against ``home``
+    for _, msg in decode_tlog(path, stats):
         sysid = msg.get_srcSystem()
         session.feed(sysid, msg)
         if msg.get_type() in _POSITION_MESSAGES:
@@ -123,10 +136,17 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                 pose = tracker.pose(sysid)
                 if pose is not None:
                     tracks.offer(sysid, pose)
+                    if home is not None and sysid not in near_home:
+                        near_home.add(sysid)
+                        _check_home(home, sysid, math.hypot(pose.x, pose.y))
         if progress and time.perf_counter() - last_report > 2.0:
             last_report = time.perf_counter()
-            print(f"replay: {session.counters['messages']} messages, {len(session.tracker.sysids())} vehicles, "
+            n = len(session.tracker.sysids())
+            print(f"replay: {100 * stats.bytes_read / max(stats.bytes_total, 1):.0f} % of the tlog, "
+                  f"{session.counters['messages']} messages, {n} vehicle{'s' if n != 1 else ''}, "
                   f"{session.builder.counters['hits']} hits", file=sys.stderr)
+    if progress:
+        print(f"replay: the final fusion of {session.builder.counters['hits']} hits", file=sys.stderr)
     session.fuse(final=True)
     wall = time.perf_counter() - t0
     builder = session.builder
@@ -134,7 +154,12 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     obstacles = builder.global_map.obstacles
     summary: dict[str, Any] = {
         "tlog": str(path),
-        "bytes": size,
+        "bytes": stats.bytes_total,
+        "records": stats.records,
+        # damage: bytes in no record (passed over to the next good one), frames whose CRC failed
+        "bytes_skipped": stats.bytes_skipped,
+        "bad_crc": stats.frames.bad_crc,
+        "unknown_ids": stats.frames.unknown_id,  # frames of messages the dialect does not define
         "messages": session.counters["messages"],
         "skipped_other_components": session.counters["other_components"],
         "vehicles": tracker.sysids(),
@@ -150,8 +175,8 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "track_rows": len(tracks),
         "obstacles_mapped": len(obstacles),
         "obstacles": [{"id": g.id, "kind": g.shape.kind, "vertices": len(g.shape.vertices),
-                       "area_m2": round(g.shape.polygon.area, 1), "observed_by": sorted(g.observed_by)}
-                      for g in obstacles.values()],
+                       "area_m2": round(_area(g.shape), 1), "observed_by": sorted(g.observed_by)}
+                      for _, g in sorted(obstacles.items())],
         "sim_time_s": round(session.t_end, 3),
         "wall_time_s": round(wall, 3),
     }
@@ -159,6 +184,25 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
 
 
 _POSITION_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POSITION_NED"})
+MAX_HOME_DISTANCE_M = 50_000.0  # a vehicle's first fix farther than this from --home: a wrong home
+MAX_SKIPPED_SHARE = 0.5  # of a file's bytes in no tlog record: it is not a tlog
+
+
+class FarFromHome(ValueError):
+    """The ``home`` given is not where the vehicles are (`replay_tlog`)."""
+
+
+def _check_home(home: tuple[float, float, float], sysid: int, dist_m: float) -> None:
+    # A local frame 200 km off (LON,LAT swapped) still "works", but its east and north turn by 2
+    # degrees against the vehicles' own and every ray swings with them: no obstacle was found.
+    if dist_m > MAX_HOME_DISTANCE_M:
+        raise FarFromHome(f"vehicle {sysid}'s first fix is {dist_m / 1e3:.0f} km from --home "
+                          f"{home[0]},{home[1]} (LON,LAT swapped?); leave --home out to take the vehicles' own")
+
+
+def _area(shape: Any) -> float:
+    """The obstacle's area as the map file gives it: the splinegon's exact one, else the polygon's."""
+    return shape.splinegon.area if shape.splinegon is not None else shape.polygon.area
 
 
 class _Refused(Exception):
@@ -171,6 +215,9 @@ def run(args: argparse.Namespace) -> int:
     except _Refused as exc:
         print(f"gcs replay: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"gcs replay: interrupted; nothing written to {args.out}", file=sys.stderr)
+        return 130
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -178,6 +225,7 @@ def _run(args: argparse.Namespace) -> int:
         raise _Refused(f"{args.tlog}: no such file")
     if not args.tlog.is_file():
         raise _Refused(f"{args.tlog}: not a file (a .tlog)")
+    _check_not_raw(args.tlog)
     # Before the replay, which can take minutes: a bad --out found only at the end loses all that work.
     _check_out(args.out)
     from gcs.mapping.fit import FitSettings
@@ -192,19 +240,28 @@ def _run(args: argparse.Namespace) -> int:
                              track_step_s=args.track_step, progress=not args.quiet)
     except BrokenPipeError:
         raise  # the progress lines' reader went away: `gcs` stops quietly
+    except FarFromHome as exc:
+        raise _Refused(str(exc)) from None
     except OSError as exc:
         raise _Refused(f"{args.tlog}: cannot read: {exc.strerror or exc}") from None
     s = result.summary
     if s["messages"] == 0:
         # Random bytes, an empty file, a .plan: an empty map from them would pass for a flight that saw nothing.
         raise _Refused(f"{args.tlog}: no MAVLink frames in its {s['bytes']} bytes: not a .tlog?")
+    if s["bytes_skipped"] > MAX_SKIPPED_SHARE * s["bytes"]:
+        raise _Refused(f"{args.tlog}: {100 * s['bytes_skipped'] / s['bytes']:.0f} % of its bytes are in no tlog "
+                       f"record (8-byte time stamp + MAVLink frame): not a .tlog?")
+    if s["bytes_skipped"] or s["bad_crc"]:
+        print(f"gcs replay: warning: {args.tlog} is damaged: {s['bytes_skipped']} bytes in no record and "
+              f"{s['bad_crc']} frame(s) with a bad CRC were passed over; the rest was replayed "
+              f"(counted in replay.json)", file=sys.stderr)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _Refused(f"--out {args.out}: cannot create the directory: {exc.strerror or exc}") from None
-    _write(args.out / "map.geojson", json.dumps(result.map_geojson()))
-    _write(args.out / "tracks.csv", result.tracks_csv())
-    _write(args.out / "replay.json", json.dumps(result.summary, indent=2))
+    _write_all({args.out / "map.geojson": json.dumps(result.map_geojson()),
+                args.out / "tracks.csv": result.tracks_csv(),
+                args.out / "replay.json": json.dumps(result.summary, indent=2)})
     print(f"gcs replay: {s['messages']} messages from {len(s['vehicles'])} vehicle(s), {s['hits']} obstacle "
           f"returns -> {s['obstacles_mapped']} obstacle(s) in {args.out / 'map.geojson'}, "
           f"{s['track_rows']} track rows in {args.out / 'tracks.csv'} "
@@ -212,8 +269,26 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+OUTPUTS = ("map.geojson", "tracks.csv", "replay.json")
+
+
+def _check_not_raw(path: Path) -> None:
+    """Refuse a raw MAVLink stream at once: a tlog's first byte is its time stamp's top one, 0 until
+    the year 2540; a frame's magic there is a capture without stamps (`mavlink-routerd` without
+    --log, a serial dump), of which the record reader would make noise."""
+    try:
+        with open(path, "rb") as f:
+            first = f.read(1)
+    except OSError as exc:
+        raise _Refused(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if first in (b"\xfd", b"\xfe"):
+        raise _Refused(f"{path}: starts with a MAVLink frame, not a time stamp: a raw MAVLink stream, "
+                       f"not a .tlog (8-byte big-endian microseconds before every frame)")
+
+
 def _check_out(out: Path) -> None:
-    """Refuse an ``--out`` that is not, and cannot be made, a writable directory (nothing is created yet)."""
+    """Refuse an ``--out`` that is not, and cannot be made, a writable directory, or where an output
+    file's name is taken by a directory (nothing is left behind)."""
     base = out
     while not (base.exists() or base.is_symlink()) and base.parent != base:
         base = base.parent  # where mkdir -p would start
@@ -222,14 +297,28 @@ def _check_out(out: Path) -> None:
         raise _Refused(f"--out {out}: {what}" if base == out else f"--out {out}: {base} is {what}")
     if not os.access(base, os.W_OK | os.X_OK):
         raise _Refused(f"--out {out}: {base} is not writable")
-
-
-def _write(path: Path, text: str) -> None:
-    """Write through a temporary file: a failed write leaves the previous map whole, not cut off."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    # os.access says yes to root everywhere, /proc included: a file made and removed says for sure.
     try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
+        fd, probe = tempfile.mkstemp(prefix=".gcs-replay-", dir=base)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise _Refused(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise _Refused(f"--out {out}: cannot write in {base}: {exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(probe)
+    for name in OUTPUTS:
+        if (out / name).is_dir():
+            raise _Refused(f"--out {out}: {out / name} is a directory")
+
+
+def _write_all(files: dict[Path, str]) -> None:
+    """Write every output through a temporary file, then put them all in place: a failed write
+    leaves the previous outputs whole and together, not cut off or a new map beside an old summary."""
+    tmps = {path: path.with_name(f".{path.name}.tmp") for path in files}
+    try:
+        for path, text in files.items():
+            tmps[path].write_text(text, encoding="utf-8")
+        for path, tmp in tmps.items():
+            os.replace(tmp, path)
+    except OSError as exc:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
+        raise _Refused(f"cannot write {exc.filename or 'the outputs'}: {exc.strerror or exc}") from None

@@ -339,7 +339,13 @@ def cmd_score(argv: Sequence[str]) -> int:
     except (WorldError, MapError, OSError, ValueError) as exc:
         print(f"sitl-stub score: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report))
+    try:
+        print(json.dumps(report.to_dict(), indent=2) if args.json else format_table(report), flush=True)
+    except BrokenPipeError:
+        raise  # our reader went away: `main` stops quietly
+    except OSError as exc:  # a full disk, a closed terminal
+        print(f"sitl-stub score: cannot write the report: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -120,6 +120,8 @@ class ScoreReport:
     max_hausdorff_m: float | None
     false_positive_features: tuple[int, ...]
     merged_features: tuple[int, ...]
+    # map polygons farther than OUTSIDE_M from the world's area: a map of another place, or lon/lat swapped
+    outside_area: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -134,6 +136,7 @@ class ScoreReport:
             "max_hausdorff_m": self.max_hausdorff_m,
             "false_positive_features": list(self.false_positive_features),
             "merged_features": list(self.merged_features),
+            "outside_area": self.outside_area,
             "obstacles": [o.to_dict() for o in self.obstacles],
         }
 
@@ -200,6 +203,7 @@ def score_map(world: World, map_fc: Any, *, source: str = "map") -> ScoreReport:
         max_hausdorff_m=max(hausdorffs) if hausdorffs else None,
         false_positive_features=tuple(int(k) for k in feat_idx[false_pos]),
         merged_features=tuple(int(k) for k in feat_idx[merged_rows]),
+        outside_area=int(np.sum(shapely.distance(maps, world.area) > OUTSIDE_M)) if n_map else 0,
     )
 
 
@@ -268,6 +272,9 @@ def score_files(world_path: str | Path, map_path: str | Path) -> ScoreReport:
     return score_map(world, data, source=path.name)
 
 
+OUTSIDE_M = 1000.0
+
+
 def format_table(report: ScoreReport) -> str:
     """A plain-text table for the terminal."""
     header = f"{'id':>4}  {'name':<16} {'found':<5} {'pieces':>6} {'IoU':>6} {'Hausdorff m':>11} {'size m':>7} {'rel':>6}"
@@ -286,4 +293,7 @@ def format_table(report: ScoreReport) -> str:
         f"false positives {report.false_positives}  mean IoU {report.mean_iou:.3f}  "
         f"max Hausdorff {max_hd}"
     )
+    if report.outside_area:
+        lines.append(f"note: {report.outside_area} of the map's polygons lie over {OUTSIDE_M / 1e3:.0f} km outside "
+                     f"the world's area: a map of another world, or lon/lat swapped?")
     return "\n".join(lines)

@@ -11,7 +11,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 import pytest  # noqa: E402
 
-from gcs.link.tlog import TlogWriter, decode_tlog, play, read_records  # noqa: E402
+from gcs.link.tlog import TlogStats, TlogWriter, decode_tlog, play, read_records  # noqa: E402
 from gcs.protocol.dialect import mavlink as M  # noqa: E402
 
 
@@ -134,3 +134,45 @@ def test_the_cli_says_where_a_session_log_went(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert f"{path} exists, not touched; this session goes to {tmp_path / 'watch-1.tlog'}" in err
     assert path.read_bytes() == b"\x00" * 8
+
+
+def _restamp(path: Path, stamp) -> None:
+    """Rewrite every record's time stamp as ``stamp(index, old_us)``."""
+    data = bytearray(path.read_bytes())
+    i = k = 0
+    while i < len(data):
+        length = 12 + data[i + 9] + (13 if data[i + 10] & 1 else 0)
+        old = int.from_bytes(data[i:i + 8], "big")
+        data[i:i + 8] = int(stamp(k, old)).to_bytes(8, "big")
+        i += 8 + length
+        k += 1
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("stamp", [
+    lambda k, us: us + (10 * 365 * 86_400 * 10**6 if k >= 40 else 0),  # the clock jumps 10 years at record 40
+    lambda k, us: us - 1_700_000_000 * 10**6 if k < 50 else us,  # a logger without a clock, set by NTP mid-way
+    lambda k, us: 0 if k == 0 else us,  # the first record stamped 0
+])
+def test_a_clock_that_jumps_loses_no_record(tmp_path: Path, stamp) -> None:
+    # The old reader took a record only within a day of the last good one: after a jump it never
+    # took another, and lost the rest of the file without a word.
+    path = tmp_path / "jump.tlog"
+    frames = _write(path, 100)
+    _restamp(path, stamp)
+    stats = TlogStats()
+    assert [r.frame for r in read_records(path, stats=stats)] == frames
+    assert stats.records == 100 and stats.bytes_skipped == 0 and stats.bytes_read == stats.bytes_total
+
+
+def test_the_stats_count_what_damage_cost(tmp_path: Path) -> None:
+    path = tmp_path / "hurt.tlog"
+    frames = _write(path, 30)
+    data = bytearray(path.read_bytes())
+    off = sum(8 + len(f) for f in frames[:10])
+    data[off + 8] = 0x00  # record 11's magic: the record is passed over
+    data[off + 8 + len(frames[10]) + 8 + 20] ^= 0xFF  # record 12's payload: its CRC fails
+    path.write_bytes(bytes(data))
+    stats = TlogStats()
+    assert len(list(decode_tlog(path, stats))) == 28
+    assert stats.records == 29 and stats.bytes_skipped == 8 + len(frames[10]) and stats.frames.bad_crc == 1

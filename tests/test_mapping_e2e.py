@@ -154,11 +154,102 @@ def test_an_out_that_cannot_be_a_directory_is_refused_before_the_replay(
     assert a_file.read_text() == "root:x:0:0"
 
 
+def _outputs(out: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted(out.iterdir())}
+
+
+def test_a_damaged_tlog_is_replayed_with_a_warning_and_the_damage_counted(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    data = bytearray(tlog.read_bytes())
+    data[8] = 0x00  # the first record's frame magic: passed over
+    data[len(data) // 2] ^= 0xFF  # a byte of a frame in the middle: its CRC fails, or its record is passed over
+    tlog.write_bytes(bytes(data))
+    assert gcs_main(["replay", str(tlog), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    cap = capsys.readouterr()
+    assert cap.err.startswith(f"gcs replay: warning: {tlog} is damaged: ") and "the rest was replayed" in cap.err
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    assert summary["bytes_skipped"] >= 8 + 21 and summary["records"] + 2 >= 100 and summary["messages"] >= 97
+    assert summary["messages"] == summary["records"] - summary["bad_crc"] - summary["unknown_ids"]
+
+
+def test_a_raw_mavlink_stream_is_refused_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    data, frames, i = tlog.read_bytes(), [], 0
+    while i < len(data):  # the same frames without their time stamps: what a serial dump holds
+        n = 12 + data[i + 9] + (13 if data[i + 10] & 1 else 0)
+        frames.append(data[i + 8:i + 8 + n])
+        i += 8 + n
+    raw = tmp_path / "flight.mav"
+    raw.write_bytes(b"".join(frames))
+    monkeypatch.setattr("gcs.cli_replay.replay_tlog", lambda *a, **k: pytest.fail("replayed a raw stream"))
+    assert gcs_main(["replay", str(raw), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert "a raw MAVLink stream, not a .tlog" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_file_mostly_of_no_records_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog", n=5)
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(tlog.read_bytes() + bytes(range(1, 256)) * 40)  # ten records, then 10 kB of no tlog
+    assert gcs_main(["replay", str(junk), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert "% of its bytes are in no tlog record" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_home_far_from_the_vehicles_is_refused_and_nothing_written(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog")  # flies at 8.55 E, 47.40 N
+    out = tmp_path / "out"
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet", "--home", "47.4,8.55"]) == 2
+    err = capsys.readouterr().err
+    assert "vehicle 3's first fix is" in err and "LON,LAT swapped?" in err and not out.exists()
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet", "--home", "8.56,47.41"]) == 0  # 1.4 km
+
+
+def test_outputs_are_put_in_place_together_or_not_at_all(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    out = tmp_path / "out"
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 0
+    before = _outputs(out)
+    assert sorted(before) == ["map.geojson", "replay.json", "tracks.csv"]
+    # An output's name taken by a directory: refused before the replay, the others untouched.
+    (out / "tracks.csv").unlink()
+    (out / "tracks.csv").mkdir()
+    monkeypatch.setattr("gcs.cli_replay.replay_tlog", lambda *a, **k: pytest.fail("replayed before --out was checked"))
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 2
+    assert f"{out / 'tracks.csv'} is a directory" in capsys.readouterr().err
+    assert (out / "map.geojson").read_text() == before["map.geojson"]
+    # Ctrl-C during the replay: one line, and nothing written.
+    monkeypatch.undo()
+    (out / "tracks.csv").rmdir()
+
+    def interrupted(*a: object, **k: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("gcs.cli_replay.replay_tlog", interrupted)
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 130
+    assert capsys.readouterr().err == f"gcs replay: interrupted; nothing written to {out}\n"
+    assert sorted(_outputs(out)) == ["map.geojson", "replay.json"]
+
+
+def test_an_out_where_nothing_can_be_made_is_refused_before_the_replay(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    # /proc takes no new entry, even from root, for whom os.access says every directory is writable.
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    monkeypatch.setattr("gcs.cli_replay.replay_tlog", lambda *a, **k: pytest.fail("replayed before --out was checked"))
+    assert gcs_main(["replay", str(tlog), "--out", "/proc/gcs-replay-out", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gcs replay: --out /proc/gcs-replay-out: ") and err.count("\n") == 1
+
+
 @pytest.mark.parametrize("argv, words", [
     (["--home", "500,47"], "LON,LAT must be within -180..180, -90..90"),
     (["--home", "8.5,-91"], "LON,LAT must be within"),
     (["--home", "nan,47"], "LON,LAT must be within"),
-    (["--home", "8.5,47,inf"], "ALT must be a finite number"),
+    (["--home", "8.5,47,inf"], "ALT must be -500..50000 metres"),
     (["--update-every", "nan"], "argument --update-every: must be a finite number > 0"),
     (["--update-every", "-1"], "argument --update-every: must be a finite number > 0"),
     (["--update-every", "0"], "argument --update-every: must be a finite number > 0"),

@@ -602,3 +602,38 @@ def test_a_wrong_offset_puts_one_vehicles_returns_where_anothers_rays_went() -> 
 
     right, none, wrong = contradicted(1.5), contradicted(0.0), contradicted(-1.5)
     assert right < 0.05 and none > right + 0.2 and wrong > none, (right, none, wrong)
+
+
+def test_a_vehicle_without_global_position_int_still_gets_its_periodic_refits() -> None:
+    # The schedule ticked on GLOBAL_POSITION_INT alone: a vehicle sending GPS_RAW_INT (or
+    # LOCAL_POSITION_NED) only was refitted at its waypoints and never fused on time.
+    from gcs.mapping.session import MappingSession, SessionSettings
+    from gcs.protocol.dialect import mavlink as GM
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.waypoints: list[tuple[int, float]] = []
+            self.fusions = 0
+
+        def add(self, returns: object) -> None:
+            pass
+
+        def waypoint(self, sysid: int, t: float, *, fuse: bool = False) -> None:
+            self.waypoints.append((sysid, t))
+
+        def fuse(self, t: float, *, final: bool = False) -> list[int]:
+            self.fusions += 1
+            return []
+
+    enc, dec = GM.MAVLink(None, 1, 1), GM.MAVLink(None)
+    session = MappingSession(settings=SessionSettings(update_every_s=10.0, fuse_every_s=10.0))
+    rec = Recorder()
+    session.builder = rec  # type: ignore[assignment]
+    for k in range(301):  # 30 s at 10 Hz
+        for msg in (GM.MAVLink_attitude_message(k * 100, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                    GM.MAVLink_gps_raw_int_message(k * 100_000, 3, 474000000 + 100 * k, 85500000, 440000, 100, 100,
+                                                   1500, 0, 12)):
+            session.feed(1, dec.decode(bytearray(msg.pack(enc))))
+            enc.seq = (enc.seq + 1) & 0xFF
+    assert [round(t, 1) for _, t in rec.waypoints] == [10.0, 20.0, 30.0]
+    assert rec.fusions == 3 and session.t_end == pytest.approx(30.0)

@@ -50,8 +50,10 @@ class TrackLog:
         """Whether a pose of ``sysid`` at ``t`` would be kept (cheap: ask before computing the pose).
         A time before the last row's is a reboot (its clock restarted): kept, and counted from."""
         last = self._last.get(sysid)
-        # (1 us short of a step is a step: 0.4 + 0.2 is 0.6000000000000001, and stamps are ms)
-        return last is None or t >= last + self.step_s - 1e-6 or t < last
+        # (1 us short of a step is a step: 0.4 + 0.2 is 0.6000000000000001, and stamps are ms.)  Never the
+        # last row's time again: with step 0 the fixes of one instant (GLOBAL_POSITION_INT, GPS_RAW_INT,
+        # LOCAL_POSITION_NED) wrote the same row three times, and time columns must increase.
+        return last is None or (t > last + 1e-6 and t >= last + self.step_s - 1e-6) or t < last - 1e-6
 
     def offer(self, sysid: int, pose: Pose) -> bool:
         """Keep ``pose`` if it is `due`; whether it was."""
@@ -90,4 +92,7 @@ class TrackLog:
 
 
 def _f(v: float, digits: int) -> str:
-    return f"{v:.{digits}f}" if math.isfinite(v) else ""  # NaN: the filter has no value there
+    if not math.isfinite(v):
+        return ""  # NaN: the filter has no value there
+    text = f"{v:.{digits}f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # "-0.00" is 0.00

@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import AsyncIterator, BinaryIO, Iterator
 
@@ -102,48 +102,86 @@ def _frame_length(data: bytes, i: int) -> int | None:
     return None
 
 
-#: A record whose timestamp is this far from the previous good one is not taken as a resync point.
+#: A record whose timestamp is this far from the previous good one needs the next record to vouch for it.
 _RESYNC_WINDOW_US = 86_400 * 10**6
 
 
-def read_records(path: str | Path, skipped: list[int] | None = None) -> Iterator[TlogRecord]:
+@dataclass
+class TlogStats:
+    """What a read of a tlog found: its ``records``, the bytes in none of them (``bytes_skipped``:
+    damage, or a file that is no tlog), and the codec's counters of the frames (bad CRCs...)."""
+
+    bytes_total: int = 0
+    bytes_read: int = 0  # how far the reader has come (progress)
+    records: int = 0
+    bytes_skipped: int = 0
+    frames: LinkCounters = field(default_factory=LinkCounters)
+
+
+def read_records(path: str | Path, skipped: list[int] | None = None,
+                 stats: TlogStats | None = None) -> Iterator[TlogRecord]:
     """Records in file order.
 
     A damaged record (a byte flipped in a header, a torn write) does not end
     the file: the reader scans forward for the next place where a record
-    plausibly starts (a frame magic after 8 bytes whose timestamp is within a
-    day of the last good record), so the good records after the damage still
-    come through; a frame that passes this test but is not one is caught by
-    its CRC in the decoder.  The bytes passed over are added to
-    ``skipped[0]`` when a list is given.  A cut-off last record ends the
+    plausibly starts, so the good records after the damage still come
+    through; a frame that passes this test but is not one is caught by its
+    CRC in the decoder.  The bytes passed over are added to ``skipped[0]``
+    when a list is given (and to ``stats``).  A cut-off last record ends the
     iteration quietly.
+
+    A record plausibly starts where a frame's magic byte follows 8 bytes of
+    timestamp and its length fits the file, and either its timestamp is
+    within a day of the last good record's, or the next record is well
+    formed too and within a day of it.  The second case is a clock that
+    jumped (a logger without a real-time clock set by NTP mid-flight, a first
+    record stamped 0): the old test, against the last good record only,
+    never took another record after such a jump and lost the rest of the
+    file without a word.  Random bytes pass it about once in 10^8 tries.
     """
     data = Path(path).read_bytes()
     i = 0
     n = len(data)
     last_us: int | None = None
+    if stats is not None:
+        stats.bytes_total = n
     while i + 8 < n:
-        (us,) = _STAMP.unpack_from(data, i)
         length = _frame_length(data, i + 8)
-        plausible = last_us is None or abs(us - last_us) <= _RESYNC_WINDOW_US
-        if length is not None and plausible and i + 8 + length <= n:
-            yield TlogRecord(us * 1e-6, data[i + 8:i + 8 + length])
-            last_us = us
+        if length is not None and i + 8 + length <= n and _plausible(data, i, length, last_us):
+            last_us = _STAMP.unpack_from(data, i)[0]
             i += 8 + length
+            if stats is not None:
+                stats.records += 1
+                stats.bytes_read = i
+            yield TlogRecord(last_us * 1e-6, data[i - length:i])
             continue
-        if length is not None and plausible and i + 8 + length > n and _tail_only(data, i, last_us):
-            return  # a cut-off last record
         j = _resync(data, i + 1, last_us)
+        if length is not None and i + 8 + length > n and j is None and (
+                last_us is None or abs(_STAMP.unpack_from(data, i)[0] - last_us) <= _RESYNC_WINDOW_US):
+            return  # a cut-off last record
+        gone = (j if j is not None else n) - i
         if skipped is not None and skipped:
-            skipped[0] += (j if j is not None else n) - i
+            skipped[0] += gone
+        if stats is not None:
+            stats.bytes_skipped += gone
         if j is None:
             return
         i = j
 
 
-def _tail_only(data: bytes, i: int, last_us: int | None) -> bool:
-    """Whether no plausible record starts after ``i`` (so the record at ``i`` is just cut off)."""
-    return _resync(data, i + 1, last_us) is None
+def _plausible(data: bytes, i: int, length: int, last_us: int | None) -> bool:
+    """Whether the well-formed record at ``i`` (frame ``length``) is taken: see `read_records`."""
+    (us,) = _STAMP.unpack_from(data, i)
+    if last_us is not None and abs(us - last_us) <= _RESYNC_WINDOW_US:
+        return True
+    k = i + 8 + length  # the next record vouches for this one
+    if k == len(data):
+        return True  # the last record
+    after = _frame_length(data, k + 8) if k + 8 < len(data) else None
+    if after is None or k + 8 + after > len(data):
+        return False
+    # The file's first record is taken on its form alone: a logger's first stamp may be 0.
+    return i == 0 or abs(_STAMP.unpack_from(data, k)[0] - us) <= _RESYNC_WINDOW_US
 
 
 def _resync(data: bytes, start: int, last_us: int | None) -> int | None:
@@ -155,17 +193,16 @@ def _resync(data: bytes, start: int, last_us: int | None) -> int | None:
         if not cands:
             return None
         k = min(cands) - 8
-        (us,) = _STAMP.unpack_from(data, k)
         length = _frame_length(data, k + 8)
-        if length is not None and k + 8 + length <= n and (last_us is None or abs(us - last_us) <= _RESYNC_WINDOW_US):
+        if length is not None and k + 8 + length <= n and _plausible(data, k, length, last_us):
             return k
         j = k + 1
 
 
-def decode_tlog(path: str | Path) -> Iterator[tuple[float, object]]:
-    """(timestamp, pymavlink message) for every frame that decodes."""
-    dec = FrameDecoder(datagram=True, counters=LinkCounters())
-    for rec in read_records(path):
+def decode_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tuple[float, object]]:
+    """(timestamp, pymavlink message) for every frame that decodes; ``stats`` counts what did not."""
+    dec = FrameDecoder(datagram=True, counters=stats.frames if stats is not None else LinkCounters())
+    for rec in read_records(path, stats=stats):
         for msg in dec.feed(rec.frame):
             yield rec.t, msg
 

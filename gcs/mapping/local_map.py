@@ -279,7 +279,6 @@ class LocalMap:
         pieces = [f for f in pieces if len(f.points) >= self.settings.min_points]
         track.fit = pieces[:1]
         track.fitted_version = track.version
-        track.updated = max(track.updated, t)
         if len(pieces) <= 1:
             return [track.id]
         # The returns fell apart into pieces: each further piece becomes an obstacle of its own.
@@ -288,10 +287,12 @@ class LocalMap:
         for f in pieces[1:]:
             claimed[f.points] = True
             new = self.tracks[self._new_track()]
-            new.add(p[f.points], c[f.points], o[f.points], t)
+            # The returns' own times are not kept: the piece's span is taken as its parent's (`updated`
+            # is the time of the newest returns, not of the refit).
+            new.add(p[f.points], c[f.points], o[f.points], track.updated)
+            new.first_seen = track.first_seen
             new.fit = [FittedShape(f.splinegon, f.vertices, f.polygon, f.kind, np.arange(len(f.points)))]
             new.fitted_version = new.version
-            new.updated = t
             ids.append(new.id)
             self.counters["splits"] += 1
         keep = ~claimed

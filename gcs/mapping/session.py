@@ -8,7 +8,8 @@ vehicles' own message time.
 
 The rules: a vehicle's local map is refitted when it reports a reached
 waypoint (MISSION_ITEM_REACHED), or after ``update_every_s`` of its own
-time without one (a loitering or hand-flown vehicle still gets a map);
+time (looked at on each GLOBAL_POSITION_INT, or on each GPS_RAW_INT and
+LOCAL_POSITION_NED from a vehicle that sends none) without one (a loitering or hand-flown vehicle still gets a map);
 when a refit leaves one of its obstacles within the association's
 ``link_m`` of another vehicle's (``fuse_on_update``), the global map is
 fused at once, so the two are decided as one obstacle or several then;
@@ -37,6 +38,7 @@ from gcs.mapping.local_map import MapSettings
 __all__ = ["SessionSettings", "MappingSession"]
 
 _AUTOPILOT = 1  # MAV_COMP_ID_AUTOPILOT1: a component has its own boot clock; the autopilot's is the one
+_OTHER_FIXES = frozenset({"GPS_RAW_INT", "LOCAL_POSITION_NED"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,6 +57,7 @@ class MappingSession:
         self.builder = MapBuilder(settings.map)
         self._last_update: dict[int, float] = {}
         self._last_fuse: float | None = None
+        self._global_fixes: set[int] = set()  # vehicles heard sending GLOBAL_POSITION_INT
         self.t_end = 0.0
         self.counters = {"messages": 0, "other_components": 0}
 
@@ -72,7 +75,12 @@ class MappingSession:
         if got is not None and len(got):
             self.builder.add(got)
         kind = msg.get_type()
-        if kind != "MISSION_ITEM_REACHED" and kind != "GLOBAL_POSITION_INT":
+        # The schedule's clock ticks on the vehicle's GLOBAL_POSITION_INT, or where it sends none (yet),
+        # on its other fixes: without, a vehicle sending GPS_RAW_INT or LOCAL_POSITION_NED alone
+        # was refitted only at its waypoints, and never fused on time.
+        if kind == "GLOBAL_POSITION_INT":
+            self._global_fixes.add(sysid)
+        elif kind != "MISSION_ITEM_REACHED" and (kind not in _OTHER_FIXES or sysid in self._global_fixes):
             return
         t = self.tracker.time(sysid)  # the schedule needs the time only, not a pose prediction
         if t is None:
