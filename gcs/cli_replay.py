@@ -255,6 +255,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"gcs replay: warning: {args.tlog} is damaged: {s['bytes_skipped']} bytes in no record and "
               f"{s['bad_crc']} frame(s) with a bad CRC were passed over; the rest was replayed "
               f"(counted in replay.json)", file=sys.stderr)
+    if s["track_rows"] == 0:
+        print(f"gcs replay: warning: no vehicle in {args.tlog} gave a usable position fix "
+              f"({', '.join(sorted(_POSITION_MESSAGES))}): the map and the tracks are empty", file=sys.stderr)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -173,6 +173,18 @@ def test_a_damaged_tlog_is_replayed_with_a_warning_and_the_damage_counted(
     assert summary["messages"] == summary["records"] - summary["bad_crc"] - summary["unknown_ids"]
 
 
+def test_a_tlog_without_a_position_fix_says_its_outputs_are_empty(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    enc = M.MAVLink(None, 3, 1)
+    with TlogWriter(tmp_path / "hb.tlog") as w:
+        for i in range(20):
+            w.write(M.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3).pack(enc), 1e9 + i)
+    assert gcs_main(["replay", str(tmp_path / "hb.tlog"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    cap = capsys.readouterr()
+    assert "warning: no vehicle in" in cap.err and "the map and the tracks are empty" in cap.err
+    assert "20 messages from 1 vehicle(s)" in cap.out
+
+
 def test_a_raw_mavlink_stream_is_refused_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     tlog = _quiet_flight(tmp_path / "flight.tlog")

@@ -180,3 +180,22 @@ def test_counts_at_points_read_a_tile_at_a_time_what_windows_hold() -> None:
     assert got[0] == expect0 > 0 and got[1] == expect1 > expect0  # two grids' rays cross there
     assert got[2] > 0 and got[3] == 0 and got[4] == 0  # far rays counted; no ray, or behind the origin
     assert counts_at([], pts).tolist() == [0] * 5 and len(counts_at([a], np.zeros((0, 2)))) == 0
+
+
+def test_a_big_flush_is_counted_in_passes_that_add_up_to_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    # One pass over a vehicle's first 100,000 rays held 320 MB of temporaries; passes bound that.
+    import gcs.mapping.free_space as fs
+
+    rng = np.random.default_rng(5)
+    starts = rng.uniform(-100, 100, (3000, 2))
+    ends = starts + rng.normal(0, 40, (3000, 2))
+    starts[::7] = starts[::7] + 1000.0  # a few far off, and the same cells crossed again and again
+    windows = []
+    for budget in (fs.MAX_COUNT_M, 500.0):  # one pass; about 250
+        monkeypatch.setattr(fs, "MAX_COUNT_M", budget)
+        grid = FreeSpace()
+        for k in range(0, 3000, 1000):
+            grid.add(starts[k:k + 1000], ends[k:k + 1000], margin=1.0)
+        windows.append((grid.window(np.array([-200.0, -200.0]), (2800, 2800)), grid.rays, grid.cells))
+    (one, rays1, cells1), (many, rays2, cells2) = windows
+    assert one.sum() > 0 and np.array_equal(one, many) and rays1 == rays2 > 2500 and cells1 == cells2

@@ -20,6 +20,8 @@ own sampling would.
 
 from __future__ import annotations
 
+import itertools
+
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -38,6 +40,9 @@ TILE = 128  # cells a side: 64 m at 0.5 m
 # over a 10 x 10 km search).
 SATURATE = 255
 MAX_PENDING = 100_000  # rays held back before they are counted anyway (memory: 3.2 MB)
+# Ray length counted in one pass: its samples' temporaries take about 80 bytes a sample, a sample every
+# 0.35 m at 0.5 m cells (a vehicle's first 100,000 rays in one pass held 320 MB; 250 km of rays, ~60 MB).
+MAX_COUNT_M = 250_000.0
 MAX_TILE_TABLE = 1 << 16  # tiles in a batch's span numbered by a lookup table (a 16 km square)
 MAX_RAY_M = 1000.0  # longer than any range sensor's reach (OBSTACLE_DISTANCE's cm in uint16: 655 m): a glitch
 
@@ -91,7 +96,13 @@ class FreeSpace:
             return
         s, u, t1 = (np.concatenate(col) for col in zip(*self._pending))
         self._pending, self._pending_n = [], 0
-        self._count(s, u, t1)
+        # In passes of at most MAX_COUNT_M of rays: the counts are sums (saturating at 255 all the same),
+        # so the passes add up to what one would count.
+        run = np.cumsum(np.minimum(t1, MAX_RAY_M))
+        cuts = np.searchsorted(run, np.arange(MAX_COUNT_M, run[-1] if len(run) else 0.0, MAX_COUNT_M)).tolist()
+        for a, b in itertools.pairwise([0, *cuts, len(t1)]):
+            if b > a:
+                self._count(s[a:b], u[a:b], t1[a:b])
 
     def _count(self, s: F64, u: F64, t1: F64) -> None:
         ok = t1 <= MAX_RAY_M
