@@ -46,6 +46,7 @@ pieces: an obstacle whose points fall apart into two pieces is two.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Protocol
@@ -256,8 +257,8 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
             # their seen boundary closes by itself, and there the shadow of a few returns of a
             # neighbour held in the track (the barn's, in the silo's) ran on into the gap between them.
             hidden = _hidden(pts, org, lo, c, occb, freeb, s.shadow_m, s.free_run_m)
-            return hidden | (ndimage.distance_transform_edt(~occb) <= s.round_m / c)
-        near = ndimage.distance_transform_edt(~occb) <= s.reach_m / c
+            return hidden | _within(occb, s.round_m / c)
+        near = _within(occb, s.reach_m / c)
         # and inside the returns' hull farther than that: where the seen boundary has a gap wider
         # than the closing bridges, the middle of an obstacle over 30 m across was left hollow
         # (the demo's copse, seen from three sides: IoU 0.51).  The hull of the main cluster only:
@@ -344,6 +345,51 @@ def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
     dist, _ = cKDTree(pts[near]).query(pts[far], distance_upper_bound=s.far_cover_m)
     out[far[np.isfinite(dist)]] = True
     return out
+
+
+def _within(occb: NDArray[np.bool_], r: float) -> NDArray[np.bool_]:
+    """The cells within ``r`` cells of an occupied one (centre to centre), as
+    ``ndimage.distance_transform_edt(~occb) <= r``, exactly.
+
+    Two 1-D passes instead of the full transform, which cost 1.4 ms an outline on the barn's 35k-cell
+    raster against 0.5: a cell whose nearest occupied cell in its own column is g rows away covers the
+    cells of its row within h(g) = isqrt(K - g^2) columns of it, K the largest squared distance that
+    passes (the transform's distances are square roots of whole numbers); and a cell is covered when
+    an interval reaching it starts at or left of it or ends at or right of it: running extrema along
+    the rows.  Small integers (int16 when they fit), computed in place: the running extrema do not
+    vectorise, so the bytes they walk are the cost.
+    """
+    if not occb.any():  # no feature: scipy measures from outside the raster, and that is what it means here
+        return ndimage.distance_transform_edt(~occb) <= r
+    ny, nx = occb.shape
+    if r >= math.sqrt((ny - 1) ** 2 + (nx - 1) ** 2):  # no two cells are farther apart
+        return np.ones_like(occb)
+    k = math.floor(r * r) if r >= 0 else -1
+    while math.sqrt(k + 1) <= r:  # r's own rounding decides, as the transform's sqrt(d^2) <= r does
+        k += 1
+    while k >= 0 and math.sqrt(k) > r:
+        k -= 1
+    if k < 0:
+        return np.zeros_like(occb)
+    g_max = math.isqrt(k) + 1  # a gap this long or longer covers nothing
+    dtype = np.int16 if ny + nx + g_max < np.iinfo(np.int16).max else np.int32
+    reach = np.array([math.isqrt(k - g * g) for g in range(g_max)] + [-1], dtype=dtype)
+    rows = np.arange(ny, dtype=dtype)[:, None]
+    above = np.where(occb, rows, dtype(-g_max))  # the nearest occupied row at or above, then below
+    np.maximum.accumulate(above, axis=0, out=above)
+    below = np.where(occb, rows, dtype(ny + g_max))[::-1]
+    np.minimum.accumulate(below, axis=0, out=below)
+    gap = rows - above
+    np.minimum(gap, below[::-1] - rows, out=gap)
+    np.minimum(gap, g_max, out=gap)
+    h = reach[gap]
+    cols = np.arange(nx, dtype=dtype)
+    # A cell that covers nothing (h = -1) reaches one column short of itself either way.
+    right = np.add(cols, h)
+    np.maximum.accumulate(right, axis=1, out=right)
+    left = np.subtract(cols, h)[:, ::-1]
+    np.minimum.accumulate(left, axis=1, out=left)
+    return (right >= cols) | (left[:, ::-1] <= cols)
 
 
 def _dilate(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
