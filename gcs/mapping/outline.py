@@ -392,32 +392,58 @@ def _within(occb: NDArray[np.bool_], r: float) -> NDArray[np.bool_]:
     return (right >= cols) | (left[:, ::-1] <= cols)
 
 
+def _box(mask: NDArray[np.bool_], margin: int) -> tuple[slice, slice] | None:
+    """The bounding box of the set cells of ``mask`` grown by ``margin`` cells each way (within the
+    raster), None when there are none: the morphology below works in it, not the whole raster,
+    whose unseen fill's 15 m pad is mostly empty until that fill (a third of the barn's raster is
+    in the box of its returns' closing)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not len(rows):
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    ny, nx = mask.shape
+    return (slice(max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, ny)),
+            slice(max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, nx)))
+
+
 def _dilate(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
     """``k`` >= 1 dilations by the 4-neighbour cross, as ``ndimage.binary_dilation(mask, cross, k)``:
     each pass ORs the mask shifted one cell each way. scipy's visits every cell through its
-    structuring element, 16x slower a pass on a barn's raster (0.27 against 0.017 ms)."""
-    out = mask.copy()
+    structuring element, 16x slower a pass on a barn's raster (0.27 against 0.017 ms).
+    Nothing grows more than ``k`` cells past the set cells' box: the passes run in that."""
+    out = np.zeros_like(mask)
+    box = _box(mask, k)
+    if box is None:
+        return out
+    work = mask[box].copy()
     for _ in range(k):
-        prev = out.copy()
-        out[1:] |= prev[:-1]
-        out[:-1] |= prev[1:]
-        out[:, 1:] |= prev[:, :-1]
-        out[:, :-1] |= prev[:, 1:]
+        prev = work.copy()
+        work[1:] |= prev[:-1]
+        work[:-1] |= prev[1:]
+        work[:, 1:] |= prev[:, :-1]
+        work[:, :-1] |= prev[:, 1:]
+    out[box] = work
     return out
 
 
 def _erode(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
     """``k`` >= 1 erosions by the cross, as ``ndimage.binary_erosion(mask, cross, k)``: outside the
-    raster counts as empty (scipy's ``border_value=0``), so the edge cells erode too."""
-    out = mask.copy()
+    raster counts as empty (scipy's ``border_value=0``), so the edge cells erode too.
+    In the set cells' box: past its edges all is empty, as past the raster's."""
+    out = np.zeros_like(mask)
+    box = _box(mask, 0)
+    if box is None:
+        return out
+    work = mask[box].copy()
     for _ in range(k):
-        prev = out.copy()
-        out[1:] &= prev[:-1]
-        out[:-1] &= prev[1:]
-        out[:, 1:] &= prev[:, :-1]
-        out[:, :-1] &= prev[:, 1:]
-        out[0] = out[-1] = False
-        out[:, 0] = out[:, -1] = False
+        prev = work.copy()
+        work[1:] &= prev[:-1]
+        work[:-1] &= prev[1:]
+        work[:, 1:] &= prev[:, :-1]
+        work[:, :-1] &= prev[:, 1:]
+        work[0] = work[-1] = False
+        work[:, 0] = work[:, -1] = False
+    out[box] = work
     return out
 
 
@@ -428,14 +454,21 @@ def _fill_holes(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
     Found by labelling the background once. scipy's own grows the outside in
     from the edge one dilation per pass until nothing changes, a pass per
     cell of the way in: 0.86 against 0.31 ms on a barn's raster, twice per
-    outline.
+    outline.  Labelled in the set cells' box grown by a cell: the rows and
+    columns round it are empty right across the raster, so whatever reaches
+    the box's edge reaches the raster's (0.31 -> 0.1 ms for the closing's).
     """
-    lab, _ = ndimage.label(~mask)
+    box = _box(mask, 1)
+    if box is None:
+        return mask.copy()
+    lab, _ = ndimage.label(~mask[box])
     outside = np.zeros(int(lab.max()) + 1, dtype=bool)
     for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
         outside[edge] = True
     outside[0] = False  # label 0 is the mask itself
-    return ~outside[lab]
+    out = mask.copy()
+    out[box] = ~outside[lab]
+    return out
 
 
 def _simple(ring: F64) -> F64 | None:
