@@ -200,11 +200,18 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     # A piece no return falls in is fill alone (a shadow that ran on past a corner): no obstacle.
     held = np.zeros(n + 1, dtype=bool)
     held[lab[ij[solid, 1], ij[solid, 0]]] = True
+    # A ring of zeros round the field: every contour of a piece is closed.
+    xs_pad = np.concatenate([[xs[0] - c], xs, [xs[-1] + c]])
+    ys_pad = np.concatenate([[ys[0] - c], ys, [ys[-1] + c]])
     for k in np.flatnonzero((areas >= s.min_area_m2) & held[1:]) + 1:
-        # A ring of zeros round the field: every contour of the piece is closed.
-        z = np.pad((lab == k).astype(np.float64), 1)
-        gen = contourpy.contour_generator(x=np.concatenate([[xs[0] - c], xs, [xs[-1] + c]]),
-                                          y=np.concatenate([[ys[0] - c], ys, [ys[-1] + c]]), z=z)
+        # Traced in the piece's box and the zero cells round it, a part of that padded field: the
+        # same quads in the same order, so the same lines, at a fraction of contourpy's cost.
+        piece = lab == k
+        box = _box(piece, 0)
+        assert box is not None  # the piece holds a return
+        rows, cols = box
+        z = np.pad(piece[rows, cols].astype(np.float64), 1)
+        gen = contourpy.contour_generator(x=xs_pad[cols.start:cols.stop + 2], y=ys_pad[rows.start:rows.stop + 2], z=z)
         lines = gen.lines(0.5)
         if not lines:
             continue
