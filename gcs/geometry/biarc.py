@@ -220,19 +220,26 @@ class Arcs:
         i = np.asarray(i, dtype=np.intp)
         u = np.asarray(u, dtype=np.float64)
         i, u = np.broadcast_arrays(i, u)
-        s = self.start[i]
+        # The (n, 2) rows are gathered by np.take: fancy indexing them was 5x slower, half the cost of
+        # a splinegon's fine ring (`Splinegon.is_simple`, 2000 points).
+        s = np.take(self.start, i, axis=0)
         seg = self.is_segment[i]
         # Arcs: start + (R(phi) - I)(s - c), with cos(phi) - 1 = -2 sin^2(phi/2): no
         # cancellation of radius-sized numbers, exact at u = 0.
         phi = self.sweep[i] * u
-        sc = s - np.where(seg[..., None], s, self.center[i])
+        sc = s - np.take(self._pivot, i, axis=0)
         cm1 = -2.0 * np.sin(0.5 * phi) ** 2
         sn = np.sin(phi)
         d_arc = np.stack([cm1 * sc[..., 0] - sn * sc[..., 1], sn * sc[..., 0] + cm1 * sc[..., 1]], axis=-1)
-        d_seg = self.chord[i] * u[..., None]
+        d_seg = np.take(self.chord, i, axis=0) * u[..., None]
         out = s + np.where(seg[..., None], d_seg, d_arc)
         # u = 1 is the stored end exactly (a closed chain then closes bitwise).
-        return np.where((u == 1.0)[..., None], self.end[i], out)
+        return np.where((u == 1.0)[..., None], np.take(self.end, i, axis=0), out)
+
+    @cached_property
+    def _pivot(self) -> F64:
+        """(n, 2) what `point_at` turns about: an arc's centre, a segment's start (a zero offset)."""
+        return np.where(self.is_segment[:, None], self.start, self.center)
 
     def sample(self, tol: float = 0.05) -> F64:
         """Points along all arcs in order, chord sagitta <= `tol` -> (m, 2).
