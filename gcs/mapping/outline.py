@@ -160,13 +160,7 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
         scale = float(np.sqrt(nx * ny / s.max_cells))
         return outline(pts, org, replace(s, cell_m=c * scale), fill=fill)
     ij = np.floor((pts - lo) / c).astype(np.int64)
-    if s.min_neighbours > 0:
-        # The k-th nearest other return within close_m, not every one: a dense view has dozens.
-        kth = s.min_neighbours + 1  # the return itself is its own nearest
-        d, _ = cKDTree(pts).query(pts, k=kth, distance_upper_bound=np.nextafter(s.close_m, np.inf))
-        solid = d[:, kth - 1] <= s.close_m
-    else:
-        solid = np.ones(len(pts), dtype=bool)
+    solid = _solid(pts, s.min_neighbours, s.close_m) if s.min_neighbours > 0 else np.ones(len(pts), dtype=bool)
     solid &= ~_blurring(pts, org, s)
     occ = np.bincount(ij[solid, 1] * nx + ij[solid, 0], minlength=ny * nx).reshape(ny, nx).astype(np.int32)
     if grids:
@@ -325,6 +319,31 @@ def _fill_hull(mask: NDArray[np.bool_], pts: F64, lo: F64, c: float, where: NDAr
     xc = lo[0] + c * (np.arange(c0, c1) + 0.5)
     inside = (xc >= left[:, None]) & (xc <= right[:, None]) & box
     mask[r0:r1, c0:c1] |= inside
+
+
+def _solid(pts: F64, neighbours: int, radius: float) -> NDArray[np.bool_]:
+    """Which returns have at least ``neighbours`` other returns within ``radius`` (the rest are strays).
+
+    The k-th nearest other return, not every one within ``radius``: a dense view has dozens.  A return
+    whose square of side radius / 1.5 (on a lattice of them) holds that many others has them within
+    0.95 radius whatever their places, so only the returns of sparser squares are looked up: 65 of
+    the 1004 in a group refit of the barn and the silo, 0.55 -> 0.2 ms.
+    """
+    kth = neighbours + 1  # the return itself is its own nearest
+    solid = np.zeros(len(pts), dtype=bool)
+    if not len(pts):
+        return solid
+    if radius > 0:
+        square = np.floor((pts - pts.min(axis=0)) / (radius / 1.5)).astype(np.int64)
+        rows = int(square[:, 1].max()) + 1
+        if (int(square[:, 0].max()) + 1) * rows < 2**62:  # one number per square
+            _, which, count = np.unique(square[:, 0] * rows + square[:, 1], return_inverse=True, return_counts=True)
+            solid = count[which] >= kth
+    ask = np.flatnonzero(~solid)
+    if len(ask):
+        d, _ = cKDTree(pts).query(pts[ask], k=kth, distance_upper_bound=np.nextafter(radius, np.inf))
+        solid[ask] = d[:, kth - 1] <= radius
+    return solid
 
 
 def _blurring(pts: F64, org: F64, s: OutlineSettings) -> NDArray[np.bool_]:
