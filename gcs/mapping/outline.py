@@ -613,13 +613,25 @@ def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
     x0 = (o[:, 0] + u[:, 0] * t_in - lo[0]) * inv
     y0 = (o[:, 1] + u[:, 1] * t_in - lo[1]) * inv
     dx, dy = u[:, 0] * (step * inv), u[:, 1] * (step * inv)
+    # Each ray's values are repeated over its samples (np.repeat: 5x cheaper than gathering them by
+    # the samples' ray numbers), and the products made in place: on the 113k samples of a barn's
+    # outline each temporary is a megabyte, and fresh ones were most of this function's time.
     ray = np.repeat(np.arange(len(span)), counts)
     k = np.arange(len(ray), dtype=np.float64)
     k -= np.repeat((np.cumsum(counts) - counts).astype(np.float64), counts)
-    fx = x0[ray] + k * dx[ray]
-    fy = y0[ray] + k * dy[ray]
-    ix, iy = fx.astype(np.intp), fy.astype(np.intp)  # truncation is floor where fx, fy >= 0
-    inb = (fx >= 0) & (ix < nx) & (fy >= 0) & (iy < ny)
-    iy *= nx
-    iy += ix
-    return ray[inb], iy[inb]
+    fx = np.repeat(dx, counts)
+    fx *= k
+    fx += np.repeat(x0, counts)
+    fy = np.repeat(dy, counts)
+    fy *= k
+    fy += np.repeat(y0, counts)
+    inb = (fx >= 0) & (fy >= 0)
+    np.trunc(fx, out=fx)  # the column and row: truncation is floor where fx, fy >= 0
+    np.trunc(fy, out=fy)
+    inb &= (fx < nx) & (fy < ny)
+    fy *= nx  # the flat index, exact in floats (whole numbers far below 2^53), converted once
+    fy += fx
+    cell = fy.astype(np.intp)
+    if inb.all():  # the usual case: the samples start and end inside the raster
+        return ray, cell
+    return ray[inb], cell[inb]
