@@ -441,14 +441,15 @@ def _dilate(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
     box = _box(mask, k)
     if box is None:
         return out
-    work = mask[box].copy()
+    work, flat, step = _padded(mask[box])
     for _ in range(k):
-        prev = work.copy()
-        work[1:] |= prev[:-1]
-        work[:-1] |= prev[1:]
-        work[:, 1:] |= prev[:, :-1]
-        work[:, :-1] |= prev[:, 1:]
-    out[box] = work
+        prev = flat.copy()
+        flat[1:] |= prev[:-1]
+        flat[:-1] |= prev[1:]
+        flat[step:] |= prev[:-step]
+        flat[:-step] |= prev[step:]
+        work[:, -1] = False  # what ran into the spare column would run on into the next row
+    out[box] = work[:, :-1]
     return out
 
 
@@ -460,17 +461,26 @@ def _erode(mask: NDArray[np.bool_], k: int) -> NDArray[np.bool_]:
     box = _box(mask, 0)
     if box is None:
         return out
-    work = mask[box].copy()
+    work, flat, step = _padded(mask[box])
     for _ in range(k):
-        prev = work.copy()
-        work[1:] &= prev[:-1]
-        work[:-1] &= prev[1:]
-        work[:, 1:] &= prev[:, :-1]
-        work[:, :-1] &= prev[:, 1:]
+        prev = flat.copy()
+        flat[1:] &= prev[:-1]  # the empty spare column erodes the first and last columns
+        flat[:-1] &= prev[1:]
+        flat[step:] &= prev[:-step]
+        flat[:-step] &= prev[step:]
         work[0] = work[-1] = False
-        work[:, 0] = work[:, -1] = False
-    out[box] = work
+    out[box] = work[:, :-1]
     return out
+
+
+def _padded(part: NDArray[np.bool_]) -> tuple[NDArray[np.bool_], NDArray[np.bool_], int]:
+    """``part`` with an empty column after its last, and that array flat, and its row length: one
+    cell left or right is one element along the flat array, up or down one row length, so each
+    shift of `_dilate` and `_erode` is one contiguous pass (half the time of shifting 2-D views)."""
+    rows, cols = part.shape
+    work = np.zeros((rows, cols + 1), dtype=bool)
+    work[:, :cols] = part
+    return work, work.ravel(), cols + 1
 
 
 def _fill_holes(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
