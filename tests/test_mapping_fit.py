@@ -182,6 +182,57 @@ def test_dilation_and_erosion_by_the_cross_are_scipys(ny: int, nx: int, density:
 
 
 @settings(max_examples=200, deadline=None)
+@given(st.integers(1, 50), st.integers(1, 50), st.integers(0, 3), st.integers(0, 4), st.integers(0, 2**32 - 1))
+def test_a_few_blobs_anywhere_are_dilated_eroded_and_filled_as_scipy_does(ny: int, nx: int, blobs: int, k: int,
+                                                                          seed: int) -> None:
+    # Sparse masks, their set cells' box anywhere (at an edge too): the box the morphology works in.
+    from scipy import ndimage
+
+    from gcs.mapping.outline import _dilate, _erode, _fill_holes
+
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((ny, nx), dtype=bool)
+    for _ in range(blobs):
+        y, x = int(rng.integers(0, ny)), int(rng.integers(0, nx))
+        part = mask[max(0, y - 6):y + 6, max(0, x - 6):x + 6]
+        part |= rng.random(part.shape) < 0.8
+    cross = ndimage.generate_binary_structure(2, 1)
+    assert np.array_equal(_fill_holes(mask), ndimage.binary_fill_holes(mask))
+    assert np.array_equal(_dilate(mask, k), ndimage.binary_dilation(mask, cross, k) if k else mask)
+    assert np.array_equal(_erode(mask, k), ndimage.binary_erosion(mask, cross, k) if k else mask)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 60), st.integers(1, 60), st.sampled_from([0.0, 0.002, 0.02, 0.2]),
+       st.sampled_from([0.0, 1.0, 2.5, 8.0, 16.0, 30.0, 2**0.5, 50**0.5, 1e9]), st.integers(0, 2**32 - 1))
+def test_the_cells_within_a_distance_are_those_of_scipys_distance_transform(ny: int, nx: int, density: float,
+                                                                           r: float, seed: int) -> None:
+    from scipy import ndimage
+
+    from gcs.mapping.outline import _within
+
+    occ = np.random.default_rng(seed).random((ny, nx)) < density
+    assert np.array_equal(_within(occ, r), ndimage.distance_transform_edt(~occ) <= r)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 300), st.sampled_from([1.0, 5.0, 30.0, 1000.0]), st.booleans(), st.integers(1, 5),
+       st.sampled_from([0.0, 1.0, 2.5, 4.0]), st.integers(0, 2**32 - 1))
+def test_strays_are_those_of_a_nearest_neighbour_query_of_every_return(n: int, spread: float, on_grid: bool, k: int,
+                                                                       radius: float, seed: int) -> None:
+    # On a grid: duplicates and neighbours exactly radius away.
+    from scipy.spatial import cKDTree
+
+    from gcs.mapping.outline import _solid
+
+    pts = np.random.default_rng(seed).random((n, 2)) * spread
+    if on_grid:
+        pts = np.round(pts)
+    d, _ = cKDTree(pts).query(pts, k=k + 1, distance_upper_bound=np.nextafter(radius, np.inf))
+    assert np.array_equal(_solid(pts, k, radius), d[:, k] <= radius)
+
+
+@settings(max_examples=200, deadline=None)
 @given(st.integers(0, 40), st.integers(1, 8), st.floats(5.0, 100.0), st.integers(0, 2**32 - 1))
 def test_vertex_windows_hold_the_returns_within_them_round_the_ring(n: int, k: int, length: float, seed: int) -> None:
     from gcs.mapping.fit import _windows
