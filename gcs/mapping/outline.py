@@ -327,7 +327,7 @@ def _solid(pts: F64, neighbours: int, radius: float) -> NDArray[np.bool_]:
     The k-th nearest other return, not every one within ``radius``: a dense view has dozens.  A return
     whose square of side radius / 1.5 (on a lattice of them) holds that many others has them within
     0.95 radius whatever their places, so only the returns of sparser squares are looked up: 65 of
-    the 1004 in a group refit of the barn and the silo, 0.55 -> 0.2 ms.
+    the 1004 in a group refit of the barn and the silo, 0.52 -> 0.24 ms.
     """
     kth = neighbours + 1  # the return itself is its own nearest
     solid = np.zeros(len(pts), dtype=bool)
@@ -421,8 +421,8 @@ def _within(occb: NDArray[np.bool_], r: float) -> NDArray[np.bool_]:
 def _box(mask: NDArray[np.bool_], margin: int) -> tuple[slice, slice] | None:
     """The bounding box of the set cells of ``mask`` grown by ``margin`` cells each way (within the
     raster), None when there are none: the morphology below works in it, not the whole raster,
-    whose unseen fill's 15 m pad is mostly empty until that fill (a third of the barn's raster is
-    in the box of its returns' closing)."""
+    whose 15 m pad for the unseen fill is empty until that fill (the closing of the returns keeps
+    to half to two thirds of the raster on the bundled worlds' obstacles)."""
     rows = np.flatnonzero(mask.any(axis=1))
     if not len(rows):
         return None
@@ -492,7 +492,7 @@ def _fill_holes(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
     cell of the way in: 0.86 against 0.31 ms on a barn's raster, twice per
     outline.  Labelled in the set cells' box grown by a cell: the rows and
     columns round it are empty right across the raster, so whatever reaches
-    the box's edge reaches the raster's (0.31 -> 0.1 ms for the closing's).
+    the box's edge reaches the raster's (0.31 -> 0.16 ms for the barn's closing).
     """
     box = _box(mask, 1)
     if box is None:
