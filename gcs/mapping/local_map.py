@@ -60,9 +60,12 @@ class MapSettings:
     align_gain: float = 0.9
     explain_m: float = 1.5
     explain_fraction: float = 0.9
-    explain_sample: int = 400
+    # 200 and 100 (session 11; were 400 and 150): the cold fusion of 50 obstacles 136 -> 118 ms (median
+    # of 12, alternated), and 16 demo replays' final maps 0.9055 -> 0.9054 mean IoU, the bundled worlds'
+    # orbit maps within 0.001 (docs/mapping.md, "Speed").
+    explain_sample: int = 200
     explain_align_steps: int = 4
-    explain_align_sample: int = 150
+    explain_align_sample: int = 100
     # Two vehicles' biases of 2.5 m per axis differ by more than 10 m about one time in fifty; a
     # larger "offset" is more likely the fit sliding along a shape than a bias: refitted instead.
     # (Two like obstacles within the link distance are one group either way, and a refit's outline
