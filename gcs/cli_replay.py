@@ -19,24 +19,29 @@ a map); the global map is fused at the end.  Progress goes to stderr.
 Bad input ends with exit status 2 and one line saying what is wrong, and
 nothing written: a file from which no MAVLink frame decodes, or most of
 whose bytes are in no tlog record (not a tlog; a raw MAVLink stream is
-refused from its first byte), a ``--home`` over 50 km from the vehicles'
-first fixes, or an ``--out`` that is not and cannot be made a writable
+refused from its first byte), a ``--home`` over 100 km from a vehicle's
+first global fix, or an ``--out`` that is not and cannot be made a writable
 directory, which is checked before the replay.  A damaged tlog is
 replayed from the records that are whole, with a warning saying how many
 bytes and frames were passed over (and ``replay.json`` counting them).
-The three outputs are put in place together, after all were written;
-Ctrl-C writes none of them.
+The three outputs are renamed into place one after another once all three
+are written (a Ctrl-C then waits for the renames); an interrupted or
+refused replay leaves the previous ones as they were.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -79,7 +84,8 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--out", type=Path, required=True, help="directory for map.geojson, tracks.csv and replay.json")
     r.add_argument("--home", type=_home, default=None,
                    help="local frame origin LON,LAT[,ALT] in degrees and metres MSL (ALT default 0; default: "
-                        "the first HOME_POSITION or fix heard); refused when the vehicles are over 50 km from it")
+                        "the first HOME_POSITION or fix heard); refused when a vehicle's first fix is over 100 km "
+                        "from it")
     r.add_argument("--vertices", type=whole(16, 64, " (splinegon vertices per obstacle)"), default=20,
                    help="splinegon vertices per obstacle (16-64, default 20)")
     r.add_argument("--update-every", type=positive, default=10.0,
@@ -126,19 +132,23 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     t0 = time.perf_counter()
     last_report = t0
     stats = TlogStats()
-    near_home: set[int] = set()  # vehicles whose first pose was checked against ``home``
+    near_home: set[int] = set()  # vehicles whose first global fix was checked against ``home``
     for _, msg in decode_tlog(path, stats):
         sysid = msg.get_srcSystem()
         session.feed(sysid, msg)
+        if home is not None and sysid not in near_home and session.frame is not None \
+                and msg.get_srcComponent() == 1:  # the autopilot's, as the session takes them
+            lonlat = _global_fix(msg)
+            if lonlat is not None:
+                near_home.add(sysid)
+                x, y = session.frame.to_enu(*lonlat)
+                _check_home(home, sysid, math.hypot(float(x), float(y)))
         if msg.get_type() in _POSITION_MESSAGES:
             t = tracker.time(sysid)
             if t is not None and tracks.due(sysid, t):
                 pose = tracker.pose(sysid)
                 if pose is not None:
                     tracks.offer(sysid, pose)
-                    if home is not None and sysid not in near_home:
-                        near_home.add(sysid)
-                        _check_home(home, sysid, math.hypot(pose.x, pose.y))
         if progress and time.perf_counter() - last_report > 2.0:
             last_report = time.perf_counter()
             n = len(session.tracker.sysids())
@@ -158,6 +168,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "records": stats.records,
         # damage: bytes in no record (passed over to the next good one), frames whose CRC failed
         "bytes_skipped": stats.bytes_skipped,
+        "bytes_tail": stats.bytes_tail,  # the log's end: a last record cut off, or zeros (not damage)
         "bad_crc": stats.frames.bad_crc,
         "unknown_ids": stats.frames.unknown_id,  # frames of messages the dialect does not define
         "messages": session.counters["messages"],
@@ -184,7 +195,9 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
 
 
 _POSITION_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POSITION_NED"})
-MAX_HOME_DISTANCE_M = 50_000.0  # a vehicle's first fix farther than this from --home: a wrong home
+# A vehicle's first global fix farther than this from --home: a wrong home (LON,LAT swapped is
+# hundreds to thousands of km off; a search area is tens of km across).
+MAX_HOME_DISTANCE_M = 100_000.0
 MAX_SKIPPED_SHARE = 0.5  # of a file's bytes in no tlog record: it is not a tlog
 
 
@@ -198,6 +211,17 @@ def _check_home(home: tuple[float, float, float], sysid: int, dist_m: float) -> 
     if dist_m > MAX_HOME_DISTANCE_M:
         raise FarFromHome(f"vehicle {sysid}'s first fix is {dist_m / 1e3:.0f} km from --home "
                           f"{home[0]},{home[1]} (LON,LAT swapped?); leave --home out to take the vehicles' own")
+
+
+def _global_fix(msg: Any) -> tuple[float, float] | None:
+    """(lon, lat) of a GLOBAL_POSITION_INT or a GPS_RAW_INT with a fix; None for other messages.
+    Read here, not from the filter: a first pose from LOCAL_POSITION_NED sits at the frame's origin."""
+    kind = msg.get_type()
+    if kind == "GLOBAL_POSITION_INT" or (kind == "GPS_RAW_INT" and msg.fix_type >= 2):
+        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+        if (lat, lon) != (0.0, 0.0) and abs(lat) <= 90.0 and abs(lon) <= 180.0:
+            return lon, lat
+    return None
 
 
 def _area(shape: Any) -> float:
@@ -305,23 +329,50 @@ def _check_out(out: Path) -> None:
         fd, probe = tempfile.mkstemp(prefix=".gcs-replay-", dir=base)
     except OSError as exc:
         raise _Refused(f"--out {out}: cannot write in {base}: {exc.strerror or exc}") from None
-    os.close(fd)
-    os.unlink(probe)
+    try:
+        os.close(fd)
+    finally:
+        os.unlink(probe)
     for name in OUTPUTS:
         if (out / name).is_dir():
             raise _Refused(f"--out {out}: {out / name} is a directory")
 
 
 def _write_all(files: dict[Path, str]) -> None:
-    """Write every output through a temporary file, then put them all in place: a failed write
-    leaves the previous outputs whole and together, not cut off or a new map beside an old summary."""
-    tmps = {path: path.with_name(f".{path.name}.tmp") for path in files}
+    """Write every output to a temporary file of its own beside it, then rename them into place.
+
+    A failed or interrupted write leaves the previous outputs as they were, not a cut-off map or a
+    new map beside an old summary, and no temporary file behind.  A Ctrl-C during the renames
+    (microseconds) is ignored: after the first, stopping would leave a mix, and the replay is done.
+    A rename can still fail after another succeeded (a file of another owner in a sticky
+    directory); the error says which.
+    """
+    tmps: dict[Path, Path] = {}
     try:
         for path, text in files.items():
-            tmps[path].write_text(text, encoding="utf-8")
-        for path, tmp in tmps.items():
-            os.replace(tmp, path)
+            fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            tmps[path] = Path(name)
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+        with _sigint_ignored():
+            for path, tmp in tmps.items():
+                os.replace(tmp, path)
     except OSError as exc:
+        raise _Refused(f"cannot write {exc.filename or 'the outputs'}: {exc.strerror or exc}") from None
+    finally:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
-        raise _Refused(f"cannot write {exc.filename or 'the outputs'}: {exc.strerror or exc}") from None
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ctrl-C does nothing inside the block (signal handlers belong to the main thread: elsewhere
+    there is none to change)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -75,10 +75,10 @@ def test_a_damaged_record_in_the_middle_loses_only_itself(tmp_path: Path) -> Non
     off = sum(8 + len(r.frame) for r in good[:7])
     data[off + 8] = 0x00  # record 8's frame magic: the old reader stopped here and lost 13 records
     path.write_bytes(bytes(data))
-    skipped = [0]
-    got = list(read_records(path, skipped))
+    stats = TlogStats()
+    got = list(read_records(path, stats))
     assert [r.frame for r in got] == [r.frame for r in good[:7] + good[8:]]
-    assert skipped[0] == 8 + len(good[7].frame)
+    assert stats.bytes_skipped == 8 + len(good[7].frame) and stats.bytes_tail == 0
 
 
 def test_a_tlog_with_random_damage_replays_what_is_left(tmp_path: Path) -> None:
@@ -176,3 +176,39 @@ def test_the_stats_count_what_damage_cost(tmp_path: Path) -> None:
     stats = TlogStats()
     assert len(list(decode_tlog(path, stats))) == 28
     assert stats.records == 29 and stats.bytes_skipped == 8 + len(frames[10]) and stats.frames.bad_crc == 1
+
+
+@pytest.mark.parametrize("tail", [b"", b"\0" * 2000, "stamp+1", "stamp+2", "half"])
+def test_a_log_that_ends_in_a_cut_record_or_zeros_loses_nothing_and_is_not_damage(tmp_path: Path, tail) -> None:
+    # A power cut leaves zeros after the last record, a killed logger a record cut anywhere (after 1 or
+    # 2 bytes of its frame, the header is not even whole): the normal ends of a log.
+    path = tmp_path / "end.tlog"
+    frames = _write(path, 20)
+    data = path.read_bytes()
+    last = data[-(8 + len(frames[-1])):]
+    cut = {"stamp+1": last[:9], "stamp+2": last[:10], "half": last[:20]}
+    path.write_bytes(data + (tail if isinstance(tail, bytes) else cut[tail]))
+    stats = TlogStats()
+    assert [r.frame for r in read_records(path, stats)] == frames
+    assert stats.bytes_skipped == 0 and stats.bytes_tail == path.stat().st_size - len(data)
+
+
+def test_one_record_then_a_torn_one_keeps_the_first(tmp_path: Path) -> None:
+    path = tmp_path / "torn.tlog"
+    frames = _write(path, 2)
+    data = path.read_bytes()
+    path.write_bytes(data[:-5])
+    stats = TlogStats()
+    assert [r.frame for r in read_records(path, stats)] == frames[:1] and stats.bytes_skipped == 0
+
+
+def test_finding_the_next_record_is_linear_in_the_damage(tmp_path: Path) -> None:
+    # Every 0xFD a candidate that fails, and no 0xFE at all: the reader looked for the next 0xFE from
+    # every candidate again, so 1.6 MB took 8.5 s (4x the bytes, 12x the time).
+    path = tmp_path / "fd.tlog"
+    frames = _write(path, 1)
+    path.write_bytes(path.read_bytes() + b"\xfd\x00" * 400_000)
+    t0 = time.process_time()
+    stats = TlogStats()
+    assert [r.frame for r in read_records(path, stats)] == frames
+    assert stats.bytes_skipped == 800_000 and time.process_time() - t0 < 5.0

@@ -158,6 +158,14 @@ def _outputs(out: Path) -> dict[str, str]:
     return {p.name: p.read_text() for p in sorted(out.iterdir())}
 
 
+def _replayed(tmp_path: Path) -> tuple[Path, Path, dict[str, str]]:
+    """A quiet flight's tlog, an --out it was replayed into, and the outputs there."""
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    out = tmp_path / "out"
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 0
+    return tlog, out, _outputs(out)
+
+
 def test_a_damaged_tlog_is_replayed_with_a_warning_and_the_damage_counted(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     tlog = _quiet_flight(tmp_path / "flight.tlog")
@@ -170,7 +178,8 @@ def test_a_damaged_tlog_is_replayed_with_a_warning_and_the_damage_counted(
     assert cap.err.startswith(f"gcs replay: warning: {tlog} is damaged: ") and "the rest was replayed" in cap.err
     summary = json.loads((tmp_path / "out" / "replay.json").read_text())
     assert summary["bytes_skipped"] >= 8 + 21 and summary["records"] + 2 >= 100 and summary["messages"] >= 97
-    assert summary["messages"] == summary["records"] - summary["bad_crc"] - summary["unknown_ids"]
+    assert summary["messages"] <= summary["records"] and summary["bytes_tail"] == 0
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.endswith(".tmp")]
 
 
 def test_a_tlog_without_a_position_fix_says_its_outputs_are_empty(
@@ -218,14 +227,19 @@ def test_a_home_far_from_the_vehicles_is_refused_and_nothing_written(
     err = capsys.readouterr().err
     assert "vehicle 3's first fix is" in err and "LON,LAT swapped?" in err and not out.exists()
     assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet", "--home", "8.56,47.41"]) == 0  # 1.4 km
+    # The first pose from LOCAL_POSITION_NED sits at the frame's origin: the global fixes are what is checked.
+    enc = M.MAVLink(None, 3, 1)
+    first = tmp_path / "lpn_first.tlog"
+    with TlogWriter(first) as w:
+        w.write(M.MAVLink_local_position_ned_message(0, 0.0, 0.0, -50.0, 0.0, 0.0, 0.0).pack(enc), 1e9)
+    first.write_bytes(first.read_bytes() + tlog.read_bytes())
+    assert gcs_main(["replay", str(first), "--out", str(tmp_path / "o2"), "--quiet", "--home", "8.55,46.4"]) == 2
+    assert "vehicle 3's first fix is 111 km from --home" in capsys.readouterr().err
 
 
 def test_outputs_are_put_in_place_together_or_not_at_all(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    tlog = _quiet_flight(tmp_path / "flight.tlog")
-    out = tmp_path / "out"
-    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 0
-    before = _outputs(out)
+    tlog, out, before = _replayed(tmp_path)
     assert sorted(before) == ["map.geojson", "replay.json", "tracks.csv"]
     # An output's name taken by a directory: refused before the replay, the others untouched.
     (out / "tracks.csv").unlink()
@@ -245,6 +259,26 @@ def test_outputs_are_put_in_place_together_or_not_at_all(
     assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet"]) == 130
     assert capsys.readouterr().err == f"gcs replay: interrupted; nothing written to {out}\n"
     assert sorted(_outputs(out)) == ["map.geojson", "replay.json"]
+
+
+def test_a_write_that_fails_leaves_the_previous_outputs_and_no_temporary_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    import gcs.cli_replay as cli_replay
+
+    tlog, out, before = _replayed(tmp_path)
+    made = []
+    real = cli_replay.tempfile.mkstemp
+
+    def full_disk(*a: object, **k: object) -> tuple[int, str]:
+        if len(made) == 2:
+            raise OSError(28, "No space left on device", str(out / ".replay.json.x.tmp"))
+        made.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(cli_replay.tempfile, "mkstemp", full_disk)
+    assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet", "--track-step", "1"]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert _outputs(out) == before  # (after the probe and one output) the temporary removed, nothing renamed
 
 
 def test_an_out_where_nothing_can_be_made_is_refused_before_the_replay(

@@ -9,6 +9,7 @@ MAVExplorer and mavlogdump), which is the test that ours are standard.
 from __future__ import annotations
 
 import asyncio
+import re
 import struct
 import time
 from dataclasses import dataclass, field
@@ -104,99 +105,102 @@ def _frame_length(data: bytes, i: int) -> int | None:
 
 #: A record whose timestamp is this far from the previous good one needs the next record to vouch for it.
 _RESYNC_WINDOW_US = 86_400 * 10**6
+_MAGIC = re.compile(rb"[\xfd\xfe]")  # one pass finds the next of either (two finds rescanned the rarer one)
 
 
 @dataclass
 class TlogStats:
-    """What a read of a tlog found: its ``records``, the bytes in none of them (``bytes_skipped``:
-    damage, or a file that is no tlog), and the codec's counters of the frames (bad CRCs...)."""
+    """What a read of a tlog found: its ``records``; ``bytes_skipped``, bytes in none of them before
+    the last (damage, or a file that is no tlog); ``bytes_tail``, what the file ends with that is no
+    whole record, the normal ends of a log (a last record cut off, the zeros of a preallocated or
+    power-cut file); and the codec's counters of the frames (bad CRCs...)."""
 
     bytes_total: int = 0
     bytes_read: int = 0  # how far the reader has come (progress)
     records: int = 0
     bytes_skipped: int = 0
+    bytes_tail: int = 0
     frames: LinkCounters = field(default_factory=LinkCounters)
 
 
-def read_records(path: str | Path, skipped: list[int] | None = None,
-                 stats: TlogStats | None = None) -> Iterator[TlogRecord]:
-    """Records in file order.
+def read_records(path: str | Path, stats: TlogStats | None = None) -> Iterator[TlogRecord]:
+    """Records in file order; ``stats``, when given, counts what was read and passed over.
 
     A damaged record (a byte flipped in a header, a torn write) does not end
     the file: the reader scans forward for the next place where a record
     plausibly starts, so the good records after the damage still come
     through; a frame that passes this test but is not one is caught by its
-    CRC in the decoder.  The bytes passed over are added to ``skipped[0]``
-    when a list is given (and to ``stats``).  A cut-off last record ends the
-    iteration quietly.
+    CRC in the decoder.  A file that ends in a cut-off record or in zeros
+    ends the iteration quietly (``bytes_tail``).
 
     A record plausibly starts where a frame's magic byte follows 8 bytes of
     timestamp and its length fits the file, and either its timestamp is
-    within a day of the last good record's, or the next record is well
-    formed too and within a day of it.  The second case is a clock that
-    jumped (a logger without a real-time clock set by NTP mid-flight, a first
-    record stamped 0): the old test, against the last good record only,
-    never took another record after such a jump and lost the rest of the
-    file without a word.  Random bytes pass it about once in 10^8 tries.
+    within a day of the last good record's, or the next record starts with
+    a magic byte too and is within a day of it.  The second case is a clock
+    that jumped (a logger without a real-time clock set by NTP mid-flight):
+    the old test, against the last good record only, never took another
+    record after such a jump and lost the rest of the file without a word.
+    The file's first record, and a last one right after a good one, are
+    taken on their form alone (a logger's first stamp may be 0).  Random
+    bytes pass about once in 10^10 tries; periodic garbage with equal
+    "stamps" passes more often, and its frames fail their CRC.
     """
     data = Path(path).read_bytes()
     i = 0
     n = len(data)
     last_us: int | None = None
-    if stats is not None:
-        stats.bytes_total = n
+    if stats is None:
+        stats = TlogStats()
+    stats.bytes_total = n
     while i + 8 < n:
         length = _frame_length(data, i + 8)
-        if length is not None and i + 8 + length <= n and _plausible(data, i, length, last_us):
+        if length is not None and i + 8 + length <= n and _plausible(data, i, length, last_us, after_good=True):
             last_us = _STAMP.unpack_from(data, i)[0]
             i += 8 + length
-            if stats is not None:
-                stats.records += 1
-                stats.bytes_read = i
+            stats.records += 1
+            stats.bytes_read = i
             yield TlogRecord(last_us * 1e-6, data[i - length:i])
             continue
         j = _resync(data, i + 1, last_us)
-        if length is not None and i + 8 + length > n and j is None and (
-                last_us is None or abs(_STAMP.unpack_from(data, i)[0] - last_us) <= _RESYNC_WINDOW_US):
-            return  # a cut-off last record
+        if j is None and (_cut_off(data, i, length) or data.count(0, i) == n - i):
+            break  # the log's end: a record cut off, or zeros
         gone = (j if j is not None else n) - i
-        if skipped is not None and skipped:
-            skipped[0] += gone
-        if stats is not None:
-            stats.bytes_skipped += gone
+        stats.bytes_skipped += gone
         if j is None:
             return
         i = j
+    stats.bytes_tail = n - i
 
 
-def _plausible(data: bytes, i: int, length: int, last_us: int | None) -> bool:
-    """Whether the well-formed record at ``i`` (frame ``length``) is taken: see `read_records`."""
+def _cut_off(data: bytes, i: int, length: int | None) -> bool:
+    """Whether a record starts at ``i`` and the file ends before its frame does (whatever its stamp)."""
+    return i + 8 < len(data) and data[i + 8] in (0xFD, 0xFE) and (length is None or i + 8 + length > len(data))
+
+
+def _plausible(data: bytes, i: int, length: int, last_us: int | None, *, after_good: bool = False) -> bool:
+    """Whether the well-formed record at ``i`` (frame ``length``) is taken (`read_records`);
+    ``after_good``: it starts where the last good record ended (or the file does)."""
     (us,) = _STAMP.unpack_from(data, i)
-    if last_us is not None and abs(us - last_us) <= _RESYNC_WINDOW_US:
+    if (last_us is not None and abs(us - last_us) <= _RESYNC_WINDOW_US) or i == 0:
         return True
-    k = i + 8 + length  # the next record vouches for this one
+    k = i + 8 + length  # the next record vouches for this one, cut off by the file's end or not
     if k == len(data):
-        return True  # the last record
-    after = _frame_length(data, k + 8) if k + 8 < len(data) else None
-    if after is None or k + 8 + after > len(data):
-        return False
-    # The file's first record is taken on its form alone: a logger's first stamp may be 0.
-    return i == 0 or abs(_STAMP.unpack_from(data, k)[0] - us) <= _RESYNC_WINDOW_US
+        return after_good  # the last record: in a damaged tail, form alone is not enough
+    return k + 8 < len(data) and data[k + 8] in (0xFD, 0xFE) \
+        and abs(_STAMP.unpack_from(data, k)[0] - us) <= _RESYNC_WINDOW_US
 
 
 def _resync(data: bytes, start: int, last_us: int | None) -> int | None:
     """The first offset >= start where a plausible record begins, else None."""
     n = len(data)
-    j = start
-    while True:
-        cands = [k for k in (data.find(b"\xfd", j + 8), data.find(b"\xfe", j + 8)) if k >= 0]
-        if not cands:
-            return None
-        k = min(cands) - 8
+    pos = start + 8
+    while (m := _MAGIC.search(data, pos)) is not None:
+        k = m.start() - 8
         length = _frame_length(data, k + 8)
         if length is not None and k + 8 + length <= n and _plausible(data, k, length, last_us):
             return k
-        j = k + 1
+        pos = m.start() + 1
+    return None
 
 
 def decode_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tuple[float, object]]:

@@ -62,7 +62,7 @@ class MapSettings:
     explain_fraction: float = 0.9
     # 200 and 100 (session 11; were 400 and 150): the cold fusion of 50 obstacles 136 -> 118 ms (median
     # of 12, alternated), and 16 demo replays' final maps 0.9055 -> 0.9054 mean IoU, the bundled worlds'
-    # orbit maps within 0.001 (docs/mapping.md, "Speed").
+    # orbit maps within 0.001 but concave with bias, +0.007 (docs/mapping.md, "Speed").
     explain_sample: int = 200
     explain_align_steps: int = 4
     explain_align_sample: int = 100

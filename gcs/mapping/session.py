@@ -8,14 +8,15 @@ vehicles' own message time.
 
 The rules: a vehicle's local map is refitted when it reports a reached
 waypoint (MISSION_ITEM_REACHED), or after ``update_every_s`` of its own
-time (looked at on each GLOBAL_POSITION_INT, or on each GPS_RAW_INT and
-LOCAL_POSITION_NED from a vehicle that sends none) without one (a loitering or hand-flown vehicle still gets a map);
+time without one (a loitering or hand-flown vehicle still gets a map);
 when a refit leaves one of its obstacles within the association's
 ``link_m`` of another vehicle's (``fuse_on_update``), the global map is
 fused at once, so the two are decided as one obstacle or several then;
 and it is fused every ``fuse_every_s`` of message time (the latest
 vehicle time heard) whatever happened, for what changes between refits
 (new obstacles of one vehicle, the rays that enclose unexplored regions).
+The schedule looks at the time on each GLOBAL_POSITION_INT, or, from a
+vehicle that has sent none yet, on each GPS_RAW_INT and LOCAL_POSITION_NED.
 All of it runs on message time, so the schedule, and with it every
 intermediate map and every global id, is the same live and in a replay.
 
