@@ -62,6 +62,25 @@ def test_a_lying_header_does_not_swallow_the_next_frames() -> None:
     assert dec.counters.unaccounted == 0
 
 
+def test_a_length_that_runs_past_a_datagram_does_not_cost_the_frames_after_it() -> None:
+    # A corrupted length byte near a datagram's end: the frame claims more than is left, and the
+    # decoder used to stop there, losing the whole frames behind it (the stub packs up to 1200 bytes).
+    fs = frames(6)
+    for mav1 in (False, True):
+        gs = frames(6, mav1=mav1) if mav1 else fs
+        lying = bytearray(gs[3])
+        lying[1] = min(255, lying[1] + 200)
+        dec = FrameDecoder(datagram=True)
+        got = dec.feed(b"".join([*gs[:3], bytes(lying), *gs[3 + 1:]]))
+        assert [m.get_msgbuf() for m in got] == [*gs[:3], *gs[4:]]
+        assert dec.counters.unaccounted == 0 and dec.counters.dropped == 0
+    # A frame really cut short at the end still counts as one dropped, its bytes as bad.
+    dec = FrameDecoder(datagram=True)
+    got = dec.feed(b"".join(fs[:5]) + fs[5][:-4])
+    assert len(got) == 5 and dec.counters.dropped == 1 and dec.counters.bytes_bad == len(fs[5]) - 4
+    assert dec.counters.bytes_skipped == 0 and dec.counters.unaccounted == 0
+
+
 def test_bad_crc_is_counted_and_neighbours_survive() -> None:
     fs = frames(30)
     bad = bytearray(fs[10])

@@ -288,6 +288,11 @@ class FrameDecoder:
         crc16 = _mcrf4xx
         layouts = _LAYOUTS
         last_seq = self._last_seq
+        # A datagram holds whole frames: one that claims more bytes than are left is damaged (a
+        # corrupted length byte), and the frames after it are looked for a byte on instead of
+        # dropping the rest of the datagram with it. Where none follows, it was a frame cut short:
+        # the books are put back as they stood there (``cut``) and it counts as one dropped.
+        cut: tuple[int, int, int, int, int] | None = None
         while i < n:
             b = buf[i]
             if b == MAGIC_V2 or b == MAGIC_V1:
@@ -303,9 +308,9 @@ class FrameDecoder:
                 c.bytes_skipped += j - i
                 i = j
                 b = buf[j]
-            if b == MAGIC_V2:
-                if n - j < 10:
-                    break
+            if (b == MAGIC_V2 and n - j < 10) or (b == MAGIC_V1 and n - j < 6):
+                total = n - j + 1  # the header itself runs past the end
+            elif b == MAGIC_V2:
                 length, incompat = buf[j + 1], buf[j + 2]
                 if incompat & ~SIGNED:
                     c.bytes_skipped += 1  # unknown incompatibility flag: not a frame we may parse
@@ -316,8 +321,6 @@ class FrameDecoder:
                 sysid, compid, seq = buf[j + 5], buf[j + 6], buf[j + 4]
                 hlen = 10
             else:
-                if n - j < 6:
-                    break
                 length = buf[j + 1]
                 incompat = 0
                 total = 8 + length
@@ -325,7 +328,12 @@ class FrameDecoder:
                 sysid, compid, seq = buf[j + 3], buf[j + 4], buf[j + 2]
                 hlen = 6
             if n - j < total:
-                break
+                if not self.datagram:
+                    break
+                cut = cut or (j, c.bytes_skipped, c.bytes_bad, c.unknown_id, c.bad_crc)
+                c.bytes_skipped += 1
+                i = j + 1
+                continue
             end = j + total
             cls = _MAP.get(msg_id)
             if cls is None:
@@ -377,6 +385,7 @@ class FrameDecoder:
             if msg is False:  # signature refused: the frame itself was sound
                 c.bytes_bad += total
                 i = end
+                cut = None
                 continue
             c.bytes_good += total
             c.received += 1
@@ -393,6 +402,9 @@ class FrameDecoder:
                         c.seq_repeats += 1
             out.append(msg)
             i = end
+            cut = None
+        if cut is not None:  # nothing sound after the frame that ran past the end: it was cut short
+            i, c.bytes_skipped, c.bytes_bad, c.unknown_id, c.bad_crc = cut
         rest = n - i
         if rest:
             if self.datagram:
