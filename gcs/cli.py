@@ -377,6 +377,8 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
 
             mapper = LiveMapper.attach(fleet)
         t0 = last_map = time.monotonic()
+        map_failures = 0
+        final_written = True
         try:
             while args.duration is None or time.monotonic() - t0 < args.duration:
                 try:
@@ -387,13 +389,19 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
                 print(watch_table(fleet), flush=True)
                 if mapper is not None and time.monotonic() - last_map >= args.map_every:
                     last_map = time.monotonic()
-                    _write_map(mapper, args.map, final=False)  # the session's latest fusion
+                    map_failures += not _write_map(mapper, args.map, final=False)  # the latest fusion
         finally:
             if mapper is not None:
                 try:
-                    _write_map(mapper, args.map, final=True)
+                    final_written = _write_map(mapper, args.map, final=True)
                 finally:
                     mapper.close()
+    if not final_written:
+        tlog = getattr(getattr(fleet, "router", None), "tlog", None)
+        again = f"`gcs replay {tlog.path} --out DIR` rebuilds it" if tlog is not None else "it is lost"
+        print(f"gcs watch: the final map could not be written ({map_failures} earlier write(s) failed too); "
+              f"{again}", file=sys.stderr)
+        return 1
     return 128 + signal.SIGTERM if stop.is_set() else 0
 
 
@@ -407,8 +415,10 @@ def _say_tlog(fleet: object) -> None:
         print(f"tlog: {tlog.path}", file=sys.stderr)
 
 
-def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
+def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> bool:
     """Write the map file atomically (a reader never sees half a file); ``final`` fuses first.
+    Whether it was written: a full disk or a removed directory is said and the watch goes on (the
+    telemetry matters more than this copy of the map), with the next write trying again.
 
     Mid-run, the map is the latest fusion the mapping thread has finished
     (the session fuses where a refit meets another vehicle's obstacle, and
@@ -421,8 +431,16 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
         mapper.fuse(final=True)
     fc = mapper.map_geojson()
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(fc))
-    tmp.replace(path)
+    try:
+        tmp.write_text(json.dumps(fc))
+        tmp.replace(path)
+    except OSError as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass  # the directory itself is gone
+        print(f"map: cannot write {path}: {exc.strerror or exc}; the watch goes on", file=sys.stderr, flush=True)
+        return False
     health = ""
     worker = mapper.worker
     if worker is not None and not worker.alive:
@@ -432,6 +450,7 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> None:
     if mapper.errors:
         health += f", {mapper.errors} mapping error(s) (see the log)"
     print(f"map: {len(fc['features'])} obstacle(s) -> {path}{health}", file=sys.stderr, flush=True)
+    return True
 
 
 def watch_table(fleet: object) -> str:
