@@ -429,16 +429,12 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> bool:
 
     if final:
         mapper.fuse(final=True)
+    from .cli_files import replace_files
+
     fc = mapper.map_geojson()
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(json.dumps(fc))
-        tmp.replace(path)
+        replace_files({path: json.dumps(fc)})
     except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass  # the directory itself is gone
         print(f"map: cannot write {path}: {exc.strerror or exc}; the watch goes on", file=sys.stderr, flush=True)
         return False
     health = ""

@@ -32,20 +32,17 @@ refused replay leaves the previous ones as they were.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import signal
 import sys
 import tempfile
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gcs.cli_args import non_negative, positive, whole
+from gcs.cli_files import replace_files
 
 # The mapping stack (scipy, shapely, filterpy) is imported by the replay itself, not with the parser:
 # every `gcs` command builds the parser, and these took most of a second of its start.
@@ -339,40 +336,8 @@ def _check_out(out: Path) -> None:
 
 
 def _write_all(files: dict[Path, str]) -> None:
-    """Write every output to a temporary file of its own beside it, then rename them into place.
-
-    A failed or interrupted write leaves the previous outputs as they were, not a cut-off map or a
-    new map beside an old summary, and no temporary file behind.  A Ctrl-C during the renames
-    (microseconds) is ignored: after the first, stopping would leave a mix, and the replay is done.
-    A rename can still fail after another succeeded (a file of another owner in a sticky
-    directory); the error says which.
-    """
-    tmps: dict[Path, Path] = {}
+    """The three outputs put in place (`gcs.cli_files.replace_files`); a failure is a refusal."""
     try:
-        for path, text in files.items():
-            fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            tmps[path] = Path(name)
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-        with _sigint_ignored():
-            for path, tmp in tmps.items():
-                os.replace(tmp, path)
+        replace_files(files)
     except OSError as exc:
         raise _Refused(f"cannot write {exc.filename or 'the outputs'}: {exc.strerror or exc}") from None
-    finally:
-        for tmp in tmps.values():
-            tmp.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Ctrl-C does nothing inside the block (signal handlers belong to the main thread: elsewhere
-    there is none to change)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)

@@ -31,12 +31,22 @@ def parse_datagram(parser: Any, data: bytes) -> tuple[list[Any], bool]:
     """The messages in one datagram, and whether a partial frame was left at its end (dropped).
 
     The messages are pymavlink's, BAD_DATA included (with ``robust_parsing``);
-    the parser's buffer is empty again afterwards.  Exceptions from pymavlink
-    (none seen in robust mode, over 200,000 randomly corrupted datagrams) are
-    the caller's.
+    the parser's buffer is empty again afterwards.  A frame that runs past the
+    datagram's end lied about its length (a corrupted length byte) unless
+    nothing sound follows: the frames after its magic byte are looked for a
+    byte on, where pymavlink would wait for more bytes and so lose them.
+    Exceptions from pymavlink (none seen in robust mode, over 200,000 randomly
+    corrupted datagrams) are the caller's.
     """
-    reset_parser(parser)  # in case anyone else fed it
-    msgs = parser.parse_buffer(data) or []
-    cut = parser.buf_len() > 0
+    msgs: list[Any] = []
+    cut = False
+    rest = data
+    while rest:
+        reset_parser(parser)  # in case anyone else fed it, and after a frame that ran past the end
+        msgs.extend(parser.parse_buffer(rest) or ())
+        if parser.buf_len() == 0:
+            break
+        cut = True
+        rest = bytes(parser.buf[parser.buf_index + 1:])  # what follows the overrunning frame's magic
     reset_parser(parser)
     return msgs, cut

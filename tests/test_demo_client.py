@@ -67,3 +67,24 @@ def test_a_damaged_datagram_never_costs_the_next_datagrams_frames() -> None:
     finally:
         vehicle.close()
         client.conn.close()
+
+
+def test_a_lying_length_inside_a_datagram_costs_only_its_own_frame() -> None:
+    # pymavlink waits for the bytes a frame's length claims, so a corrupted length byte in a datagram of
+    # many frames (the stub packs up to 1200 bytes) lost every frame after it.
+    from sitl_stub.datagrams import parse_datagram
+
+    enc = mavlink.MAVLink(None, 1, 1)
+    frames = []
+    for k in range(5):
+        frames.append(mavlink.MAVLink_statustext_message(M.MAV_SEVERITY_INFO, f"frame {k}".encode(), 0, 0).pack(enc))
+        enc.seq = (enc.seq + 1) & 0xFF
+    lying = bytearray(frames[1])
+    lying[1] = 255  # claims more than the datagram holds
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    msgs, cut = parse_datagram(parser, b"".join([frames[0], bytes(lying), *frames[2:]]))
+    assert [m.text for m in msgs if m.get_type() == "STATUSTEXT"] == ["frame 0", "frame 2", "frame 3", "frame 4"]
+    assert cut and parser.buf_len() == 0
+    msgs, cut = parse_datagram(parser, b"".join(frames))  # a sound datagram: nothing cut
+    assert len(msgs) == 5 and not cut
