@@ -27,6 +27,7 @@ from .event_loop import run as run_loop
 if TYPE_CHECKING:
     from .fleet.mapping import LiveMapper
 from .cli_args import non_negative, positive, whole
+from .cli_files import replace_files
 from .link.address import AddressError, parse_address
 from .link.transport import TransportError
 from .protocol.mission import FENCE, MISSION, RALLY
@@ -429,8 +430,6 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> bool:
 
     if final:
         mapper.fuse(final=True)
-    from .cli_files import replace_files
-
     fc = mapper.map_geojson()
     try:
         replace_files({path: json.dumps(fc)})

@@ -54,9 +54,6 @@ if TYPE_CHECKING:
 __all__ = ["add_parser", "run", "replay_tlog", "ReplayResult"]
 
 
-MIN_ALT_M, MAX_ALT_M = -500.0, 50_000.0  # what the EKF takes from a fix (`gcs.estimation.ingest`)
-
-
 def _home(text: str) -> tuple[float, float, float]:
     try:
         parts = [float(p) for p in text.split(",")]
@@ -69,9 +66,14 @@ def _home(text: str) -> tuple[float, float, float]:
     if not (math.isfinite(lon) and abs(lon) <= 180.0 and math.isfinite(lat) and abs(lat) <= 90.0):
         raise argparse.ArgumentTypeError(
             f"LON,LAT must be within -180..180, -90..90 degrees (longitude first), got {text!r}")
-    if not (math.isfinite(alt) and MIN_ALT_M <= alt <= MAX_ALT_M):
-        raise argparse.ArgumentTypeError(
-            f"ALT must be {MIN_ALT_M:.0f}..{MAX_ALT_M:.0f} metres above mean sea level, got {text!r}")
+    # The altitudes the EKF takes from a fix.  Imported here, only when --home is given: every `gcs`
+    # command builds this parser, and the ingest brings pymavlink's dialect with it.
+    from gcs.estimation.ingest import IngestSettings
+
+    defaults = IngestSettings()
+    lo, hi = defaults.min_alt_m, defaults.max_alt_m
+    if not (math.isfinite(alt) and lo <= alt <= hi):
+        raise argparse.ArgumentTypeError(f"ALT must be {lo:.0f}..{hi:.0f} metres above mean sea level, got {text!r}")
     return lon, lat, alt
 
 

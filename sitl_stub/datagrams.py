@@ -8,8 +8,9 @@ feeds it datagram after datagram.  Over UDP that joins a frame cut short at
 the end of one datagram (or one whose corrupted length byte claims more
 bytes than came) with the start of the next, and costs the next datagram's
 first good frame: it comes out as BAD_DATA, sometimes with a garbage frame of
-an unknown id beside it.  So each datagram is parsed from an empty buffer and
-whatever is left at its end is dropped: a damaged datagram costs only itself.
+an unknown id beside it.  So each datagram is parsed from an empty buffer, a
+frame that claims more bytes than are left is looked past, and whatever is
+left at its end is dropped: a damaged datagram costs only its damaged frames.
 """
 
 from __future__ import annotations

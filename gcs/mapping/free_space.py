@@ -21,7 +21,6 @@ own sampling would.
 from __future__ import annotations
 
 import itertools
-
 from collections.abc import Sequence
 from typing import Protocol
 
