@@ -186,3 +186,57 @@ def test_returns_added_since_the_last_refit_are_what_the_next_fusion_reads() -> 
     polys = np.array([ob.shape.polygon for _, ob in entries], dtype=object)
     fresh = GlobalMap()._enclosed(entries, polys, {1: lm})
     assert [h.mask.sum() for h in gm._enclosed(entries, polys, {1: lm})] == [h.mask.sum() for h in fresh]
+
+
+def _lane_views(maps: dict[int, LocalMap], views: dict[int, tuple[tuple[str, ...], float]], t: float) -> None:
+    for sysid, (sides, reach) in views.items():
+        pts, org, ends, free_org = lanes(reach, sides, seed=sysid)
+        lm = maps.setdefault(sysid, LocalMap(sysid))
+        if len(pts):
+            lm.add(pts, np.repeat(EYE[None], len(pts), axis=0), org, t)
+        lm.add_free(free_org, ends)
+        lm.update(t, force=True)
+
+
+def test_a_region_closed_later_by_another_vehicle_refits_the_group_it_borders() -> None:
+    # Three vehicles see the north, east and south caps of the disc (one group at once); a fourth
+    # flies the west lane later and sees nothing, but its rays close the region inside.  The group's
+    # members have not changed: a cache keyed on them alone kept the open fit (IoU 0.70, refitted 0.93).
+    truth = shapely.Point(0, 0).buffer(RADIUS, quad_segs=64)
+    maps: dict[int, LocalMap] = {}
+    _lane_views(maps, {1: (("n",), 60.0), 2: (("e",), 60.0), 3: (("s",), 60.0)}, 1.0)
+    maps[4] = LocalMap(4)
+    maps[4].add_free(np.full((1, 2), 900.0), np.full((1, 2), 901.0))  # known, nowhere near yet
+    gm = GlobalMap()
+    gm.fuse(maps, 1.0)
+    (before,) = gm.obstacles.values()
+    _lane_views(maps, {4: (("w",), 45.0)}, 2.0)
+    changed = gm.fuse(maps, 2.0)
+    (after,) = gm.obstacles.values()
+    fresh = GlobalMap()
+    fresh.fuse(maps, 2.0)
+    (whole,) = fresh.obstacles.values()
+    assert changed == [after.id] and after.members == before.members
+    assert iou(after.shape.polygon, truth) == iou(whole.shape.polygon, truth) > iou(before.shape.polygon, truth) + 0.1
+    refits = gm.counters["group_refits"]
+    assert gm.fuse(maps, 3.0) == [] and gm.counters["group_refits"] == refits  # the same region: from the cache
+
+
+def test_an_obstacle_that_borders_a_region_alone_fills_it_in_a_live_fusion() -> None:
+    # One vehicle's three caps, associated into one track (range 70 m), and its west lane closing the
+    # region: a group of one, which the live fusion took as the local fit, the region left to the polish.
+    truth = shapely.Point(0, 0).buffer(RADIUS, quad_segs=64)
+    pts, org, _, _ = lanes(70.0, ("n", "e", "s"), seed=7)
+    _, _, ends, free_org = lanes(45.0, ("w",), seed=8)
+    _, _, ends2, free_org2 = lanes(70.0, ("n", "e", "s"), seed=7)
+    lm = LocalMap(1)
+    lm.add(pts, np.repeat(EYE[None], len(pts), axis=0), org, 1.0)
+    lm.add_free(np.vstack([free_org, free_org2]), np.vstack([ends, ends2]))
+    lm.update(1.0, force=True)
+    (local,) = lm.obstacles()
+    gm = GlobalMap()
+    gm.fuse({1: lm}, 1.0)
+    (fused,) = gm.obstacles.values()
+    assert gm.counters["group_refits"] == 1
+    assert iou(fused.shape.polygon, truth) > iou(local.shape.polygon, truth) + 0.005
+    assert iou(fused.shape.polygon, truth) > 0.92

@@ -393,9 +393,8 @@ def test_a_split_keeps_the_id_on_the_bigger_piece() -> None:
                                                                     np.zeros(0, np.int64))})()}
     stub = FittedShape(None, np.zeros((4, 2)), shapely.box(95, 0, 100, 20), "polygon", np.zeros(0, np.int64))
     main = FittedShape(None, np.zeros((4, 2)), shapely.box(0, 0, 94, 20), "polygon", np.zeros(0, np.int64))
-    groups: dict = {(((1, 1, 1),), False): [], (((1, 2, 1),), False): []}
-    gm._assign_ids([(stub, frozenset({1}), 1.0, ((1, 1, 1),), None), (main, frozenset({1}), 1.0, ((1, 2, 1),), None)],
-                   groups, False)
+    a, b = (((1, 1, 1),), (), False), (((1, 2, 1),), (), False)
+    gm._assign_ids([(stub, frozenset({1}), 1.0, a, None), (main, frozenset({1}), 1.0, b, None)], {a: [], b: []})
     assert gm.obstacles[1].shape is main
 
 

@@ -23,7 +23,7 @@ overlaps most.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -44,6 +44,10 @@ __all__ = ["GlobalObstacle", "GlobalMap"]
 
 F64 = NDArray[np.float64]
 Member = tuple[int, int, int]  # sysid, local obstacle id, version
+# A group's cache key: its members, the enclosed regions it fills (`Hole.key`), and whether polished.
+GroupKey = tuple[tuple[Member, ...], tuple[Hashable, ...], bool]
+# A fused shape: (shape, observed by, updated, its group's key, its id when unchanged since the last fusion)
+Result = tuple[FittedShape, frozenset[int], float, GroupKey, int | None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,8 +71,8 @@ class GlobalMap:
     def __init__(self, settings: MapSettings = MapSettings()) -> None:
         self.settings = settings
         self.obstacles: dict[int, GlobalObstacle] = {}
-        # cache: (members with versions, polished) -> what that group fitted to
-        self._groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
+        # cache: the last fusion's groups, by what their fits depend on -> what each fitted to
+        self._groups: dict[GroupKey, list[GlobalObstacle]] = {}
         self._next_id = 1
         self._hole_memo: dict[Any, Any] = {}  # `enclosed_holes`'s, from the last fusion
         self.counters = {"fusions": 0, "group_refits": 0}
@@ -108,52 +112,59 @@ class GlobalMap:
             idx = np.flatnonzero(comp == k).tolist()
             key = tuple(sorted((entries[i][0], entries[i][1].id, entries[i][1].version) for i in idx))
             groups[key] = idx
-        new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]] = {}
-        # Per group, in order: (shape, observed by, updated, group key, its id when unchanged since the
+        new_groups: dict[GroupKey, list[GlobalObstacle]] = {}
+        # Per group, in order: (shape, observed by, updated, cache key, its id when unchanged since the
         # last fusion).  The groups to decide are filled in after, all decided at once.
-        results: list[list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]]] = []
-        # groups to decide: their slot in results, key, members, and the enclosed regions these border
-        todo: list[tuple[int, tuple[Member, ...], list[tuple[int, Any]], list[Hole]]] = []
+        results: list[list[Result]] = []
+        # groups to decide: their slot in results, cache key, members, and the enclosed regions these border
+        todo: list[tuple[int, GroupKey, list[tuple[int, Any]], list[Hole]]] = []
         for key, idx in groups.items():
             results.append([])
+            around = list({id(h): h for i in idx for h in holes_of.get(i, [])}.values())
+            # A group's fit depends on the regions it fills as much as on its members' returns: the rays
+            # of a vehicle that is not in the group can close one round it (a fourth vehicle's lane past
+            # three vehicles' views of a disc: IoU 0.70 kept from the cache where a refit gave 0.93).
+            regions = tuple(sorted(h.key for h in around))
             # A polished fit also serves later unpolished fusions of the same returns.
-            ck = (key, True) if (key, True) in self._groups else (key, False)
-            cached = self._groups.get(ck) if ck[1] or not polish else None
+            ck = (key, regions, True) if (key, regions, True) in self._groups else (key, regions, False)
+            cached = self._groups.get(ck) if ck[2] or not polish else None
             if cached is not None:
                 new_groups[ck] = cached
-                results[-1].extend((g.shape, g.observed_by, g.updated, key, g.id) for g in cached)
+                results[-1].extend((g.shape, g.observed_by, g.updated, ck, g.id) for g in cached)
                 continue
-            new_groups[(key, polish)] = []
+            ck = (key, regions, polish)
+            new_groups[ck] = []
             members = [entries[i][1] for i in idx]
-            around = list({id(h): h for i in idx for h in holes_of.get(i, [])}.values())
             joined = any(len(set(h.members) & set(idx)) > 1 for h in around)  # a region two of them border
             if len({entries[i][0] for i in idx}) == 1 and len(idx) > 1 and not joined and _apart(members):
                 # One vehicle's obstacles only: there is nothing across vehicles to decide, and its local
                 # map holds them apart (its association merges what grew together).  Refitted as one,
                 # the barn and the silo 12 m apart, seen by one search pass from the north, became one:
-                # their shadows, both unseen, meet south of the gap.
+                # their shadows, both unseen, meet south of the gap.  One that borders a region on its
+                # own is refitted alone, to fill it.
                 sysid = entries[idx[0]][0]
                 for i, m in zip(idx, members, strict=True):
                     shapes = [m.shape]
-                    if polish:
-                        shapes = self._refit([(sysid, m.id)], local_maps, True, fill=holes_of.get(i, []))
+                    if polish or i in holes_of:
+                        shapes = self._refit([(sysid, m.id)], local_maps, polish, fill=holes_of.get(i, []))
                         self.counters["group_refits"] += 1
-                    results[-1].extend((s, m.observed_by, m.updated, key, None) for s in shapes)
+                    results[-1].extend((s, m.observed_by, m.updated, ck, None) for s in shapes)
                 continue
-            todo.append((len(results) - 1, key, [(entries[i][0], entries[i][1]) for i in idx], around))
+            todo.append((len(results) - 1, ck, [(entries[i][0], entries[i][1]) for i in idx], around))
         decisions = self._explained([m for _, _, m, _ in todo], local_maps)
-        for (slot, key, members, around), (shape, moves) in zip(todo, decisions, strict=True):
+        for (slot, ck, members, around), (shape, moves) in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
-            if polish:  # every group refitted and polished (`_refit` chooses the views' offsets)
-                shape = None
-            shapes = [shape] if shape is not None else []
-            if shape is None:
+            # Refitted: every group when polishing (`_refit` chooses the views' offsets), one the decision
+            # did not explain, and one bordering a region (no member's fit holds it: `HoleSettings.filled`).
+            if polish or shape is None or around:
                 shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves,
                                      around)
                 self.counters["group_refits"] += 1
-            results[slot].extend((s, observed, updated, key, None) for s in shapes)
-        return self._assign_ids([r for group in results for r in group], new_groups, polish)
+            else:
+                shapes = [shape]
+            results[slot].extend((s, observed, updated, ck, None) for s in shapes)
+        return self._assign_ids([r for group in results for r in group], new_groups)
 
     def _enclosed(self, entries: list[tuple[int, Any]], polys: NDArray[np.object_],
                   local_maps: Mapping[int, LocalMap]) -> list[Hole]:
@@ -389,9 +400,7 @@ class GlobalMap:
             return none
         return shift
 
-    def _assign_ids(self, results: list[tuple[FittedShape, frozenset[int], float, tuple[Member, ...], int | None]],
-                    new_groups: dict[tuple[tuple[Member, ...], bool], list[GlobalObstacle]],
-                    polish: bool) -> list[int]:
+    def _assign_ids(self, results: list[Result], new_groups: dict[GroupKey, list[GlobalObstacle]]) -> list[int]:
         old = dict(self.obstacles)
         taken: set[int] = set()
         out: dict[int, GlobalObstacle] = {}
@@ -417,15 +426,15 @@ class GlobalMap:
             if ids[i] is None and gid not in taken and area > 0:
                 ids[i] = gid
                 taken.add(gid)
-        for i, (shape, observed, updated, key, kept) in enumerate(results):
+        for i, (shape, observed, updated, ck, kept) in enumerate(results):
             gid = ids[i]
             if gid is None:
                 gid = self._take_id()
-            g = GlobalObstacle(gid, shape, observed, updated, key)
+            g = GlobalObstacle(gid, shape, observed, updated, ck[0])
             out[gid] = g
             if kept is None:  # fresh: new or refitted
                 changed.append(gid)
-                new_groups[(key, polish)].append(g)
+                new_groups[ck].append(g)
         changed.extend(gid for gid in old if gid not in out)
         self.obstacles = out
         self._groups = new_groups

@@ -24,8 +24,10 @@ round is whole: it looks for no region.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Protocol
 
 import numpy as np
@@ -77,6 +79,13 @@ class Hole:
     lo: F64
     cell: float
     mask: NDArray[np.bool_]
+
+    @cached_property
+    def key(self) -> Hashable:
+        """What names the region's cells (not its members, whose indices change between fusions): a fit
+        that filled a region is reused for the same region only."""
+        digest = hashlib.blake2b(np.packbits(self.mask).tobytes(), digest_size=16).digest()
+        return tuple(self.lo.tolist()), self.cell, self.mask.shape, digest
 
     def share_in(self, area: shapely.Geometry) -> float:
         """The share of the region's cells whose centres lie in ``area``."""
