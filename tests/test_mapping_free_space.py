@@ -199,3 +199,50 @@ def test_a_big_flush_is_counted_in_passes_that_add_up_to_one(monkeypatch: pytest
         windows.append((grid.window(np.array([-200.0, -200.0]), (2800, 2800)), grid.rays, grid.cells))
     (one, rays1, cells1), (many, rays2, cells2) = windows
     assert one.sum() > 0 and np.array_equal(one, many) and rays1 == rays2 > 2500 and cells1 == cells2
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), k=st.integers(1, 5), band=st.integers(1, 5000))
+def test_a_coarse_window_sums_the_cells_under_each_of_its_cells(seed: int, k: int, band: int) -> None:
+    from gcs.mapping.free_space import CoarseCounts
+
+    rng = np.random.default_rng(seed)
+    grid = FreeSpace(0.5)
+    org = rng.uniform(-100, 100, (40, 2))
+    grid.add(org, org + rng.uniform(-90, 90, (40, 2)))
+    lo = np.floor(rng.uniform(-150, 50, 2) / (0.5 * k)) * (0.5 * k)
+    ny, nx = int(rng.integers(1, 80)), int(rng.integers(1, 80))
+    fine = grid.window(lo, (ny * k, nx * k))
+    coarse = CoarseCounts(grid, k, band_cells=band)  # read in bands of rows: the same sums
+    assert coarse.cell == 0.5 * k
+    assert np.array_equal(coarse.window(lo, (ny, nx)), fine.reshape(ny, k, nx, k).sum(axis=(1, 3)))
+
+
+def test_an_outline_too_large_for_its_cells_is_carved_by_every_vehicles_rays_all_the_same() -> None:
+    # A 60 x 20 m block seen from the north by vehicle A, whose fill would run 15 m on south of it;
+    # vehicle B's rays (no hits) run east-west 9 m south of the block.  The coarse path (a raster over
+    # `max_cells`) read the returns' own rays only, and kept the fill B's rays had crossed.
+    from dataclasses import replace
+
+    from gcs.mapping.outline import OutlineSettings, outline
+
+    rng = np.random.default_rng(1)
+    xs = np.arange(-60.0, 60.0, 1.0)
+    beams = np.radians(np.arange(-60, 61, 5)) - np.pi / 2
+    o = np.repeat(np.column_stack([xs, np.full_like(xs, 40.0)]), len(beams), axis=0)
+    u = np.tile(np.column_stack([np.cos(beams), np.sin(beams)]), (len(xs), 1))
+    t = (20.0 - o[:, 1]) / u[:, 1]  # the north face, y = 20
+    hit = (t > 0) & (np.abs(o[:, 0] + t * u[:, 0]) <= 30.0)
+    pts = o[hit] + t[hit, None] * u[hit] + rng.normal(0, 0.05, (int(hit.sum()), 2))
+    a, b = FreeSpace(0.5), FreeSpace(0.5)
+    a.add(o[hit], pts, 1.0)
+    lane = np.column_stack([np.full(60, -80.0), 11.0 + 0.1 * np.arange(60) / 60])
+    b.add(lane, lane + [160.0, 0.0])
+    block = shapely.box(-30, 12, 30, 20)  # what the fill may hold: B's rays show the rest is free
+    fine = OutlineSettings()
+    coarse = replace(fine, max_cells=5_000)  # cells 2x coarser
+    for s in (fine, coarse):
+        alone = shapely.union_all([shapely.Polygon(r) for r in outline(pts, o[hit], s, free=(a,)).rings])
+        both = shapely.union_all([shapely.Polygon(r) for r in outline(pts, o[hit], s, free=(a, b)).rings])
+        assert alone.bounds[1] < 6.0  # the shadow, uncarved, runs on south past B's lane
+        assert 10.0 < both.bounds[1] < 14.0 and both.intersection(block).area > 0.8 * block.area

@@ -305,7 +305,8 @@ def test_only_a_one_sided_view_is_filled_from_the_rays_shadows() -> None:
     # An orbit's seen boundary closes by itself; its unseen fill stays the 15 m round the returns,
     # so the shadow of a neighbour's returns held in its track cannot run on into the gap between
     # them (session 3: a lobe on the silo, toward the barn).
-    from gcs.mapping.outline import OutlineSettings, _surround, outline
+    from gcs.mapping.outline import OutlineSettings, outline
+    from gcs.mapping.rays import surround as _surround
 
     rng = np.random.default_rng(1)
     th = rng.uniform(0, 2 * np.pi, 1500)

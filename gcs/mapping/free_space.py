@@ -13,7 +13,7 @@ So each vehicle keeps every ray it ever sent in one count grid (a byte a
 cell, saturating), in tiles of ``TILE`` x ``TILE`` cells on the lattice of
 multiples of ``cell`` (the outline's cell), and an outline reads the
 window under its raster instead of sampling its own rays again.  Rays are
-sampled as the outline samples them (`gcs.mapping.outline._samples`,
+sampled as the outline samples them (`gcs.mapping.rays.samples`,
 every 0.7 cell), so a window over a track's own rays holds the counts its
 own sampling would.
 """
@@ -28,9 +28,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 # The outline's own sampler: a window over a track's own rays holds what sampling them there counts.
-from gcs.mapping.outline import _rays, _samples
+from gcs.mapping.rays import samples, segments
 
-__all__ = ["TILE", "FreeSpace", "RayCounts", "ShiftedFreeSpace", "counts_at"]
+__all__ = ["TILE", "CoarseCounts", "FreeSpace", "RayCounts", "ShiftedFreeSpace", "counts_at"]
 
 F64 = NDArray[np.float64]
 TILE = 128  # cells a side: 64 m at 0.5 m
@@ -78,7 +78,7 @@ class FreeSpace:
         e = np.asarray(ends, dtype=np.float64).reshape(-1, 2)
         if len(s) != len(e):
             raise ValueError(f"FreeSpace.add: {len(s)} starts, {len(e)} ends")
-        o, u, t1 = _rays(s, e, margin)  # new arrays: the caller's may change after
+        o, u, t1 = segments(s, e, margin)  # new arrays: the caller's may change after
         self._pending.append((o, u, t1))
         self._pending_n += len(o)
         if self._pending_n >= MAX_PENDING:
@@ -113,7 +113,7 @@ class FreeSpace:
         i0 = np.floor(np.minimum(s.min(axis=0), e.min(axis=0)) / c).astype(np.int64)
         i1 = np.floor(np.maximum(s.max(axis=0), e.max(axis=0)) / c).astype(np.int64) + 1
         nx, ny = (i1 - i0 + 1).tolist()
-        _, flat = _samples(s, u, t1, i0 * c, c, (ny, nx))
+        _, flat = samples(s, u, t1, i0 * c, c, (ny, nx))
         self._rays += len(s)
         if not len(flat):
             return
@@ -199,6 +199,32 @@ class ShiftedFreeSpace:
 
     def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
         return self.base.window(np.asarray(lo, dtype=np.float64) - self._cells * self.cell, shape)
+
+
+class CoarseCounts:
+    """A count grid read on a lattice ``k`` times coarser: each cell the sum of the k x k cells under it.
+
+    What an outline too large for its cell reads (`gcs.mapping.outline.outline`'s coarse path): its
+    fine window would be as large as the raster it could not afford, so the window is read in bands
+    of rows of at most ``band_cells`` fine cells each."""
+
+    def __init__(self, base: RayCounts, k: int, band_cells: int = 1 << 22) -> None:
+        if k < 1:
+            raise ValueError(f"CoarseCounts: k must be >= 1, got {k}")
+        self.base, self.k, self.cell = base, int(k), base.cell * k
+        self._band = max(1, band_cells)
+
+    def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
+        ny, nx = shape
+        k = self.k
+        out = np.zeros((ny, nx), dtype=np.int64)
+        rows = max(1, self._band // max(nx * k * k, 1))
+        for r0 in range(0, ny, rows):
+            r1 = min(ny, r0 + rows)
+            at = np.asarray(lo, dtype=np.float64) + (0.0, r0 * self.cell)
+            fine = self.base.window(at, ((r1 - r0) * k, nx * k))
+            out[r0:r1] = fine.reshape(r1 - r0, k, nx, k).sum(axis=(1, 3))
+        return out
 
 
 def counts_at(grids: Sequence[RayCounts], pts: F64) -> NDArray[np.int64]:

@@ -37,7 +37,7 @@ from scipy import ndimage
 
 from gcs.mapping.association import components
 from gcs.mapping.free_space import RayCounts
-from gcs.mapping.outline import _surround
+from gcs.mapping.rays import surround
 
 __all__ = ["Hole", "HoleSettings", "MarkedCounts", "enclosed_holes"]
 
@@ -209,7 +209,7 @@ def _regions(lo: F64, hi: F64, c: float, k: int, members: list[int], points: Seq
 
 def _raster_of(p: F64, o: F64, s: HoleSettings) -> tuple[F64, tuple[F64, F64] | None]:
     """An obstacle's probes, and its raster's extent (None: seen from all round, it needs none)."""
-    if not len(p) or _surround(p, o) >= s.surround:
+    if not len(p) or surround(p, o) >= s.surround:
         return np.zeros((0, 2)), None
     q = _probe(p, o, s.probe_m)
     return q, ((q.min(axis=0) - s.margin_m, q.max(axis=0) + s.margin_m) if len(q) else None)

@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import contourpy
 import numpy as np
@@ -58,8 +58,8 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-if TYPE_CHECKING:
-    from gcs.mapping.free_space import RayCounts
+from gcs.mapping.free_space import CoarseCounts, RayCounts
+from gcs.mapping.rays import samples, segments, surround
 
 __all__ = ["OutlineSettings", "Outline", "Region", "outline"]
 
@@ -72,7 +72,7 @@ MIN_CLUSTER_SHARE = 0.25  # of an outline's returns, for a cluster of them to be
 class OutlineSettings:
     """``cell_m`` raster cell; ``close_m`` gaps in the seen boundary up to twice this are bridged;
     ``reach_m`` unseen cells this close to a return count as obstacle, and the raster reaches this
-    far past the returns; a view from less than ``surround`` of the way round (`_surround`: 1 an
+    far past the returns; a view from less than ``surround`` of the way round (`gcs.mapping.rays.surround`: 1 an
     orbit) is one-sided, and then the unseen fill is the rays' shadows, ``shadow_m`` behind their
     hits at most (in practice the raster's edge cuts them first) until they have crossed
     ``free_run_m`` of free cells in all, and ``round_m`` round the returns; a piece that holds no
@@ -156,9 +156,11 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     hi = pts.max(axis=0) + pad
     nx, ny = (np.ceil((hi - lo) / c).astype(np.int64) + 1).tolist()
     if nx * ny > s.max_cells:
-        # A scattered cloud (a bad association, or a wall kilometres long): coarser cells, same logic.
-        scale = float(np.sqrt(nx * ny / s.max_cells))
-        return outline(pts, org, replace(s, cell_m=c * scale), fill=fill)
+        # A scattered cloud (a bad association, or a wall kilometres long): cells a whole number of
+        # times coarser, so that the rays' grids are read on them too (sums of their cells).  What is
+        # thinner than about two of those cells is lost in the opening there.
+        k = math.ceil(math.sqrt(nx * ny / s.max_cells))
+        return outline(pts, org, replace(s, cell_m=c * k), free=[CoarseCounts(g, k) for g in grids], fill=fill)
     ij = np.floor((pts - lo) / c).astype(np.int64)
     solid = _solid(pts, s.min_neighbours, s.close_m) if s.min_neighbours > 0 else np.ones(len(pts), dtype=bool)
     solid &= ~_blurring(pts, org, s)
@@ -252,7 +254,7 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
     # are two things (in a group refit of the barn and the silo, 54 % and 38 %).
     sizes = np.bincount(of, minlength=n + 1)
     if n <= 1 or int(np.sum(sizes[1:] >= MIN_CLUSTER_SHARE * len(pts))) < 2:
-        if _surround(pts, org) < s.surround:
+        if surround(pts, org) < s.surround:
             # What the seen surface hides from the sensors that saw it, and the cells round the returns
             # (a face seen edge-on hides little along its own rays).  Not for views from all round:
             # their seen boundary closes by itself, and there the shadow of a few returns of a
@@ -267,14 +269,14 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
         main = of == np.argmax(sizes) if n > 1 else slice(None)
         _fill_hull(near, pts[main], lo, c, ~near)
         return near
-    surround = np.zeros(n + 1, dtype=bool)
+    whole = np.zeros(n + 1, dtype=bool)  # per cluster: seen from all round
     for k in range(1, n + 1):
         mine = of == k
-        surround[k] = bool(mine.any()) and _surround(pts[mine], org[mine]) >= s.surround
+        whole[k] = bool(mine.any()) and surround(pts[mine], org[mine]) >= s.surround
     dist, (iy, ix) = ndimage.distance_transform_edt(~occb, return_indices=True)
     nearest = clusters[iy, ix]  # the cluster of each cell's nearest occupied cell
-    fill = (dist <= s.round_m / c) & ~surround[nearest]
-    for k in np.flatnonzero(surround).tolist():
+    fill = (dist <= s.round_m / c) & ~whole[nearest]
+    for k in np.flatnonzero(whole).tolist():
         _fill_hull(fill, pts[of == k], lo, c, nearest == k)
     # Both cells of every pair across the line between clusters' territories stay open: a cut that is
     # 4-connected whichever way the line runs (one cell of each pair left a diagonal line a staircase
@@ -287,7 +289,7 @@ def _unseen(pts: F64, org: F64, ij: NDArray[np.int64], lo: F64, c: float, occb: 
     border[:-1] |= across
     border[1:] |= across
     fill &= ~border
-    one = ~surround[of]
+    one = ~whole[of]
     if one.any():
         fill |= _hidden(pts[one], org[one], lo, c, occb, freeb, s.shadow_m, s.free_run_m)
     return fill
@@ -528,32 +530,11 @@ def _simple(ring: F64) -> F64 | None:
 def _free_counts(pts: F64, org: F64, lo: F64, c: float, shape: tuple[int, int], margin: float) -> NDArray[np.int64]:
     """How many ray samples fall in each cell, sampling each sensor -> hit segment every 0.7 cell."""
     ny, nx = shape
-    o, u, t1 = _rays(org, pts, margin)
+    o, u, t1 = segments(org, pts, margin)
     if not len(o):
         return np.zeros(shape, dtype=np.int64)
-    _, cell = _samples(o, u, t1, lo, c, shape)
+    _, cell = samples(o, u, t1, lo, c, shape)
     return np.bincount(cell, minlength=ny * nx).reshape(shape)
-
-
-def _rays(org: F64, end: F64, margin: float) -> tuple[F64, F64, F64]:
-    """The segments ``org`` -> ``end`` stopped ``margin`` short, as (start, unit direction, length),
-    without the ones no longer than ``margin`` or not finite."""
-    d = end - org
-    length = np.hypot(d[:, 0], d[:, 1])
-    ok = (length > margin) & np.isfinite(length) & np.isfinite(org).all(axis=1)
-    return org[ok], d[ok] / length[ok, None], length[ok] - margin
-
-
-def _surround(pts: F64, org: F64, sectors: int = 16) -> float:
-    """How much of the way round the sensors saw the returns from: the fraction of ``sectors``
-    equal bearings from the returns' centre that hold a sensor position of at least 1 % of them
-    (1 for an orbit, about 0.6 for half of one, under 0.5 for a pass along one side)."""
-    if not len(pts):
-        return 0.0
-    d = org - pts.mean(axis=0)
-    k = np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(np.int64) % sectors
-    held = np.bincount(k, minlength=sectors) >= max(1.0, 0.01 * len(pts))
-    return float(held.mean())
 
 
 def _hidden(pts: F64, org: F64, lo: F64, c: float, occb: NDArray[np.bool_], freeb: NDArray[np.bool_],
@@ -573,7 +554,7 @@ def _hidden(pts: F64, org: F64, lo: F64, c: float, occb: NDArray[np.bool_], free
     ok = length > 0
     if not ok.any():
         return hidden
-    ray, cell = _samples(pts[ok], d[ok] / length[ok, None], np.full(int(ok.sum()), reach), lo, c, occb.shape)
+    ray, cell = samples(pts[ok], d[ok] / length[ok, None], np.full(int(ok.sum()), reach), lo, c, occb.shape)
     if not len(ray):
         return hidden
     occ, free = occb.ravel()[cell], freeb.ravel()[cell]
@@ -592,56 +573,3 @@ def _running_count(flag: NDArray[np.bool_], start: NDArray[np.intp]) -> NDArray[
     cs = np.cumsum(flag)
     before = np.r_[0, cs][start]  # the count before each run
     return cs - np.repeat(before, np.diff(np.r_[start, len(flag)]))
-
-
-def _samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
-             shape: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Points every 0.7 cell along the segments o + u t, 0 <= t <= t1, inside the raster, in order
-    along each segment: (run, cell), ``run`` numbering the segments that cross the raster in their
-    order, ``cell`` the flat index (row * columns + column) each point falls in."""
-    ny, nx = shape
-    empty = np.zeros(0, dtype=np.intp)
-    # Only the part of each segment inside the raster matters: from where it enters to where it leaves.
-    hi = lo + c * np.array([nx, ny])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e1 = np.where(u != 0, (lo - o) / u, -np.inf)
-        e2 = np.where(u != 0, (hi - o) / u, np.inf)
-    step = 0.7 * c
-    # Samples sit at whole steps from each segment's start, wherever the raster cuts it: a raster
-    # of other bounds (a vehicle's ray grid, `gcs.mapping.free_space`) then counts the same samples.
-    t_in = np.ceil(np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0) / step - 1e-9) * step  # not 57.0000001 -> 58
-    span = np.minimum(t1, np.min(np.maximum(e1, e2), axis=1)) - t_in
-    keep = span > 0
-    if not keep.any():
-        return empty, empty
-    u, o, t_in, span = u[keep], o[keep], t_in[keep], span[keep]
-    counts = np.ceil(span / step).astype(np.int64)
-    # In cell units every ray's samples start where it enters and advance a fixed step along it:
-    # x = x0[ray] + k dx[ray], k the sample's index on its ray.  One pass over the samples per
-    # axis (this held 2-D temporaries of every sample before, 4x slower; a refit's largest part).
-    inv = 1.0 / c
-    x0 = (o[:, 0] + u[:, 0] * t_in - lo[0]) * inv
-    y0 = (o[:, 1] + u[:, 1] * t_in - lo[1]) * inv
-    dx, dy = u[:, 0] * (step * inv), u[:, 1] * (step * inv)
-    # Each ray's values are repeated over its samples (np.repeat: 5x cheaper than gathering them by
-    # the samples' ray numbers), and the products made in place: on the 113k samples of a barn's
-    # outline each temporary is a megabyte, and fresh ones were most of this function's time.
-    ray = np.repeat(np.arange(len(span)), counts)
-    k = np.arange(len(ray), dtype=np.float64)
-    k -= np.repeat((np.cumsum(counts) - counts).astype(np.float64), counts)
-    fx = np.repeat(dx, counts)
-    fx *= k
-    fx += np.repeat(x0, counts)
-    fy = np.repeat(dy, counts)
-    fy *= k
-    fy += np.repeat(y0, counts)
-    inb = (fx >= 0) & (fy >= 0)
-    np.trunc(fx, out=fx)  # the column and row: truncation is floor where fx, fy >= 0
-    np.trunc(fy, out=fy)
-    inb &= (fx < nx) & (fy < ny)
-    fy *= nx  # the flat index, exact in floats (whole numbers far below 2^53), converted once
-    fy += fx
-    cell = fy.astype(np.intp)
-    if inb.all():  # the usual case: the samples start and end inside the raster
-        return ray, cell
-    return ray[inb], cell[inb]
