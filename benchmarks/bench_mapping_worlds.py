@@ -61,15 +61,13 @@ def variants(result: Any) -> dict[str, dict[str, Any]]:
 
 
 def _points_of(result: Any, g: Any) -> np.ndarray:
-    parts = []
-    for sysid, oid, _ in g.members:
-        tr = result.builder.local[sysid].tracks.get(oid)
-        if tr is not None:
-            parts.append(tr.arrays()[0])
-    pts = np.concatenate(parts) if parts else np.zeros((0, 2))
-    if len(g.shape.points) and len(g.members) > 1:
-        pts = pts[g.shape.points[g.shape.points < len(pts)]]
-    return pts
+    """The returns the obstacle's shape was fitted to (as their vehicles sent them: the hull of a group's
+    views is taken without the GPS-bias offsets its fit moved them by)."""
+    parts = [result.builder.local[sysid].tracks[oid].arrays()[0] for sysid, oid in g.fitted_from
+             if oid in result.builder.local[sysid].tracks]
+    if len(parts) < len(g.fitted_from):  # a track gone since: no way to know which returns were used
+        return np.zeros((0, 2))
+    return np.concatenate(parts)[g.shape.points] if parts else np.zeros((0, 2))
 
 
 def score_world(world_name: str, workdir: Path, *stub_args: str, frame: str = "copter",

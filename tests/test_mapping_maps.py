@@ -77,6 +77,22 @@ def test_one_obstacle_that_turns_out_to_be_two_splits() -> None:
     assert len(obs) == 2 and lm.counters["splits"] == 1
     centres = sorted(round(o.shape.polygon.centroid.x) for o in obs)
     assert abs(centres[0]) <= 1 and abs(centres[1] - 34) <= 1
+    for ob in obs:  # each fit's points index its own track's returns, the ones it was fitted to
+        mine = lm.tracks[ob.id].arrays()[0][ob.shape.points]
+        near = shapely.contains_xy(ob.shape.polygon.buffer(1.0), mine[:, 0], mine[:, 1])
+        assert ob.shape.points.max() < ob.points and near.mean() > 0.95
+
+
+def test_a_merge_keeps_the_older_tracks_first_sighting() -> None:
+    lm = LocalMap(1)
+    a = ring_points(0, 0, 10, 300, 0.3, np.pi)
+    b = ring_points(0, 0, 10, 300, np.pi + 0.6, 2 * np.pi - 0.3, seed=1)
+    lm.add(*b, t=5.0)
+    lm.add(*a, t=0.0)  # the arcs' tracks: the newer id holds the older returns (as a split leaves them)
+    lm.tracks[2].add(*ring_points(0, 0, 10, 20, 0.4, 0.5, seed=4), t=40.0)
+    lm.add(*ring_points(0, 0, 10, 200, np.pi - 0.05, np.pi + 0.65, seed=2), t=41.0)
+    (track,) = lm.tracks.values()
+    assert lm.counters["merges"] == 1 and track.first_seen == 0.0 and track.updated == 41.0
 
 
 def test_bad_values_are_counted_and_lose_nothing_else() -> None:
@@ -394,8 +410,11 @@ def test_a_split_keeps_the_id_on_the_bigger_piece() -> None:
                                                                     np.zeros(0, np.int64))})()}
     stub = FittedShape(None, np.zeros((4, 2)), shapely.box(95, 0, 100, 20), "polygon", np.zeros(0, np.int64))
     main = FittedShape(None, np.zeros((4, 2)), shapely.box(0, 0, 94, 20), "polygon", np.zeros(0, np.int64))
+    from gcs.mapping.global_map import _Fused
+
     a, b = (((1, 1, 1),), (), False), (((1, 2, 1),), (), False)
-    gm._assign_ids([(stub, frozenset({1}), 1.0, a, None), (main, frozenset({1}), 1.0, b, None)], {a: [], b: []})
+    gm._assign_ids([_Fused(stub, frozenset({1}), 1.0, a, None, ((1, 1),)),
+                    _Fused(main, frozenset({1}), 1.0, b, None, ((1, 2),))], {a: [], b: []})
     assert gm.obstacles[1].shape is main
 
 
@@ -640,3 +659,30 @@ def test_a_vehicle_without_global_position_int_still_gets_its_periodic_refits() 
             enc.seq = (enc.seq + 1) & 0xFF
     assert [round(t, 1) for _, t in rec.waypoints] == [10.0, 20.0, 30.0]
     assert rec.fusions == 3 and session.t_end == pytest.approx(30.0)
+
+
+def test_a_global_obstacle_names_the_returns_its_shape_indexes() -> None:
+    # Two vehicles orbit one disc; the better-observed member's fit explains the other's returns, so
+    # the map takes it as it is: its points index that member's returns alone, not the two joined.
+    rng = np.random.default_rng(5)
+    maps = {}
+    for sysid, n in ((1, 300), (2, 900)):
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        lm = LocalMap(sysid)
+        ring = np.column_stack([np.cos(a), np.sin(a)])
+        lm.add(10 * ring + rng.normal(0, 0.03, (n, 2)), np.repeat(np.eye(2)[None] * 0.01, n, axis=0), 25 * ring, 1.0)
+        lm.update(1.0, force=True)
+        maps[sysid] = lm
+    gm = GlobalMap()
+    gm.fuse(maps, 1.0)
+    (g,) = gm.obstacles.values()
+    (best,) = maps[2].obstacles()
+    assert gm.counters["group_refits"] == 0 and len(g.members) == 2
+    assert g.fitted_from == ((2, best.id),) and np.array_equal(g.shape.points, best.shape.points)
+    # Refitted, its points index the members' returns joined in the order it names.
+    every = GlobalMap(MapSettings(explain_fraction=1.01))
+    every.fuse(maps, 1.0)
+    (h,) = every.obstacles.values()
+    joined = np.concatenate([maps[s].tracks[o].arrays()[0] for s, o in h.fitted_from])
+    assert sorted(h.fitted_from) == [(1, 1), (2, 1)] and len(joined) == 1200
+    assert h.shape.points.max() < len(joined) and len(h.shape.points) > 0.9 * len(joined)

@@ -81,7 +81,8 @@ class CellTable:
     def add(self, points: F64, cov: F64, owner: I64) -> None:
         """Add returns with their obstacle; a cell keeps the obstacle that first claimed it."""
         keys = cell_keys(points, self.cell)
-        uk, inv = np.unique(keys, return_inverse=True)
+        uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+        inv = inv.ravel()
         cnt = np.bincount(inv, minlength=len(uk))
         sx = np.bincount(inv, points[:, 0], len(uk))
         sy = np.bincount(inv, points[:, 1], len(uk))
@@ -89,8 +90,7 @@ class CellTable:
         for a in range(2):
             for b in range(2):
                 cs[:, a, b] = np.bincount(inv, cov[:, a, b], len(uk))
-        first_owner = np.full(len(uk), -1, dtype=np.int64)
-        first_owner[inv[::-1]] = owner[::-1]
+        first_owner = np.asarray(owner, dtype=np.int64)[first]  # each cell's first return's (`first`: its index)
         rows = self.lookup(uk)
         old = rows >= 0
         r = rows[old]

@@ -139,6 +139,8 @@ def smooth_ring(ring: F64, step: float, window: float) -> F64:
     """
     pts, spacing = resample_ring(ring, step)
     m = len(pts)
+    if not spacing > 0.0:  # a ring of one point: nothing to smooth
+        return pts
     k = max(1, int(round(window / spacing)))
     if k <= 1 or 2 * k >= m:
         return pts

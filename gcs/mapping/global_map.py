@@ -25,7 +25,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import shapely
@@ -46,17 +46,37 @@ F64 = NDArray[np.float64]
 Member = tuple[int, int, int]  # sysid, local obstacle id, version
 # A group's cache key: its members, the enclosed regions it fills (`Hole.key`), and whether polished.
 GroupKey = tuple[tuple[Member, ...], tuple[Hashable, ...], bool]
-# A fused shape: (shape, observed by, updated, its group's key, its id when unchanged since the last fusion)
-Result = tuple[FittedShape, frozenset[int], float, GroupKey, int | None]
+Source = tuple[int, int]  # sysid, local obstacle id
 
 
 @dataclass(frozen=True, eq=False)
 class GlobalObstacle:
+    """One obstacle of the global map: ``members`` the local obstacles of its group (several
+    obstacles may share one group), ``fitted_from`` the local obstacles whose returns, joined in this
+    order, ``shape.points`` indexes (each vehicle's as it sent them: the fusion may have moved them by
+    its GPS-bias offset for the fit)."""
+
     id: int
     shape: FittedShape
     observed_by: frozenset[int]
     updated: float
     members: tuple[Member, ...]
+    fitted_from: tuple[Source, ...] = ()
+
+
+class _Fused(NamedTuple):
+    shape: FittedShape
+    observed_by: frozenset[int]
+    updated: float
+    key: GroupKey
+    kept: int | None  # its id, when unchanged since the last fusion
+    fitted_from: tuple[Source, ...]
+
+
+class _Decision(NamedTuple):
+    shape: FittedShape | None  # the group's shape, or None: refit it
+    moves: dict[int, F64]  # per vehicle, the offset to move its returns by for a refit
+    best: Source | None  # whose fit ``shape`` is
 
 
 def _overlap(a: shapely.Geometry, b: shapely.Geometry) -> float:
@@ -113,9 +133,8 @@ class GlobalMap:
             key = tuple(sorted((entries[i][0], entries[i][1].id, entries[i][1].version) for i in idx))
             groups[key] = idx
         new_groups: dict[GroupKey, list[GlobalObstacle]] = {}
-        # Per group, in order: (shape, observed by, updated, cache key, its id when unchanged since the
-        # last fusion).  The groups to decide are filled in after, all decided at once.
-        results: list[list[Result]] = []
+        # Per group, in order, what it fused to.  The groups to decide are filled in after, all decided at once.
+        results: list[list[_Fused]] = []
         # groups to decide: their slot in results, cache key, members, and the enclosed regions these border
         todo: list[tuple[int, GroupKey, list[tuple[int, Any]], list[Hole]]] = []
         for key, idx in groups.items():
@@ -130,7 +149,7 @@ class GlobalMap:
             cached = self._groups.get(ck) if ck[2] or not polish else None
             if cached is not None:
                 new_groups[ck] = cached
-                results[-1].extend((g.shape, g.observed_by, g.updated, ck, g.id) for g in cached)
+                results[-1].extend(_Fused(g.shape, g.observed_by, g.updated, ck, g.id, g.fitted_from) for g in cached)
                 continue
             ck = (key, regions, polish)
             new_groups[ck] = []
@@ -148,22 +167,23 @@ class GlobalMap:
                     if polish or i in holes_of:
                         shapes = self._refit([(sysid, m.id)], local_maps, polish, fill=holes_of.get(i, []))
                         self.counters["group_refits"] += 1
-                    results[-1].extend((s, m.observed_by, m.updated, ck, None) for s in shapes)
+                    results[-1].extend(_Fused(s, m.observed_by, m.updated, ck, None, ((sysid, m.id),))
+                                       for s in shapes)
                 continue
             todo.append((len(results) - 1, ck, [(entries[i][0], entries[i][1]) for i in idx], around))
         decisions = self._explained([m for _, _, m, _ in todo], local_maps)
-        for (slot, ck, members, around), (shape, moves) in zip(todo, decisions, strict=True):
+        for (slot, ck, members, around), decided in zip(todo, decisions, strict=True):
             updated = max(ob.updated for _, ob in members)
             observed = frozenset().union(*(ob.observed_by for _, ob in members))
             # Refitted: every group when polishing (`_refit` chooses the views' offsets), one the decision
             # did not explain, and one bordering a region (no member's fit holds it: `HoleSettings.filled`).
-            if polish or shape is None or around:
-                shapes = self._refit([(sysid, ob.id) for sysid, ob in members], local_maps, polish, moves,
-                                     around)
-                self.counters["group_refits"] += 1
+            if not (polish or around) and decided.shape is not None and decided.best is not None:
+                shapes, sources = [decided.shape], (decided.best,)
             else:
-                shapes = [shape]
-            results[slot].extend((s, observed, updated, ck, None) for s in shapes)
+                sources = tuple((sysid, ob.id) for sysid, ob in members)
+                shapes = self._refit(list(sources), local_maps, polish, decided.moves, around)
+                self.counters["group_refits"] += 1
+            results[slot].extend(_Fused(s, observed, updated, ck, None, sources) for s in shapes)
         return self._assign_ids([r for group in results for r in group], new_groups)
 
     def _enclosed(self, entries: list[tuple[int, Any]], polys: NDArray[np.object_],
@@ -183,7 +203,7 @@ class GlobalMap:
         return found
 
     def _explained(self, groups: list[list[tuple[int, Any]]],
-                   local_maps: Mapping[int, LocalMap]) -> list[tuple[FittedShape | None, dict[int, F64]]]:
+                   local_maps: Mapping[int, LocalMap]) -> list[_Decision]:
         """Per group (its members, (sysid, local obstacle)): the best-observed member's shape when it
         explains every other member's returns, else None; and how far to move each vehicle's returns
         for a refit of the group, explained or not (empty: nothing estimated, do not move).
@@ -205,7 +225,7 @@ class GlobalMap:
         benchmark's 50, now 53: what is left is the tree's search per return).
         """
         s = self.settings
-        out: list[tuple[FittedShape | None, dict[int, F64]]] = [(None, {})] * len(groups)
+        out = [_Decision(None, {}, None)] * len(groups)
         curves: list[Any] = []
         # per alignment unit (a group, and a vehicle other than its best member's): returns, start, curve
         unit_pts: list[F64] = []
@@ -216,11 +236,11 @@ class GlobalMap:
         check_curve: list[int] = []
         check_unit: list[int] = []
         # group, best, its vehicles (the best member's first), its units (one per vehicle after the first), its checks
-        decided: list[tuple[int, FittedShape, list[int], list[int], list[int]]] = []
+        decided: list[tuple[int, FittedShape, Source, list[int], list[int], list[int]]] = []
         for gi, members in enumerate(groups):
             best_sysid, best = max(members, key=lambda m: m[1].points)
             if len(members) == 1:
-                out[gi] = (best.shape, {})
+                out[gi] = _Decision(best.shape, {}, (best_sysid, best.id))
                 continue
             ci = len(curves)
             curves.append(_curve(best.shape))
@@ -247,7 +267,7 @@ class GlobalMap:
                     check_pts.append(pts)
                     check_curve.append(ci)
                     check_unit.append(u)
-            decided.append((gi, best.shape, vehicles, units, checks))
+            decided.append((gi, best.shape, (best_sysid, best.id), vehicles, units, checks))
         if not decided:
             return out
         index = CurveIndex(curves)
@@ -260,16 +280,16 @@ class GlobalMap:
         near = index.residuals(moved, np.array(check_curve, dtype=np.int64)[member]).distance(s.align_gate_m) <= s.explain_m
         fraction = np.bincount(member, weights=near, minlength=len(check_pts)) / np.maximum(sizes, 1)
         check_ok = (sizes > 0) & (fraction >= s.explain_fraction)
-        for gi, shape, vehicles, units, checks in decided:
+        for gi, shape, source, vehicles, units, checks in decided:
             if not shift_ok[units].all():  # an offset past what a bias can be: no alignment either
                 continue
             shifts = [np.zeros(2), *shift[units]]  # the best member's vehicle counts as zero
             off = -np.mean(shifts, axis=0)
             moves = {v: sh + off for v, sh in zip(vehicles, shifts, strict=True)}
             if check_ok[checks].all():
-                out[gi] = (shape if not off.any() else _translate(shape, off), moves)
+                out[gi] = _Decision(shape if not off.any() else _translate(shape, off), moves, source)
             else:
-                out[gi] = (None, moves)
+                out[gi] = _Decision(None, moves, None)
         return out
 
     def _offsets(self, index: CurveIndex, views: list[F64], curve: NDArray[np.int64],
@@ -400,41 +420,41 @@ class GlobalMap:
             return none
         return shift
 
-    def _assign_ids(self, results: list[Result], new_groups: dict[GroupKey, list[GlobalObstacle]]) -> list[int]:
+    def _assign_ids(self, results: list[_Fused], new_groups: dict[GroupKey, list[GlobalObstacle]]) -> list[int]:
         old = dict(self.obstacles)
         taken: set[int] = set()
         out: dict[int, GlobalObstacle] = {}
         changed: list[int] = []
         ids: list[int | None] = [None] * len(results)
         # Unchanged results keep their ids outright (the cache holds the last fusion's groups only).
-        for i, (*_, kept) in enumerate(results):
-            if kept is not None and kept in old and kept not in taken:
-                ids[i] = kept
-                taken.add(kept)
+        for i, r in enumerate(results):
+            if r.kept is not None and r.kept in old and r.kept not in taken:
+                ids[i] = r.kept
+                taken.add(r.kept)
         # Changed ones inherit old ids by overlap, largest overlaps first (a wall that split into the
         # wall and a stub keeps its id on the wall, whichever piece is listed first).
         pairs = []
         free_old = [g for g in old.values() if g.id not in taken]
-        for i, (shape, *_rest) in enumerate(results):
+        for i, r in enumerate(results):
             if ids[i] is not None:
                 continue
             for g in free_old:
-                area = _overlap(g.shape.polygon, shape.polygon)
+                area = _overlap(g.shape.polygon, r.shape.polygon)
                 if area > 0:
                     pairs.append((area, i, g.id))
         for area, i, gid in sorted(pairs, key=lambda p: (-p[0], p[1], p[2])):
             if ids[i] is None and gid not in taken and area > 0:
                 ids[i] = gid
                 taken.add(gid)
-        for i, (shape, observed, updated, ck, kept) in enumerate(results):
+        for i, r in enumerate(results):
             gid = ids[i]
             if gid is None:
                 gid = self._take_id()
-            g = GlobalObstacle(gid, shape, observed, updated, ck[0])
+            g = GlobalObstacle(gid, r.shape, r.observed_by, r.updated, r.key[0], r.fitted_from)
             out[gid] = g
-            if kept is None:  # fresh: new or refitted
+            if r.kept is None:  # fresh: new or refitted
                 changed.append(gid)
-                new_groups[ck].append(g)
+                new_groups[r.key].append(g)
         changed.extend(gid for gid in old if gid not in out)
         self.obstacles = out
         self._groups = new_groups

@@ -9,7 +9,7 @@ refit of what changed and nothing else.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -221,6 +221,7 @@ class LocalMap:
             gone = self.tracks.pop(oid)
             p, c, o = gone.arrays()
             keep.add(p, c, o, gone.updated)
+            keep.first_seen = min(keep.first_seen, gone.first_seen)  # `add` took the newest returns' time
             self.dirty.discard(oid)
             self.counters["merges"] += 1
         self.cells.relabel({oid: into for oid in others})
@@ -300,6 +301,8 @@ class LocalMap:
             self.counters["splits"] += 1
         keep = ~claimed
         track._chunks, track._cache = [(p[keep], c[keep], o[keep])], None
+        # Its fit's points index the returns it kept now (the pieces are disjoint: none of them was claimed).
+        track.fit = [replace(track.fit[0], points=(np.cumsum(keep) - 1)[track.fit[0].points])]
         track.fitted_version = track.version
         self.cells.drop(track.id)
         for oid in ids:

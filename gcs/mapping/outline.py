@@ -140,6 +140,12 @@ def outline(points: F64, origins: F64, settings: OutlineSettings = OutlineSettin
     s = settings
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+    ok = np.isfinite(pts).all(axis=1) & np.isfinite(org).all(axis=1)
+    if not ok.all():  # in no piece: a NaN would size the raster (the local map drops them before)
+        inner = outline(pts[ok], org[ok], s, free=free, fill=fill)
+        labels = np.full(len(pts), -1, dtype=np.int64)
+        labels[ok] = inner.labels
+        return Outline(inner.rings, labels)
     if len(pts) < 3:
         return Outline((), np.full(len(pts), -1, dtype=np.int64))
     c = s.cell_m

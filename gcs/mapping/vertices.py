@@ -151,6 +151,8 @@ def spread_vertices(m: int, kept: ArrayLike, target: int) -> I64:
     ring's points, each one halving the longest run between two vertices, until ``target`` (or all
     ``m``): the vertices a shape with few corners lacks (a box's outline thins to its four rounded
     corners, 13-15 points, and DCE has nothing left to choose from)."""
+    if m <= 0:
+        return np.zeros(0, dtype=np.int64)
     idx = sorted({int(i) % m for i in np.asarray(kept, dtype=np.int64).tolist()})
     if not idx:
         idx = [0]
