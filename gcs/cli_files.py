@@ -4,6 +4,9 @@ Each text goes to a temporary file of its own beside its path (``mkstemp``:
 two commands writing into one directory never share one), and is renamed
 into place once every one is written.  A failure or a Ctrl-C before the
 renames leaves the previous files as they were and no temporary behind.
+A new file gets the permissions the umask gives any other (``mkstemp``'s own
+are the owner's only: a web server could not read a live map); a replaced
+one keeps its own.
 """
 
 from __future__ import annotations
@@ -11,12 +14,23 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import stat
 import tempfile
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 __all__ = ["replace_files"]
+
+
+def _read_umask() -> int:
+    # Only settable to be read; read once, at import (before any thread of ours writes a file).
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
 
 
 def replace_files(files: Mapping[Path, str]) -> None:
@@ -34,12 +48,21 @@ def replace_files(files: Mapping[Path, str]) -> None:
             tmps[path] = Path(name)
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(text)
+                os.fchmod(f.fileno(), _mode_for(path))
         with _sigint_ignored():
             for path, tmp in tmps.items():
                 os.replace(tmp, path)
     finally:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
+
+
+def _mode_for(path: Path) -> int:
+    """The permissions ``path`` has, or a new file's under the umask."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except OSError:
+        return 0o666 & ~_UMASK
 
 
 @contextlib.contextmanager
