@@ -183,6 +183,10 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "altitudes_dropped": {str(s): tracker.vehicles[s].ingest.counters.altitudes_dropped
                               for s in tracker.sysids()},
         "track_rows": len(tracks),
+        # the map's own work: per vehicle its local map's, and the global map's fusions
+        "local_maps": {str(s): dict(lm.counters) for s, lm in sorted(builder.local.items())},
+        "fusions": builder.global_map.counters["fusions"],
+        "group_refits": builder.global_map.counters["group_refits"],
         "obstacles_mapped": len(obstacles),
         "obstacles": [{"id": g.id, "kind": g.shape.kind, "vertices": len(g.shape.vertices),
                        "area_m2": round(_area(g.shape), 1), "observed_by": sorted(g.observed_by)}
@@ -281,6 +285,11 @@ def _run(args: argparse.Namespace) -> int:
     if s["track_rows"] == 0:
         print(f"gcs replay: warning: no vehicle in {args.tlog} gave a usable position fix "
               f"({', '.join(sorted(_POSITION_MESSAGES))}): the map and the tracks are empty", file=sys.stderr)
+    failed = {v: c["fit_errors"] for v, c in s["local_maps"].items() if c["fit_errors"]}
+    if failed:
+        print(f"gcs replay: warning: {sum(failed.values())} refit(s) of vehicle(s) {', '.join(failed)} failed on "
+              f"degenerate returns; those obstacles keep their previous fits (counted in replay.json)",
+              file=sys.stderr)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -63,6 +63,9 @@ def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path
     assert again == json.loads(json.dumps(result.map_geojson()))
     summary = json.loads((tmp_path / "out" / "replay.json").read_text())
     assert summary["obstacles_mapped"] == 6 and summary["hits"] > 5000
+    local = summary["local_maps"]  # the map's own work is counted: refits, and those that failed
+    assert sum(c["refits"] for c in local.values()) > 0 and all(c["fit_errors"] == 0 for c in local.values())
+    assert summary["fusions"] >= 1 and summary["group_refits"] >= 0
 
 
 @pytest.mark.e2e
