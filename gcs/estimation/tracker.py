@@ -1,8 +1,9 @@
 """The fleet's estimation state: one filter per sysid in one local frame, range messages to points.
 
 `FleetTracker` is pure (no I/O, no clock): it is fed ``(sysid, msg)`` in
-arrival order -- by the live `fleet.Vehicle` or by a tlog replay, which
-then give the same tracks -- and hands back `RangeReturns` batches.
+arrival order -- by a `gcs.mapping.session.MappingSession`, live (the
+`gcs.fleet.mapping.LiveMapper` on the fleet's router) or in a tlog replay,
+which then give the same tracks -- and hands back `RangeReturns` batches.
 
 Frame: the `LocalFrame` given (the mission home: what the planner and the
 map use), else the first HOME_POSITION or first valid fix of any vehicle,
@@ -28,8 +29,11 @@ Range messages of one vehicle with the same time stamp form a group; a
 group is closed when a message of that vehicle with a later time is
 accepted (so its pose uses every position and attitude message of that
 time, whatever their order on the link) or on `flush()`.  Closed groups
-are turned into points together, `min_batch` returns at a time
-(1: every group at once, for a live console; thousands for a replay).
+are turned into points together, `min_batch` returns at a time: 1 by
+default (every group as it closes); 512 in `gcs.mapping.session.MappingSession`,
+which `gcs replay` and the live mapper share (the map lags by at most one
+batch until the final fusion flushes it); 4096 in `replay`.  A batch is
+one numpy pass, so numpy's cost per call is paid per batch, not per group.
 """
 
 from __future__ import annotations
