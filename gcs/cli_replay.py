@@ -1,6 +1,6 @@
 """``gcs replay``: rebuild the EKF tracks and the obstacle map from a recorded tlog.
 
-    gcs replay TLOG --out DIR [--home LON,LAT[,ALT]] [--vertices N] [--track-step S] [--quiet]
+    gcs replay TLOG --out DIR [--home LON,LAT[,ALT]] [--vertices N] [--update-every S] [--track-step S] [--quiet]
 
 Writes ``DIR/map.geojson`` (the map file of DESIGN.md: one Polygon per
 obstacle, arcs in the properties), ``DIR/tracks.csv`` (each vehicle's EKF
@@ -14,7 +14,12 @@ vehicles' own message time.
 Each vehicle's local map is refitted when the vehicle reports a reached
 waypoint (MISSION_ITEM_REACHED), or after ``--update-every`` seconds of
 its time without one (a loitering or a manually flown vehicle still gets
-a map); the global map is fused at the end.  Progress goes to stderr.
+a map).  The global map is fused as the live mapper fuses it, so that the
+replay rebuilds the live run's intermediate maps and global ids too: when
+a refit leaves an obstacle within the link distance of another vehicle's,
+every ``fuse_every_s`` (10 s) of message time, and once more at the end,
+with the final polish (`gcs.mapping.session.MappingSession`).  Progress
+goes to stderr.
 
 Bad input ends with exit status 2 and one line saying what is wrong, and
 nothing written: a file from which no MAVLink frame decodes, or most of
