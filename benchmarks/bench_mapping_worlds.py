@@ -1,12 +1,14 @@
 """Map accuracy on every bundled world: stub flights mapped by `gcs replay`, scored by `sitl-stub score`.
 
-Per world, one stub plane per obstacle cluster flies its stand-off orbit
-(tests/mapping_flight.py; x20), `gcs` rebuilds the map from the tlog
-alone, and three maps are scored against the world's truth:
+Per world, one stub copter per obstacle cluster flies its stand-off orbit
+(tests/mapping_flight.py; x20, x8 with three per cluster; ``MAPPING_FRAME=plane``
+flies planes), `gcs` rebuilds the map from the tlog alone, and three maps
+are scored against the world's truth:
 
 * ``splinegon``: the map file `gcs` writes;
 * ``polygon``: the plain polygon through the same vertices;
-* ``hull``: the convex hull of each obstacle's returns.
+* ``hull``: the convex hull of the returns each obstacle's shape was fitted to
+  (`GlobalObstacle.fitted_from`).
 
 Three times: with ``--no-gps-bias`` (white GPS, heading and range noise
 kept), with the stub's default noise (GPS bias ~2.5 m per axis, which no

@@ -10,16 +10,18 @@
 
 It subscribes to the fleet's router, so it sees what the tlog records, in
 the same order: `gcs replay` of that tlog rebuilds the same map, and the
-same intermediate maps (the session refits at the vehicles' waypoints,
-fuses where two vehicles' obstacles meet and every 10 s, all on *message*
-time, never on the wall clock).
+same intermediate maps (the session refits at the vehicles' waypoints, or
+after 10 s of a vehicle's time without one, fuses where two vehicles'
+obstacles meet and every 10 s, all on *message* time, never on the wall
+clock).
 
 The router calls us from the link's receive callback, on the event loop.
 The session's tracker (the EKF step, a range reading queued: about 12 us
 a message) and its schedule stay there; the map builder's work (a refit
-is 20-30 ms an obstacle at a waypoint, up to 45 ms for a fusion's group
-of two vehicles) goes to a thread of its own (`MappingThread`), in the
-order the session made it, so the maps are still the ones a replay
+of an obstacle at a waypoint, a fusion's group refits: milliseconds each,
+about a thousand times a message's; docs/benchmarks.md has the figures)
+goes to a thread of its own (`MappingThread`), in the order the session
+made it, so the maps are still the ones a replay
 builds. Run inline, every refit would stall every link for its length:
 heartbeats, the round trips of a mission upload, everyone's telemetry.
 numpy, scipy and GEOS release the GIL in their heavy parts; the

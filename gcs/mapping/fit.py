@@ -359,7 +359,8 @@ def _polish(sg: Splinegon, pts: F64, s: FitSettings, before: float) -> Splinegon
 
     scale = np.concatenate([np.ones(2 * n), np.full(n, 0.05)])
     # A fit that folds an edge (a long thin wall's end, mostly) is retried with a shorter budget, which
-    # stops nearer the local fit: the best simple result of the tries is kept, or none.
+    # stops nearer the local fit.  The first simple result ends the tries: returned if it fits better,
+    # else None (`polish_splinegon` then tries once more from chord tangents).
     for evaluations in (s.polish_evaluations, s.polish_evaluations // 2, s.polish_evaluations // 4):
         if evaluations < 2:
             break

@@ -1,8 +1,9 @@
 """The global map: local maps of all vehicles fused where they meet (a pure module).
 
 Local obstacles whose shapes come within the association link distance
-are one *group*, across vehicles.  A group of one is taken as it is, and
-so are the members of a group of one vehicle's obstacles (its local map
+are one *group*, across vehicles.  A group of one is taken as it is (unless
+it borders an enclosed region, below), and so are the members of a group
+of one vehicle's obstacles (its local map
 holds them apart; `_apart` has the exceptions); a group of several
 vehicles' obstacles whose members agree (the best-observed member's curve
 explains the others' returns once each vehicle's GPS-bias offset is
@@ -13,9 +14,15 @@ vehicle's moved by the offset estimated for it, and the outline of that
 union decides whether it is one obstacle or several (its pieces).
 Obstacles that border one unexplored region the vehicles' rays enclose
 (`gcs.mapping.holes`: the inside of an obstacle that lanes saw in
-fragments) are one group too, and its refit fills the region.  A group
-whose members and their versions are the same as at the last fusion keeps
-its result, so only what changed is refitted.  Global ids stay with the
+fragments) are one group too, and its refit fills the region; a group
+bordering a region is refitted in every fusion that does not find it
+cached, live ones too (no member's own fit holds the region).  A group
+whose members, their versions and the regions it fills (`Hole.key`: the
+region's cells) are the same as at the last fusion keeps its result, so
+only what changed is refitted: the regions are in the key because another
+vehicle's rays can close one round a group none of whose members changed.
+Each obstacle's `GlobalObstacle.fitted_from` names the local obstacles
+whose returns its ``shape.points`` index.  Global ids stay with the
 obstacle they named: a new result takes the id of the previous obstacle it
 overlaps most.
 """
@@ -222,7 +229,9 @@ class GlobalMap:
         (without them the refit of two views 7 m apart was the blur between
         them).  Every group is decided in the same numpy passes, all the best
         members' curves in one tree (one group at a time was 61-71 ms for the
-        benchmark's 50, now 53: what is left is the tree's search per return).
+        benchmark's 50, this 53 when it came in, session 8; most of what is
+        left is the tree's search per return; docs/mapping.md, "Speed", has
+        the latest figure).
         """
         s = self.settings
         out = [_Decision(None, {}, None)] * len(groups)

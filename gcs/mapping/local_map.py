@@ -30,7 +30,8 @@ class MapSettings:
     obstacles); ``max_points`` per obstacle, oldest dropped first beyond it (bounded memory);
     an obstacle is refitted at a waypoint once it has ``refit_growth`` (fraction) more returns than
     at its last fit, and at least ``refit_min_new``: a refit over a handful of new returns moves
-    nothing, and skipping it keeps the per-waypoint update cheap (a fit is ~10-30 ms).
+    nothing, and skipping it keeps the per-waypoint update cheap (a fit costs tens of times the
+    association of a scan: docs/benchmarks.md).
     In global fusion, a group of local obstacles is taken as the best-observed member's shape, with
     no refit, when ``explain_fraction`` of every other member's returns lie within ``explain_m`` of
     it (``explain_sample`` returns checked per member) once that vehicle's offset (GPS bias against

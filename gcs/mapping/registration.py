@@ -22,7 +22,9 @@ sum (r_i + n_i . t)^2.
 This replaced two exact signed-distance queries of the splinegon per
 step (the value, and a finite-difference gradient), each ~0.3 ms of fixed
 numpy overhead whatever the number of points.  Deciding a two-vehicle group
-(`GlobalMap._explained`) went from ~3 ms to ~1.5 ms.
+(`GlobalMap._explained`) went from ~3 ms to ~1.5 ms when it came in (session
+4); docs/mapping.md ("Speed") has what a group costs now that every group is
+decided in the same passes.
 """
 
 from __future__ import annotations
