@@ -156,7 +156,8 @@ def test_attitude_conventions_and_rejections():
 def test_local_position_ned_to_enu_and_rejections():
     o = MessageIngest().observe(M.MAVLink_local_position_ned_message(500, 10.0, 20.0, -30.0, 1.0, 2.0, -0.5))
     assert isinstance(o, LocalFix) and (o.x, o.y, o.z, o.vx, o.vy, o.vz) == (20.0, 10.0, 30.0, 2.0, 1.0, 0.5)
-    for z, vz in ((math.nan, 0.0), (0.0, math.nan), (0.0, -200.0)):  # vz -200: climbing at 200 m/s
+    # vz -200: climbing at 200 m/s; z -300 km: farther up than any two altitudes within the bounds are apart
+    for z, vz in ((math.nan, 0.0), (0.0, math.nan), (0.0, -200.0), (-3e5, 0.0)):
         ing = MessageIngest()
         o = ing.observe(M.MAVLink_local_position_ned_message(500, 1.0, 2.0, z, 0.0, 0.0, vz))
         assert isinstance(o, LocalFix) and (o.x, o.y) == (2.0, 1.0) and math.isnan(o.z) and math.isnan(o.vz)

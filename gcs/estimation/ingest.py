@@ -552,7 +552,9 @@ class MessageIngest:
             self.reject(Reason.OUT_OF_RANGE)
             return None
         up, climb = -m.z, -m.vz
-        if not (abs(up) <= s.max_local_m and abs(climb) <= s.max_climb_mps):  # NaN fails too
+        # Its origin's altitude is not known here, but no two altitudes within the bounds are farther
+        # apart than the bounds' span (a z of 300 km was taken as an altitude).
+        if not (abs(up) <= s.max_alt_m - s.min_alt_m and abs(climb) <= s.max_climb_mps):  # NaN fails too
             self.counters.altitudes_dropped += 1
             up = climb = math.nan
         t = self._boot_time("LOCAL_POSITION_NED", 0, m.time_boot_ms / 1000)
