@@ -27,7 +27,7 @@ from .event_loop import run as run_loop
 if TYPE_CHECKING:
     from .fleet.mapping import LiveMapper
 from .cli_args import non_negative, positive, whole
-from .cli_files import replace_files
+from .cli_files import probe_directory, replace_files
 from .link.address import AddressError, parse_address
 from .link.transport import TransportError
 from .protocol.mission import FENCE, MISSION, RALLY
@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gcs", description="Swarm ground station: missions, telemetry, planning.")
     p.add_argument("--version", action="version", version=f"gcs {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    from .cli_replay import home_option
 
     w = sub.add_parser("watch", help="print a live table of the vehicles heard")
     _add_link_args(w, sysid=False)
@@ -73,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "GeoJSON map file up to date; the final map is written on exit")
     w.add_argument("--map-every", type=positive, default=10.0,
                    help="seconds between rewrites of the map file (default 10)")
+    w.add_argument("--home", type=home_option, default=None,
+                   help="with --map: the local frame's origin LON,LAT[,ALT] in degrees and metres MSL (default: the "
+                        "first HOME_POSITION or fix heard); a vehicle over 100 km from it is warned of")
 
     m = sub.add_parser("mission", help="upload, download, clear or show a mission")
     msub = m.add_subparsers(dest="action", metavar="ACTION")
@@ -219,6 +223,29 @@ def _check_writable(path: Path) -> None:
         raise FileProblem(f"{path}: directory {parent} is not writable")
 
 
+def _check_map_file(path: Path, tlog: str | Path | None) -> None:
+    """Before a watch: the map file is replaced whole from a temporary beside it, so its directory must
+    take a file; and what it replaces must be a map (a tlog named by mistake was overwritten)."""
+    if path.is_dir():
+        raise FileProblem(f"--map {path}: is a directory")
+    if not path.parent.is_dir():
+        raise FileProblem(f"--map {path}: no directory {path.parent}")
+    if tlog is not None and path.resolve() == Path(tlog).resolve():
+        raise FileProblem(f"--map {path}: is the --tlog too")
+    try:
+        probe_directory(path.parent)
+    except OSError as exc:
+        raise FileProblem(f"--map {path}: cannot write in {path.parent}: {exc.strerror or exc}") from None
+    if path.exists():
+        try:
+            with open(path, "rb") as f:
+                head = f.read(64).lstrip()
+        except OSError as exc:
+            raise FileProblem(f"--map {path}: cannot read what it would replace: {exc.strerror or exc}") from None
+        if head and not head.startswith(b"{"):
+            raise FileProblem(f"--map {path}: exists and is not a GeoJSON map; not replaced")
+
+
 def format_items(items: Sequence) -> str:
     from .formats._common import xy_to_file
 
@@ -349,7 +376,7 @@ async def _watch(args: argparse.Namespace) -> int:
     if not args.connect:
         args.connect = ["udpin:0.0.0.0:14550"]
     if args.map is not None:
-        _check_writable(args.map)  # at the start, not at the first rewrite minutes later
+        _check_map_file(args.map, args.tlog)  # at the start, not at the first rewrite minutes later
     # SIGTERM (a service manager, `timeout`) ends the watch as Ctrl-C does: the final map is still
     # written. The handler stays until the fleet has closed, so a second SIGTERM cannot cut that short.
     stop = asyncio.Event()
@@ -370,16 +397,17 @@ async def _watch(args: argparse.Namespace) -> int:
 async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
     from .fleet import Fleet
 
+    mapper = None
+    map_failures = 0
+    interrupted = False
     async with Fleet(_fleet_settings(args)) as fleet:
         _say_tlog(fleet)
-        mapper = None
         if args.map is not None:
             from .fleet.mapping import LiveMapper
 
-            mapper = LiveMapper.attach(fleet)
+            mapper = LiveMapper.attach(fleet, home=args.home)
         t0 = last_map = time.monotonic()
-        map_failures = 0
-        final_written = True
+        far: set[int] = set()
         try:
             while args.duration is None or time.monotonic() - t0 < args.duration:
                 try:
@@ -388,22 +416,72 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
                 except asyncio.TimeoutError:
                     pass
                 print(watch_table(fleet), flush=True)
-                if mapper is not None and time.monotonic() - last_map >= args.map_every:
-                    last_map = time.monotonic()
-                    map_failures += not _write_map(mapper, args.map, final=False)  # the latest fusion
-        finally:
-            if mapper is not None:
-                try:
-                    final_written = _write_map(mapper, args.map, final=True)
-                finally:
-                    mapper.close()
-    if not final_written:
-        tlog = getattr(getattr(fleet, "router", None), "tlog", None)
-        again = f"`gcs replay {tlog.path} --out DIR` rebuilds it" if tlog is not None else "it is lost"
-        print(f"gcs watch: the final map could not be written ({map_failures} earlier write(s) failed too); "
+                if mapper is not None:
+                    _warn_far(mapper, far)
+                    if time.monotonic() - last_map >= args.map_every:
+                        last_map = time.monotonic()
+                        map_failures += not _write_map(mapper, args.map)  # the latest fusion
+        except asyncio.CancelledError:
+            # Ctrl-C: asyncio.Runner cancels this task. The links are closed as on any stop and the
+            # final map still written; a second Ctrl-C raises KeyboardInterrupt wherever we are then.
+            asyncio.current_task().uncancel()  # type: ignore[union-attr]
+            interrupted = True
+        if mapper is not None and mapper.worker is not None and (queued := mapper.worker.backlog):
+            print(f"gcs watch: the final map after {queued} queued mapping call(s) (Ctrl-C again to keep the "
+                  f"map file as it is)", file=sys.stderr, flush=True)
+    # Fused once the links are closed: the mapper was fed everything the tlog recorded, up to the last
+    # datagram read as they closed (fused while they were open, the replay of the tlog had seconds of
+    # telemetry the live map had not).
+    code = 130 if interrupted else 128 + signal.SIGTERM if stop.is_set() else 0
+    if mapper is None:
+        return code
+    tlog = getattr(fleet.router, "tlog", None)
+    ok = _final_map(mapper, args.map, map_failures, None if tlog is None else tlog.path)
+    return code if ok else 1
+
+
+def _final_map(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None) -> bool:
+    """The final fusion, written; whether both went through. A fusion that fails leaves the latest
+    live one to write; a second Ctrl-C, the map file as the last write left it."""
+    again = f"`gcs replay {tlog} --out DIR` rebuilds it" if tlog is not None and tlog.exists() else "it is lost"
+    try:
+        try:
+            mapper.fuse(final=True)
+            fused = True
+        except Exception as exc:  # noqa: BLE001 - a mapping bug must not lose the map the watch has
+            print(f"gcs watch: the final fusion failed ({type(exc).__name__}: {exc}); writing the latest live "
+                  f"map instead; {again}", file=sys.stderr)
+            fused = False
+        written = _write_map(mapper, path, final=True)
+    except KeyboardInterrupt:
+        print(f"gcs watch: interrupted again: {path} is as its last write left it, without the final fusion; "
               f"{again}", file=sys.stderr)
-        return 1
-    return 128 + signal.SIGTERM if stop.is_set() else 0
+        mapper.close(timeout=1.0)  # not the whole backlog's work, for a map nobody waits for now
+        raise
+    mapper.close()
+    if not written:
+        print(f"gcs watch: the final map could not be written ({failures} earlier write(s) failed too); "
+              f"{again}", file=sys.stderr)
+    return fused and written
+
+
+def _warn_far(mapper: LiveMapper, warned: set[int]) -> None:
+    """Say once of each vehicle that flies over `FAR_FROM_FRAME_M` from the map's origin: the map is one
+    flat local frame, and so far out its east and north turn against the vehicle's own."""
+    tracker = mapper.session.tracker
+    frame = tracker.frame
+    for sysid in tracker.sysids():
+        pose = tracker.pose(sysid)
+        if sysid in warned or frame is None or pose is None or math.hypot(pose.x, pose.y) <= FAR_FROM_FRAME_M:
+            continue
+        warned.add(sysid)
+        print(f"map: vehicle {sysid} is {math.hypot(pose.x, pose.y) / 1e3:.0f} km from the map's origin "
+              f"{frame.lon:.5f},{frame.lat:.5f}: its map is distorted (map one area per watch, or give --home "
+              f"near it)", file=sys.stderr, flush=True)
+
+
+FAR_FROM_FRAME_M = 100_000.0  # as `gcs replay` bounds --home: a search area is tens of km across
+CLOCK_CLASH = 10  # messages far behind a vehicle's clock: past reboots, two vehicles with one sysid
 
 
 def _say_tlog(fleet: object) -> None:
@@ -416,9 +494,9 @@ def _say_tlog(fleet: object) -> None:
         print(f"tlog: {tlog.path}", file=sys.stderr)
 
 
-def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> bool:
-    """Write the map file atomically (a reader never sees half a file); ``final`` fuses first.
-    Whether it was written: a full disk or a removed directory is said and the watch goes on (the
+def _write_map(mapper: LiveMapper, path: Path, *, final: bool = False) -> bool:
+    """Write the map file atomically (a reader never sees half a file), with a line on how the mapping
+    goes. Whether it was written: a full disk or a removed directory is said and the watch goes on (the
     telemetry matters more than this copy of the map), with the next write trying again.
 
     Mid-run, the map is the latest fusion the mapping thread has finished
@@ -428,8 +506,6 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> bool:
     """
     import json
 
-    if final:
-        mapper.fuse(final=True)
     fc = mapper.map_geojson()
     try:
         replace_files({path: json.dumps(fc)})
@@ -443,9 +519,32 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool) -> bool:
     elif worker is not None and (queued := worker.backlog):
         health += f", {queued} mapping call(s) queued"  # the map lags the telemetry
     if mapper.errors:
-        health += f", {mapper.errors} mapping error(s) (see the log)"
-    print(f"map: {len(fc['features'])} obstacle(s) -> {path}{health}", file=sys.stderr, flush=True)
+        health += f", {mapper.errors} mapping error(s) (logged once, with the first one's traceback)"
+    # The final map says what it was built from: `gcs replay` of the tlog takes the same messages (its
+    # replay.json: `messages` less `skipped_other_components`, which there holds our own frames too).
+    used = mapper.session.counters["messages"] - mapper.session.counters["other_components"]
+    what = f"final: {len(fc['features'])} obstacle(s) from {used} autopilot messages" if final \
+        else f"{len(fc['features'])} obstacle(s)"
+    print(f"map: {what} -> {path}{health}{_refusals(mapper)}", file=sys.stderr, flush=True)
     return True
+
+
+def _refusals(mapper: LiveMapper) -> str:
+    """What the estimation refused, by reason over all vehicles (as `gcs replay`'s replay.json has them per
+    vehicle), and a vehicle whose messages keep landing far behind its clock."""
+    from collections import Counter
+
+    tracker = mapper.session.tracker
+    total: Counter[str] = Counter()
+    clash = []
+    for sysid in tracker.sysids():
+        rejects = tracker.rejects(sysid)
+        total.update(dict(rejects.items()))
+        if rejects.get("clock_backwards", 0) > CLOCK_CLASH:
+            clash.append(f"vehicle {sysid}: {rejects['clock_backwards']} messages far behind its clock "
+                         f"(two vehicles with one sysid?)")
+    out = "; refused: " + ", ".join(f"{k} {n}" for k, n in sorted(total.items()) if n) if sum(total.values()) else ""
+    return out + "".join(f"; {c}" for c in clash)
 
 
 def watch_table(fleet: object) -> str:

@@ -20,7 +20,7 @@ import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-__all__ = ["replace_files"]
+__all__ = ["probe_directory", "replace_files"]
 
 
 def _read_umask() -> int:
@@ -55,6 +55,17 @@ def replace_files(files: Mapping[Path, str]) -> None:
     finally:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
+
+
+def probe_directory(directory: Path) -> None:
+    """Raise the OSError that writing a file in ``directory`` would (`replace_files` makes its
+    temporaries there): ``os.access`` says yes to root everywhere, /proc included, so a file is made
+    and removed."""
+    fd, probe = tempfile.mkstemp(prefix=".gcs-probe-", dir=directory)
+    try:
+        os.close(fd)
+    finally:
+        os.unlink(probe)
 
 
 def _mode_for(path: Path) -> int:

@@ -41,13 +41,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gcs.cli_args import non_negative, positive, whole
-from gcs.cli_files import replace_files
+from gcs.cli_files import probe_directory, replace_files
 
 # The mapping stack (scipy, shapely, filterpy) is imported by the replay itself, not with the parser:
 # every `gcs` command builds the parser, and these took most of a second of its start.
@@ -59,7 +58,8 @@ if TYPE_CHECKING:
 __all__ = ["add_parser", "run", "replay_tlog", "ReplayResult"]
 
 
-def _home(text: str) -> tuple[float, float, float]:
+def home_option(text: str) -> tuple[float, float, float]:
+    """``--home LON,LAT[,ALT]``: the local frame's origin, checked."""
     try:
         parts = [float(p) for p in text.split(",")]
     except ValueError:
@@ -86,7 +86,7 @@ def add_parser(sub: Any) -> None:
     r = sub.add_parser("replay", help="rebuild tracks and the obstacle map from a .tlog")
     r.add_argument("tlog", type=Path, help="a .tlog (8-byte big-endian microseconds + raw MAVLink frame)")
     r.add_argument("--out", type=Path, required=True, help="directory for map.geojson, tracks.csv and replay.json")
-    r.add_argument("--home", type=_home, default=None,
+    r.add_argument("--home", type=home_option, default=None,
                    help="local frame origin LON,LAT[,ALT] in degrees and metres MSL (ALT default 0; default: "
                         "the first HOME_POSITION or fix heard); refused when a vehicle's first fix is over 100 km "
                         "from it")
@@ -337,15 +337,10 @@ def _check_out(out: Path) -> None:
         raise _Refused(f"--out {out}: {what}" if base == out else f"--out {out}: {base} is {what}")
     if not os.access(base, os.W_OK | os.X_OK):
         raise _Refused(f"--out {out}: {base} is not writable")
-    # os.access says yes to root everywhere, /proc included: a file made and removed says for sure.
     try:
-        fd, probe = tempfile.mkstemp(prefix=".gcs-replay-", dir=base)
+        probe_directory(base)
     except OSError as exc:
         raise _Refused(f"--out {out}: cannot write in {base}: {exc.strerror or exc}") from None
-    try:
-        os.close(fd)
-    finally:
-        os.unlink(probe)
     for name in OUTPUTS:
         if (out / name).is_dir():
             raise _Refused(f"--out {out}: {out / name} is a directory")

@@ -329,20 +329,16 @@ def test_watch_keeps_a_live_map_file(stub, tmp_path: Path, capsys: pytest.Captur
 def test_a_live_map_that_cannot_be_written_is_said_and_the_watch_goes_on(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from gcs.cli import _write_map
+    from gcs.fleet.mapping import LiveMapper
+    from gcs.mapping.session import MappingSession
 
-    class Mapper:  # what `_write_map` reads of a LiveMapper
-        worker = None
-        errors = 0
-
-        def fuse(self, *, final: bool = False) -> None:
-            pass
-
-        def map_geojson(self) -> dict[str, object]:
-            return {"type": "FeatureCollection", "features": []}
-
+    mapper = LiveMapper(MappingSession(), thread=False)
     gone = tmp_path / "gone" / "live.geojson"  # its directory removed mid-run (or a full disk)
-    assert _write_map(Mapper(), gone, final=False) is False  # type: ignore[arg-type]
+    assert _write_map(mapper, gone) is False
     assert capsys.readouterr().err == f"map: cannot write {gone}: No such file or directory; the watch goes on\n"
     gone.parent.mkdir()
-    assert _write_map(Mapper(), gone, final=True) is True  # type: ignore[arg-type]
+    assert _write_map(mapper, gone, final=True) is True
     assert json.loads(gone.read_text())["features"] == [] and [p.name for p in gone.parent.iterdir()] == [gone.name]
+    assert capsys.readouterr().err == f"map: final: 0 obstacle(s) from 0 autopilot messages -> {gone}\n"
+
+

@@ -686,3 +686,34 @@ def test_a_global_obstacle_names_the_returns_its_shape_indexes() -> None:
     joined = np.concatenate([maps[s].tracks[o].arrays()[0] for s, o in h.fitted_from])
     assert sorted(h.fitted_from) == [(1, 1), (2, 1)] and len(joined) == 1200
     assert h.shape.points.max() < len(joined) and len(h.shape.points) > 0.9 * len(joined)
+
+
+def test_the_sessions_fusions_go_on_every_10_s_across_a_vehicles_reboot() -> None:
+    # The schedule's clock was the latest vehicle time heard: a vehicle flown for 120 s and rebooted
+    # got no fusion until its new clock passed 120 s (one flown an hour, none for an hour).
+    from gcs.mapping.session import MappingSession
+    from gcs.protocol.dialect import mavlink as GM
+
+    fused: list[float] = []
+
+    class Recorder:
+        def add(self, returns: object) -> None:
+            pass
+
+        def waypoint(self, sysid: int, t: float, *, fuse: bool = False) -> None:
+            pass
+
+        def fuse(self, t: float, *, final: bool = False) -> list[int]:
+            fused.append(t)
+            return []
+
+    enc, dec = GM.MAVLink(None, 1, 1), GM.MAVLink(None)
+    session = MappingSession()
+    session.builder = Recorder()  # type: ignore[assignment]
+    boots = [range(0, 120_000, 500), range(200, 60_000, 500)]  # ms since boot: 120 s, a reboot, 60 s
+    for t_ms in (t for boot in boots for t in boot):
+        m = GM.MAVLink_global_position_int_message(t_ms, 474000000, 85500000, 440000, 30000, 0, 0, 0, 0)
+        session.feed(1, dec.decode(bytearray(m.pack(enc))))
+    after = [t for t in fused if t > 120.0]
+    assert len(fused) >= 16 and len(after) >= 5  # a fusion every 10 s before the reboot and after it
+    assert all(b > a for a, b in zip(fused, fused[1:], strict=False)) and session.t_end > 175.0

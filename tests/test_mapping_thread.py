@@ -173,14 +173,14 @@ def test_the_watch_map_line_says_when_the_map_lags_or_the_thread_stopped(tmp_pat
     try:
         mapper.worker.waypoint(1, 1.0)
         mapper.worker.waypoint(1, 2.0)
-        _write_map(mapper, tmp_path / "map.geojson", final=False)
+        _write_map(mapper, tmp_path / "map.geojson")
         err = capsys.readouterr().err  # one call held in the builder, one behind it
         assert "map: 0 obstacle(s)" in err and "2 mapping call(s) queued" in err
     finally:
         release.set()
     mapper.worker.drain(10)
-    _write_map(mapper, tmp_path / "map.geojson", final=False)
+    _write_map(mapper, tmp_path / "map.geojson")
     assert "queued" not in capsys.readouterr().err
     mapper.close()
-    _write_map(mapper, tmp_path / "map.geojson", final=False)
+    _write_map(mapper, tmp_path / "map.geojson")
     assert "the mapping thread has stopped" in capsys.readouterr().err

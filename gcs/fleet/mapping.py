@@ -238,12 +238,13 @@ class LiveMapper:
     def map_geojson(self) -> dict[str, Any]:
         return self.session.map_geojson()
 
-    def close(self) -> None:
-        """Stop listening, then stop the worker after what it has queued (the map stays readable)."""
+    def close(self, timeout: float | None = 30.0) -> None:
+        """Stop listening, then stop the worker after what it has queued (the map stays readable);
+        ``timeout``: how long to wait for it (`MappingThread.close`)."""
         try:
             if self._unsubscribe is not None:
                 self._unsubscribe, unsubscribe = None, self._unsubscribe
                 unsubscribe()
         finally:
             if self.worker is not None:
-                self.worker.close()
+                self.worker.close(timeout)

@@ -1,0 +1,142 @@
+"""`gcs watch --map`: the live map, its file, and how a watch ends (gcs/cli.py)."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from gcs.cli import (
+    FileProblem,
+    _check_map_file,
+    _final_map,
+    _refusals,
+    _warn_far,
+)
+from gcs.cli import main as gcs_main
+from gcs.fleet.mapping import LiveMapper
+from gcs.mapping.session import MappingSession
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _fix(sysid: int, t_ms: int, lat: float, lon: float = 8.55) -> M.MAVLink_message:
+    msg = M.MAVLink_global_position_int_message(t_ms, int(lat * 1e7), int(lon * 1e7), 500_000, 30_000, 0, 0, 0, 0)
+    msg._header = M.MAVLink_header(msg.id, srcSystem=sysid, srcComponent=1)
+    return msg
+
+
+def test_the_map_file_is_checked_before_the_watch(tmp_path: Path) -> None:
+    tlog = tmp_path / "f.tlog"
+    tlog.write_bytes(b"\x00\x05" + bytes(30))
+    with pytest.raises(FileProblem, match="is the --tlog too"):
+        _check_map_file(tlog, tlog)  # was overwritten with an empty FeatureCollection
+    with pytest.raises(FileProblem, match="not a GeoJSON map; not replaced"):
+        _check_map_file(tlog, None)  # an old flight's tlog given by mistake
+    with pytest.raises(FileProblem, match="cannot write in /proc"):
+        _check_map_file(Path("/proc/map.geojson"), None)  # os.access says yes to root there
+    with pytest.raises(FileProblem, match="is a directory"):
+        _check_map_file(tmp_path, None)
+    (tmp_path / "old.geojson").write_text('{"type": "FeatureCollection", "features": []}')
+    _check_map_file(tmp_path / "old.geojson", tlog)  # a map of an earlier watch is replaced
+    _check_map_file(tmp_path / "new.geojson", tlog)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.tlog", "old.geojson"]  # the probe left nothing
+
+
+def test_a_final_fusion_that_fails_still_writes_the_latest_map_and_says_how_to_rebuild(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    mapper = LiveMapper(MappingSession(), thread=False)
+
+    def broken(*, final: bool = False) -> list[int]:
+        raise ValueError("a degenerate cloud")
+
+    mapper.session.fuse = broken  # type: ignore[method-assign]
+    tlog = tmp_path / "f.tlog"
+    tlog.write_bytes(b"")
+    out = tmp_path / "map.geojson"
+    assert _final_map(mapper, out, 0, tlog) is False
+    err = capsys.readouterr().err
+    assert "the final fusion failed (ValueError: a degenerate cloud)" in err and f"gcs replay {tlog}" in err
+    assert json.loads(out.read_text())["type"] == "FeatureCollection"
+    mapper = LiveMapper(MappingSession(), thread=False)
+    assert _final_map(mapper, tmp_path / "gone" / "map.geojson", 2, tmp_path / "gone" / "f.tlog") is False
+    err = capsys.readouterr().err  # the tlog went with its directory: no hint at a file that is not there
+    assert "could not be written (2 earlier write(s) failed too); it is lost" in err
+
+
+def test_the_map_line_says_what_was_refused_and_a_clock_that_keeps_going_back(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    mapper = LiveMapper(MappingSession(), thread=False)
+    feed = mapper.session.feed
+    for k in range(40):  # two vehicles on sysid 1, their boot clocks an hour apart
+        feed(1, _fix(1, 3_600_000 + 200 * k, 47.40))
+        feed(1, _fix(1, 200 * k, 47.40))
+    feed(1, _fix(1, 3_600_000 + 8000, 47.40))  # a copy of one already heard
+    feed(1, _fix(1, 3_600_000 + 8000, 47.40))
+    line = _refusals(mapper)
+    assert re.search(r"refused: .*clock_backwards \d+", line) and "duplicate" in line
+    assert "vehicle 1: " in line and "(two vehicles with one sysid?)" in line
+    assert _refusals(LiveMapper(MappingSession(), thread=False)) == ""
+
+
+def test_a_vehicle_far_from_the_maps_origin_is_said_once(capsys: pytest.CaptureFixture[str]) -> None:
+    mapper = LiveMapper(MappingSession(), thread=False)
+    for k in range(5):
+        mapper.session.feed(1, _fix(1, 1000 + 200 * k, 47.40))
+        mapper.session.feed(2, _fix(2, 1000 + 200 * k, 51.90))  # 500 km north: another area
+    warned: set[int] = set()
+    _warn_far(mapper, warned)
+    _warn_far(mapper, warned)
+    err = capsys.readouterr().err
+    assert err.count("map: vehicle 2 is 50") == 1 and "km from the map's origin" in err and "vehicle 1" not in err
+
+
+@pytest.mark.e2e
+def test_the_live_map_is_built_from_what_its_tlog_recorded(stub, tmp_path: Path, monkeypatch,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    # The final fusion ran with the links open: what arrived meanwhile (6-9 s of a busy flight) went
+    # into the tlog but not into the map, and `gcs replay` of the tlog was another map.
+    from gcs.cli_replay import replay_tlog
+    from gcs.mapping.builder import MapBuilder
+
+    slow = MapBuilder.fuse
+
+    def fuse(self: MapBuilder, t: float, *, final: bool = False) -> list[int]:
+        if final:
+            time.sleep(1.5)  # while the vehicles go on sending
+        return slow(self, t, final=final)
+
+    monkeypatch.setattr(MapBuilder, "fuse", fuse)
+    s = stub("--speedup", "5", vehicles=2)
+    tlog, out = tmp_path / "f.tlog", tmp_path / "m.geojson"
+    assert gcs_main(["watch", "--connect", f"udpin:127.0.0.1:{s.port}", "--duration", "2", "--interval", "1",
+                     "--map", str(out), "--tlog", str(tlog)]) == 0
+    fed = int(re.search(r"map: final: \d+ obstacle\(s\) from (\d+) autopilot messages",
+                        capsys.readouterr().err).group(1))
+    summary = replay_tlog(tlog).summary  # the tlog also holds our own frames, which the session skips
+    assert fed > 100 and summary["messages"] - summary["skipped_other_components"] == fed
+
+
+@pytest.mark.e2e
+def test_ctrl_c_still_reports_a_final_map_that_could_not_be_written(stub, tmp_path: Path) -> None:
+    s = stub()
+    where = tmp_path / "gone"
+    where.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "watch", "--connect", f"udpin:127.0.0.1:{s.port}",
+                             "--map", str(where / "m.geojson"), "--map-every", "1000", "--tlog",
+                             str(tmp_path / "f.tlog")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    time.sleep(3.0)
+    where.rmdir()  # its directory removed mid-run
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err  # asyncio's cancellation had skipped the report: exit 130, no word
+    assert "the final map could not be written" in err and f"gcs replay {tmp_path / 'f.tlog'}" in err
+    assert "Traceback" not in err
