@@ -328,3 +328,23 @@ def test_a_polish_that_folds_from_the_local_tangents_starts_again_from_chord_tan
     chord = np.roll(v, -1, axis=0) - np.roll(v, 1, axis=0)
     np.testing.assert_allclose(starts[1].vertices, v)
     np.testing.assert_allclose(starts[1].tangents, chord / np.linalg.norm(chord, axis=1, keepdims=True))
+
+
+def test_an_outline_notched_by_rays_where_nothing_was_seen_still_fits_a_splinegon() -> None:
+    # A demo flight's local fit (recorded): a face seen from one side, its unseen side the fill the
+    # rays carved, notched at each ray's end.  Arcs through the notches' corners crossed each other at
+    # the default smoothing, and the fit fell back to the plain polygon.
+    from pathlib import Path
+
+    from gcs.mapping.fit import FitSettings, _fit_ring
+
+    data = np.load(Path(__file__).parent / "data" / "one_sided_outline.npz")
+    ring, pts = data["ring"], data["returns"]
+    once = _fit_ring(ring, pts, FitSettings(retry_windows_m=()))
+    fit = _fit_ring(ring, pts, FitSettings())
+    assert once is not None and once[3] == "polygon"
+    assert fit is not None and fit[3] == "splinegon" and fit[0] is not None and fit[0].is_simple()
+    assert 16 <= len(fit[1]) <= 20 and fit[2].is_valid
+    # and it holds the face it saw: every return within 1 m of it (the polygon's chords cut off a quarter)
+    near = shapely.contains_xy(fit[2].buffer(1.0), pts[:, 0], pts[:, 1])
+    assert near.all() and shapely.contains_xy(once[2].buffer(1.0), pts[:, 0], pts[:, 1]).mean() < 0.9
