@@ -45,9 +45,17 @@ F64 = NDArray[np.float64]
 
 @dataclass(frozen=True, slots=True)
 class FitSettings:
-    """``vertices`` kept per obstacle (the issue asks 16-20); ``simplify_m`` pre-thinning of the outline
-    before DCE (Douglas-Peucker, far below the noise); ``window`` half-width of the local fit as a
-    fraction of the shorter neighbouring edge, at least ``min_window_m``; ``max_sweep_rad`` guard."""
+    """``vertices`` kept per obstacle (16-64; the issue asks 16-20, the default 20); the outline is
+    resampled every ``smooth_step_m`` and smoothed over ``smooth_window_m`` (`smooth_ring`), then
+    thinned by ``simplify_m`` (Douglas-Peucker, far below the noise) before DCE; ``window`` half-width
+    of the local fit as a fraction of the shorter neighbouring edge, at least ``min_window_m``, and
+    ``min_points`` returns in it or the vertex keeps its place (`refine_vertices`); a fitted tangent
+    more than ``max_turn_rad`` off a neighbouring chord is replaced (`guard_tangents`);
+    ``max_sweep_rad`` the arcs' guard; ``retry_windows_m`` (`_fit_ring`).  The ``polish_*`` fields are
+    `polish_splinegon`'s: at most ``polish_evaluations`` evaluations, on at most ``polish_points`` returns,
+    the prior holding vertices within about ``polish_prior_m`` and tangents ``polish_prior_rad`` of
+    the local fit with weight ``polish_prior_weight``, and penalties past ``polish_turn_rad`` of a
+    tangent's turn and ``polish_leave_m`` of a vertex's move away from every return."""
 
     vertices: int = 20
     smooth_step_m: float = 1.0

@@ -80,7 +80,9 @@ class OutlineSettings:
     ``margin_m`` rays stop this short of their hit; ``min_area_m2`` pieces smaller than this are dropped (noise); ``open_m``
     spurs thinner than twice this are cut off (a few stray returns in a gap between two obstacles
     otherwise grow a spike that DCE keeps as a vertex); ``min_neighbours`` returns with fewer other
-    returns within ``close_m`` are strays and left out."""
+    returns within ``close_m`` are strays and left out; a return farther than ``far_factor`` times
+    the lower-quartile range (and ``far_min_m``) with a nearer return within ``far_cover_m`` marks no
+    cell (`_blurring`); a raster over ``max_cells`` is made of cells a whole number of times coarser."""
 
     cell_m: float = 0.5
     close_m: float = 4.0
