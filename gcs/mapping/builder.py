@@ -25,6 +25,9 @@ __all__ = ["MapBuilder"]
 
 
 class MapBuilder:
+    """Every vehicle's `LocalMap` (made when its first returns come) and the `GlobalMap` fused from them;
+    ``counters`` what it was fed (returns, hits, free rays, waypoints, fusions a waypoint asked for)."""
+
     def __init__(self, settings: MapSettings = MapSettings()) -> None:
         self.settings = settings
         self.local: dict[int, LocalMap] = {}

@@ -95,6 +95,9 @@ def _overlap(a: shapely.Geometry, b: shapely.Geometry) -> float:
 
 
 class GlobalMap:
+    """The fused map: ``obstacles`` by global id, replaced whole by each `fuse` (a reader on another
+    thread keeps the dict it took); ``counters`` the fusions run and the groups refitted in them."""
+
     def __init__(self, settings: MapSettings = MapSettings()) -> None:
         self.settings = settings
         self.obstacles: dict[int, GlobalObstacle] = {}

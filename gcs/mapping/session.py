@@ -53,6 +53,10 @@ class SessionSettings:
 
 
 class MappingSession:
+    """One session's tracker and map builder, fed every received message (`feed`) and run on the
+    schedule of the module docstring; ``t_end`` is its clock, ``counters`` the messages it took and
+    those of other components it skipped."""
+
     def __init__(self, frame: LocalFrame | None = None, settings: SessionSettings = SessionSettings()) -> None:
         self.settings = settings
         self.tracker = FleetTracker(frame, settings.tracker)
