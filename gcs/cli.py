@@ -400,50 +400,117 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
     mapper = None
     map_failures = 0
     interrupted = False
-    async with Fleet(_fleet_settings(args)) as fleet:
-        _say_tlog(fleet)
-        if args.map is not None:
-            from .fleet.mapping import LiveMapper
+    failure: Exception | None = None
+    try:
+        async with Fleet(_fleet_settings(args)) as fleet:
+            _say_tlog(fleet)
+            if args.map is not None:
+                from .fleet.mapping import LiveMapper
 
-            mapper = LiveMapper.attach(fleet, home=args.home)
-        t0 = last_map = time.monotonic()
-        far: set[int] = set()
-        try:
-            while args.duration is None or time.monotonic() - t0 < args.duration:
-                try:
-                    await asyncio.wait_for(stop.wait(), args.interval)
-                    break
-                except asyncio.TimeoutError:
-                    pass
-                print(watch_table(fleet), flush=True)
-                if mapper is not None:
-                    _warn_far(mapper, far)
-                    if time.monotonic() - last_map >= args.map_every:
-                        last_map = time.monotonic()
-                        map_failures += not _write_map(mapper, args.map)  # the latest fusion
-        except asyncio.CancelledError:
-            # Ctrl-C: asyncio.Runner cancels this task. The links are closed as on any stop and the
-            # final map still written; a second Ctrl-C raises KeyboardInterrupt wherever we are then.
-            asyncio.current_task().uncancel()  # type: ignore[union-attr]
-            interrupted = True
-        if mapper is not None and mapper.worker is not None and (queued := mapper.worker.backlog):
-            print(f"gcs watch: the final map after {queued} queued mapping call(s) (Ctrl-C again to keep the "
-                  f"map file as it is)", file=sys.stderr, flush=True)
-    # Fused once the links are closed: the mapper was fed everything the tlog recorded, up to the last
-    # datagram read as they closed (fused while they were open, the replay of the tlog had seconds of
-    # telemetry the live map had not).
+                mapper = LiveMapper.attach(fleet, home=args.home)
+            t0 = last_map = time.monotonic()
+            far: set[int] = set()
+            try:
+                while args.duration is None or time.monotonic() - t0 < args.duration:
+                    try:
+                        await asyncio.wait_for(stop.wait(), args.interval)
+                        break
+                    except asyncio.TimeoutError:
+                        pass
+                    print(watch_table(fleet), flush=True)
+                    if mapper is not None:
+                        _warn_far(mapper, far)
+                        if time.monotonic() - last_map >= args.map_every:
+                            last_map = time.monotonic()
+                            map_failures += not _write_map(mapper, args.map)  # the latest fusion
+            except asyncio.CancelledError:
+                # Ctrl-C: asyncio.Runner cancels this task. The links close as on any stop, and the final
+                # map is still made.
+                _uncancel()
+                interrupted = True
+            except Exception as exc:  # noqa: BLE001 - e.g. a broken pipe under `| head`: raised after the map
+                failure = exc
+    except asyncio.CancelledError:  # a Ctrl-C as the links closed
+        _uncancel()
+        interrupted = True
     code = 130 if interrupted else 128 + signal.SIGTERM if stop.is_set() else 0
-    if mapper is None:
-        return code
-    tlog = getattr(fleet.router, "tlog", None)
-    ok = _final_map(mapper, args.map, map_failures, None if tlog is None else tlog.path)
-    return code if ok else 1
+    if mapper is not None:
+        # Fused once the links are closed: the mapper was fed everything the tlog recorded, up to the
+        # last datagram read as they closed (fused while they were open, the replay of the tlog had
+        # seconds of telemetry the live map had not).
+        tlog = getattr(fleet.router, "tlog", None)
+        ok = await _final_phase(mapper, args.map, map_failures, None if tlog is None else tlog.path)
+        code = 130 if ok is None else code if ok else 1
+    if failure is not None:
+        raise failure
+    return code
+
+
+def _uncancel() -> None:
+    """Take back the cancel that asyncio.Runner made of a Ctrl-C: the watch ends in its own time."""
+    task = asyncio.current_task()
+    if task is not None:
+        task.uncancel()
+
+
+async def _final_phase(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None) -> bool | None:
+    """`_final_map` on a thread of its own, so that a Ctrl-C still ends the wait for it (the fusion is one
+    call: it cannot be cut short, only left); None when one did."""
+    import threading
+
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[bool] = loop.create_future()
+
+    def settle(ok: bool | None, exc: BaseException | None) -> None:
+        if done.done():
+            return
+        if exc is None:
+            done.set_result(bool(ok))
+        else:
+            done.set_exception(exc)
+
+    def work() -> None:
+        try:
+            ok = _final_map(mapper, path, failures, tlog)
+        except BaseException as exc:  # noqa: BLE001 - handed to the loop that waits for it
+            loop.call_soon_threadsafe(settle, None, exc)
+        else:
+            loop.call_soon_threadsafe(settle, ok, None)
+
+    if mapper.worker is not None and (queued := mapper.worker.backlog):
+        print(f"gcs watch: the final map after {queued} queued mapping call(s) (Ctrl-C to keep the map file "
+              f"as it is)", file=sys.stderr, flush=True)
+    interrupt = asyncio.Event()
+    try:  # in place of asyncio.Runner's handler, whose second Ctrl-C raises wherever the loop is
+        loop.add_signal_handler(signal.SIGINT, interrupt.set)
+        ours = True
+    except (NotImplementedError, RuntimeError, ValueError):  # no handlers on this loop, or not the main thread
+        ours = False
+    threading.Thread(target=work, name="gcs-final-map", daemon=True).start()
+    waiter = asyncio.ensure_future(interrupt.wait())
+    try:
+        await asyncio.wait({done, waiter}, return_when=asyncio.FIRST_COMPLETED)
+    except asyncio.CancelledError:
+        _uncancel()
+    finally:
+        waiter.cancel()
+        if ours:
+            loop.remove_signal_handler(signal.SIGINT)
+    if done.done():
+        return done.result()
+    print(f"gcs watch: interrupted: {path} is as its last write left it, without the final fusion; "
+          f"{_rebuild_hint(tlog)}", file=sys.stderr, flush=True)
+    return None
+
+
+def _rebuild_hint(tlog: Path | None) -> str:
+    return f"`gcs replay {tlog} --out DIR` rebuilds it" if tlog is not None and tlog.exists() else "it is lost"
 
 
 def _final_map(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None) -> bool:
     """The final fusion, written; whether both went through. A fusion that fails leaves the latest
-    live one to write; a second Ctrl-C, the map file as the last write left it."""
-    again = f"`gcs replay {tlog} --out DIR` rebuilds it" if tlog is not None and tlog.exists() else "it is lost"
+    live one to write."""
+    again = _rebuild_hint(tlog)
     try:
         try:
             mapper.fuse(final=True)
@@ -453,12 +520,8 @@ def _final_map(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None)
                   f"map instead; {again}", file=sys.stderr)
             fused = False
         written = _write_map(mapper, path, final=True)
-    except KeyboardInterrupt:
-        print(f"gcs watch: interrupted again: {path} is as its last write left it, without the final fusion; "
-              f"{again}", file=sys.stderr)
-        mapper.close(timeout=1.0)  # not the whole backlog's work, for a map nobody waits for now
-        raise
-    mapper.close()
+    finally:
+        mapper.close()
     if not written:
         print(f"gcs watch: the final map could not be written ({failures} earlier write(s) failed too); "
               f"{again}", file=sys.stderr)

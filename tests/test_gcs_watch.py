@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 import signal
@@ -140,3 +141,62 @@ def test_ctrl_c_still_reports_a_final_map_that_could_not_be_written(stub, tmp_pa
     assert proc.returncode == 1, err  # asyncio's cancellation had skipped the report: exit 130, no word
     assert "the final map could not be written" in err and f"gcs replay {tmp_path / 'f.tlog'}" in err
     assert "Traceback" not in err
+
+
+class _QuietFleet:
+    """A fleet that hears nothing (what the watch's ending needs of one)."""
+
+    def __init__(self, settings: object) -> None:
+        self.router = type("Router", (), {"tlog": None, "links": [], "subscribe": lambda self, fn: lambda: None})()
+        self.vehicles: dict[int, object] = {}
+
+    async def __aenter__(self) -> _QuietFleet:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await asyncio.sleep(0)
+
+
+def test_a_watch_that_breaks_off_still_writes_its_final_map(tmp_path: Path, monkeypatch) -> None:
+    # `gcs watch --map m.geojson | head`: the table's print raised out of the loop, past the final map.
+    import gcs.cli
+    import gcs.fleet
+
+    monkeypatch.setattr(gcs.fleet, "Fleet", _QuietFleet)
+
+    def broken(fleet: object) -> str:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(gcs.cli, "watch_table", broken)
+    out = tmp_path / "m.geojson"
+    assert gcs_main(["watch", "--connect", "udpin:127.0.0.1:1", "--interval", "0.1", "--map", str(out)]) == 141
+    assert json.loads(out.read_text())["type"] == "FeatureCollection"
+
+
+def test_ctrl_c_during_the_final_fusion_leaves_the_map_file_at_once(
+        tmp_path: Path, monkeypatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import os
+    import threading
+
+    import gcs.fleet
+    from gcs.mapping.builder import MapBuilder
+
+    monkeypatch.setattr(gcs.fleet, "Fleet", _QuietFleet)
+    slow = MapBuilder.fuse
+
+    def fuse(self: MapBuilder, t: float, *, final: bool = False) -> list[int]:
+        if final:
+            threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+            time.sleep(5.0)  # a backlog of refits, say
+        return slow(self, t, final=final)
+
+    monkeypatch.setattr(MapBuilder, "fuse", fuse)
+    out = tmp_path / "m.geojson"
+    t0 = time.monotonic()
+    assert gcs_main(["watch", "--connect", "udpin:127.0.0.1:1", "--duration", "0.2", "--interval", "0.1",
+                     "--map", str(out)]) == 130
+    assert time.monotonic() - t0 < 4.0 and not out.exists()
+    assert "interrupted: " in capsys.readouterr().err
+    for thread in threading.enumerate():  # left to run on (the command exits); here, not into the next test
+        if thread.name == "gcs-final-map":
+            thread.join(15)

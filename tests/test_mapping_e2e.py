@@ -266,11 +266,11 @@ def test_outputs_are_put_in_place_together_or_not_at_all(
 
 def test_a_write_that_fails_leaves_the_previous_outputs_and_no_temporary_file(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    import gcs.cli_replay as cli_replay
+    import tempfile
 
     tlog, out, before = _replayed(tmp_path)
     made = []
-    real = cli_replay.tempfile.mkstemp
+    real = tempfile.mkstemp
 
     def full_disk(*a: object, **k: object) -> tuple[int, str]:
         if len(made) == 2:
@@ -278,7 +278,7 @@ def test_a_write_that_fails_leaves_the_previous_outputs_and_no_temporary_file(
         made.append(1)
         return real(*a, **k)
 
-    monkeypatch.setattr(cli_replay.tempfile, "mkstemp", full_disk)
+    monkeypatch.setattr(tempfile, "mkstemp", full_disk)  # the probe's and the outputs' (gcs.cli_files)
     assert gcs_main(["replay", str(tlog), "--out", str(out), "--quiet", "--track-step", "1"]) == 2
     assert "No space left on device" in capsys.readouterr().err
     assert _outputs(out) == before  # (after the probe and one output) the temporary removed, nothing renamed

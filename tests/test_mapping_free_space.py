@@ -203,7 +203,8 @@ def test_a_big_flush_is_counted_in_passes_that_add_up_to_one(monkeypatch: pytest
 
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 10_000), k=st.integers(1, 5), band=st.integers(1, 5000))
-def test_a_coarse_window_sums_the_cells_under_each_of_its_cells(seed: int, k: int, band: int) -> None:
+def test_a_coarse_window_counts_the_cells_under_each_of_its_cells_per_coarse_step(seed: int, k: int,
+                                                                                 band: int) -> None:
     from gcs.mapping.free_space import CoarseCounts
 
     rng = np.random.default_rng(seed)
@@ -213,9 +214,10 @@ def test_a_coarse_window_sums_the_cells_under_each_of_its_cells(seed: int, k: in
     lo = np.floor(rng.uniform(-150, 50, 2) / (0.5 * k)) * (0.5 * k)
     ny, nx = int(rng.integers(1, 80)), int(rng.integers(1, 80))
     fine = grid.window(lo, (ny * k, nx * k))
-    coarse = CoarseCounts(grid, k, band_cells=band)  # read in bands of rows: the same sums
+    coarse = CoarseCounts(grid, k, band_cells=band)  # read in bands of rows: the same counts
     assert coarse.cell == 0.5 * k
-    assert np.array_equal(coarse.window(lo, (ny, nx)), fine.reshape(ny, k, nx, k).sum(axis=(1, 3)))
+    sums = fine.reshape(ny, k, nx, k).sum(axis=(1, 3))
+    assert np.array_equal(coarse.window(lo, (ny, nx)), np.ceil(sums / k).astype(np.int64))
 
 
 def test_an_outline_too_large_for_its_cells_is_carved_by_every_vehicles_rays_all_the_same() -> None:

@@ -717,3 +717,14 @@ def test_the_sessions_fusions_go_on_every_10_s_across_a_vehicles_reboot() -> Non
     after = [t for t in fused if t > 120.0]
     assert len(fused) >= 16 and len(after) >= 5  # a fusion every 10 s before the reboot and after it
     assert all(b > a for a, b in zip(fused, fused[1:], strict=False)) and session.t_end > 175.0
+    # Two vehicles on one sysid, their boot clocks an hour apart, two messages each in turn: each
+    # swing was a confirmed reboot, and the clock gained an hour at each (a fusion each time).
+    fused.clear()
+    session = MappingSession()
+    session.builder = Recorder()  # type: ignore[assignment]
+    for k in range(0, 300, 2):
+        for t_ms in (3_600_000 + 200 * k, 3_600_000 + 200 * (k + 1), 200 * k, 200 * (k + 1)):
+            m = GM.MAVLink_global_position_int_message(t_ms, 474000000, 85500000, 440000, 30000, 0, 0, 0, 0)
+            session.feed(1, dec.decode(bytearray(m.pack(enc))))
+    assert session.tracker.vehicles[1].ingest.counters.reboots > 100
+    assert 3600.0 < session.t_end < 3700.0 and len(fused) <= 7

@@ -154,8 +154,10 @@ def smooth_ring(ring: F64, step: float, window: float) -> F64:
     m = len(pts)
     if not spacing > 0.0:  # a ring of one point: nothing to smooth
         return pts
-    k = max(1, int(round(window / spacing)))
-    if k <= 1 or 2 * k >= m:
+    # A window wider than the ring is the whole ring less a point (the retries' wide windows on a small
+    # ring returned it unsmoothed instead: less smooth than the narrow window).
+    k = min(max(1, int(round(window / spacing))), (m - 1) // 2)
+    if k <= 1:
         return pts
     kernel = np.ones(2 * k + 1) / (2 * k + 1)
     padded = np.concatenate([pts[-k:], pts, pts[:k]])

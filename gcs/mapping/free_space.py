@@ -202,11 +202,15 @@ class ShiftedFreeSpace:
 
 
 class CoarseCounts:
-    """A count grid read on a lattice ``k`` times coarser: each cell the sum of the k x k cells under it.
+    """A count grid read on a lattice ``k`` times coarser: each cell the k x k cells under it summed,
+    over k (rounded up).
 
-    What an outline too large for its cell reads (`gcs.mapping.outline.outline`'s coarse path): its
-    fine window would be as large as the raster it could not afford, so the window is read in bands
-    of rows of at most ``band_cells`` fine cells each."""
+    What an outline too large for its cell reads (`gcs.mapping.outline.outline`'s coarse path). The
+    samples are a fine cell's 0.7 apart along each ray: summed, a ray crossing a coarse cell counts
+    about k times what the outline's own sampling on that cell would, and outweighed the returns
+    the cell holds (a 10 km wall read at k = 8 fell into 65 pieces); over k, it counts as often, and
+    a ray that crossed the cell at all still counts.  The fine window would be as large as the
+    raster the outline could not afford, so it is read in bands of at most ``band_cells`` fine cells."""
 
     def __init__(self, base: RayCounts, k: int, band_cells: int = 1 << 22) -> None:
         if k < 1:
@@ -223,7 +227,7 @@ class CoarseCounts:
             r1 = min(ny, r0 + rows)
             at = np.asarray(lo, dtype=np.float64) + (0.0, r0 * self.cell)
             fine = self.base.window(at, ((r1 - r0) * k, nx * k))
-            out[r0:r1] = fine.reshape(r1 - r0, k, nx, k).sum(axis=(1, 3))
+            out[r0:r1] = -(-fine.reshape(r1 - r0, k, nx, k).sum(axis=(1, 3)) // k)
         return out
 
 

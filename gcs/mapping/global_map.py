@@ -60,8 +60,9 @@ Source = tuple[int, int]  # sysid, local obstacle id
 class GlobalObstacle:
     """One obstacle of the global map: ``members`` the local obstacles of its group (several
     obstacles may share one group), ``fitted_from`` the local obstacles whose returns, joined in this
-    order, ``shape.points`` indexes (each vehicle's as it sent them: the fusion may have moved them by
-    its GPS-bias offset for the fit)."""
+    order, ``shape.points`` indexed when it was fitted (each vehicle's as it sent them: the fusion may
+    have moved them by its GPS-bias offset for the fit).  Kept from the cache, the shape was fitted
+    earlier: returns since added to a source before the last shift the others' indices."""
 
     id: int
     shape: FittedShape

@@ -13,8 +13,8 @@ when a refit leaves one of its obstacles within the association's
 ``link_m`` of another vehicle's (``fuse_on_update``), the global map is
 fused at once, so the two are decided as one obstacle or several then;
 and it is fused every ``fuse_every_s`` of message time (the latest
-vehicle time heard, a rebooted vehicle's counted on from where its old
-clock stopped) whatever happened, for what changes between refits
+vehicle time heard, counted on from where it was across a reboot)
+whatever happened, for what changes between refits
 (new obstacles of one vehicle, the rays that enclose unexplored regions).
 The schedule looks at the time on each GLOBAL_POSITION_INT, or, from a
 vehicle that has sent none yet, on each GPS_RAW_INT and LOCAL_POSITION_NED.
@@ -41,6 +41,7 @@ __all__ = ["SessionSettings", "MappingSession"]
 
 _AUTOPILOT = 1  # MAV_COMP_ID_AUTOPILOT1: a component has its own boot clock; the autopilot's is the one
 _OTHER_FIXES = frozenset({"GPS_RAW_INT", "LOCAL_POSITION_NED"})
+MAX_STEP_S = 60.0  # a vehicle's clock moving on farther at once is not its flight time (see `feed`)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,8 +65,10 @@ class MappingSession:
         self._last_update: dict[int, float] = {}
         self._last_fuse: float | None = None
         self._global_fixes: set[int] = set()  # vehicles heard sending GLOBAL_POSITION_INT
-        # Per vehicle, its last time and what its reboots took off its clock: the schedule's clock goes
-        # on across a reboot (held at the old clock's latest time, no vehicle was fused for as long).
+        # Per vehicle, its last time and its time on the schedule's clock, which runs on its steps
+        # forward of up to `MAX_STEP_S` only: a reboot restarts the vehicle's clock (the schedule's
+        # was held at the old clock's latest time, no fusion for as long as it had flown), and two
+        # vehicles on one sysid swing it an hour each way (each swing a fusion, t_end 540,000 s).
         self._clock: dict[int, tuple[float, float]] = {}
         self.t_end = 0.0
         self.counters = {"messages": 0, "other_components": 0}
@@ -94,11 +97,11 @@ class MappingSession:
         t = self.tracker.time(sysid)  # the schedule needs the time only, not a pose prediction
         if t is None:
             return
-        last_t, lost = self._clock.get(sysid, (t, 0.0))
-        if t < last_t:  # the vehicle rebooted: its clock restarted
-            lost += last_t - t
-        self._clock[sysid] = (t, lost)
-        self.t_end = max(self.t_end, t + lost)
+        last_t, on_clock = self._clock.get(sysid, (t, t))
+        if 0.0 <= t - last_t <= MAX_STEP_S:
+            on_clock += t - last_t
+        self._clock[sysid] = (t, on_clock)
+        self.t_end = max(self.t_end, on_clock)
         if self._last_fuse is None:
             self._last_fuse = self.t_end
         elif self.t_end - self._last_fuse >= self.settings.fuse_every_s:
