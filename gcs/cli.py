@@ -456,6 +456,7 @@ def _uncancel() -> None:
 async def _final_phase(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None) -> bool | None:
     """`_final_map` on a thread of its own, so that a Ctrl-C still ends the wait for it (the fusion is one
     call: it cannot be cut short, only left); None when one did."""
+    import contextlib
     import threading
 
     loop = asyncio.get_running_loop()
@@ -470,12 +471,14 @@ async def _final_phase(mapper: LiveMapper, path: Path, failures: int, tlog: Path
             done.set_exception(exc)
 
     def work() -> None:
+        exc: BaseException | None = None
+        ok = None
         try:
             ok = _final_map(mapper, path, failures, tlog)
-        except BaseException as exc:  # noqa: BLE001 - handed to the loop that waits for it
-            loop.call_soon_threadsafe(settle, None, exc)
-        else:
-            loop.call_soon_threadsafe(settle, ok, None)
+        except BaseException as err:  # noqa: BLE001 - handed to the loop that waits for it
+            exc = err
+        with contextlib.suppress(RuntimeError):  # the loop is gone: a Ctrl-C ended the wait for this
+            loop.call_soon_threadsafe(settle, ok, exc)
 
     if mapper.worker is not None and (queued := mapper.worker.backlog):
         print(f"gcs watch: the final map after {queued} queued mapping call(s) (Ctrl-C to keep the map file "
