@@ -38,7 +38,8 @@ from gcs.mapping.vertices import select_vertices, spread_vertices
 if TYPE_CHECKING:
     from gcs.mapping.free_space import RayCounts
 
-__all__ = ["FitSettings", "FittedShape", "fit_pieces", "refine_vertices"]
+__all__ = ["FitSettings", "FittedShape", "fit_pieces", "guard_tangents", "polish_splinegon", "refine_vertices",
+           "resample_ring", "smooth_ring", "thin_evenly"]
 
 F64 = NDArray[np.float64]
 
@@ -125,6 +126,14 @@ def fit_pieces(points: F64, origins: F64, settings: FitSettings = FitSettings(),
         shapes.append(FittedShape(sg, verts, poly, kind, members))
     shapes.sort(key=lambda f: -f.polygon.area)
     return shapes
+
+
+def thin_evenly(points: F64, n: int) -> F64:
+    """At most ``n`` of ``points``, every k-th of the array (a track's returns are in arrival order, so
+    this keeps them spread along the boundary and in time)."""
+    if len(points) <= n:
+        return points
+    return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
 
 
 def resample_ring(ring: F64, step: float) -> tuple[F64, float]:
@@ -314,8 +323,7 @@ def polish_splinegon(sg: Splinegon, pts: F64, s: FitSettings = FitSettings()) ->
     """
     if len(pts) < 3 * len(sg.vertices):  # fewer returns than parameters: nothing to fit to
         return None
-    if len(pts) > s.polish_points:  # an even thinning keeps the spread along the boundary
-        pts = pts[np.linspace(0, len(pts) - 1, s.polish_points).astype(np.int64)]
+    pts = thin_evenly(pts, s.polish_points)  # an even thinning keeps the spread along the boundary
     before = float(np.mean(np.minimum(sg.distance(pts), 3.0)))
     out = _polish(sg, pts, s, before)
     if out is not None:

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from gcs.mapping.fit import FittedShape, fit_pieces
+from gcs.mapping.fit import FittedShape, fit_pieces, thin_evenly
 from gcs.mapping.free_space import counts_at
 from gcs.mapping.holes import Hole, enclosed_holes
 from gcs.mapping.local_map import LocalMap, MapSettings
@@ -261,7 +261,7 @@ class GlobalMap:
             for sysid, ob in members:
                 if ob is not best:
                     views.setdefault(sysid, []).append(
-                        _spread(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
+                        thin_evenly(local_maps[sysid].tracks[ob.id].arrays()[0], s.explain_sample))
             vehicles, units, checks = [best_sysid], [], []
             for sysid in sorted(views):
                 u = -1
@@ -272,7 +272,7 @@ class GlobalMap:
                     # A whole view's centroid is off by the bias: a start within the gate of offsets past it.
                     unit_start.append(_centroid(best.shape) - np.mean(
                         [_centroid(ob.shape) for v, ob in members if v == sysid], axis=0))
-                    unit_pts.append(_spread(np.concatenate(views[sysid]), s.explain_align_sample))
+                    unit_pts.append(thin_evenly(np.concatenate(views[sysid]), s.explain_align_sample))
                     unit_curve.append(ci)
                 # Each member on its own: a small obstacle next to a big one must not hide in a pooled fraction.
                 for pts in views[sysid]:
@@ -411,7 +411,7 @@ class GlobalMap:
                 base = curve.residuals(q).spread(s.align_gate_m)
             step = {}
             for v in ids:
-                got = curve.residuals(_spread(q[who == v], s.explain_sample)).translation(
+                got = curve.residuals(thin_evenly(q[who == v], s.explain_sample)).translation(
                     s.align_gate_m, s.align_max_condition)
                 step[int(v)] = np.zeros(2) if got is None else got
             mean = np.mean([step[int(v)] for v in ids], axis=0)
@@ -545,13 +545,6 @@ def _curve(shape: FittedShape) -> Curve:
 def _centroid(shape: FittedShape) -> F64:
     c = shape.polygon.centroid
     return np.array([c.x, c.y])
-
-
-def _spread(points: F64, n: int) -> F64:
-    """At most ``n`` of ``points``, every k-th of the array (a track's returns are in arrival order)."""
-    if len(points) <= n:
-        return points
-    return points[np.linspace(0, len(points) - 1, n).astype(np.int64)]
 
 
 def _translate(shape: FittedShape, off: F64) -> FittedShape:
