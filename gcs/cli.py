@@ -532,13 +532,16 @@ def _final_map(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None)
 
 
 def _warn_far(mapper: LiveMapper, warned: set[int]) -> None:
-    """Say once of each vehicle that flies over `FAR_FROM_FRAME_M` from the map's origin: the map is one
-    flat local frame, and so far out its east and north turn against the vehicle's own."""
+    """Say once of each vehicle that flies farther from the map's origin than `gcs replay` lets --home be
+    from a vehicle: the map is one flat local frame, and so far out its east and north turn against the
+    vehicle's own."""
+    from .cli_replay import MAX_HOME_DISTANCE_M
+
     tracker = mapper.session.tracker
     frame = tracker.frame
     for sysid in tracker.sysids():
         pose = tracker.pose(sysid)
-        if sysid in warned or frame is None or pose is None or math.hypot(pose.x, pose.y) <= FAR_FROM_FRAME_M:
+        if sysid in warned or frame is None or pose is None or math.hypot(pose.x, pose.y) <= MAX_HOME_DISTANCE_M:
             continue
         warned.add(sysid)
         print(f"map: vehicle {sysid} is {math.hypot(pose.x, pose.y) / 1e3:.0f} km from the map's origin "
@@ -546,7 +549,6 @@ def _warn_far(mapper: LiveMapper, warned: set[int]) -> None:
               f"near it)", file=sys.stderr, flush=True)
 
 
-FAR_FROM_FRAME_M = 100_000.0  # as `gcs replay` bounds --home: a search area is tens of km across
 CLOCK_CLASH = 10  # messages far behind a vehicle's clock: past reboots, two vehicles with one sysid
 
 
