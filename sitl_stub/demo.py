@@ -5,7 +5,8 @@ a small pymavlink `mavutil` client that knows only the search *area* (as
 any operator does, never the obstacles), splits it into one lawnmower
 strip per vehicle, uploads the missions with the raw mission protocol,
 arms, starts them, watches telemetry and range returns, and prints a
-summary.  It does no obstacle avoidance: that is the ground station's job.
+summary.  Its avoidance is naive (turn away from what the range sensor
+sees ahead); the ground station's own is the real one.
 """
 
 from __future__ import annotations
@@ -31,10 +32,13 @@ import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from .cli import _integer, _nonneg, _positive, _positive_int  # noqa: E402
 from .datagrams import parse_datagram  # noqa: E402
-from .world import World, load_world  # noqa: E402
+from .world import World, WorldError, load_world  # noqa: E402
 
 M = mavutil.mavlink
+LANE_SPACING_M = 100.0
+LANE_ALT_M = 40.0
 
 
 def lawnmower(world: World, n: int, spacing: float, alt: float) -> list[list[tuple[float, float, float]]]:
@@ -280,31 +284,48 @@ class Client:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sitl_stub.demo", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--world", default="default")
-    ap.add_argument("--vehicles", type=int, default=4)
+    ap.add_argument("--world", default="default", help="a bundled world's name or a world GeoJSON (default: default)")
+    ap.add_argument("--vehicles", type=_positive_int, default=4, help="one lawnmower strip each (default 4)")
     ap.add_argument("--frame", choices=("plane", "copter"), default="plane")
     ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
-    ap.add_argument("--speedup", type=float, default=20.0)
-    ap.add_argument("--max-sim-time", type=float, default=900.0, help="stop after this many simulated seconds")
-    ap.add_argument("--port", type=int, default=14550)
-    ap.add_argument("--avoid-m", type=float, default=90.0,
+    ap.add_argument("--speedup", type=_nonneg, default=20.0, help="times real time (0: as fast as it goes; default 20)")
+    ap.add_argument("--max-sim-time", type=_positive, default=900.0, help="stop after this many simulated seconds")
+    # Port 0 by default: a fixed 14550 heard any autopilot or stub already sending there, and flew it.
+    ap.add_argument("--port", type=_integer("a UDP port, 0..65535", 0, 65535), default=0,
+                    help="UDP port the demo listens on for its stub (default 0: any free one)")
+    ap.add_argument("--avoid-m", type=_nonneg, default=90.0,
                     help="turn away from anything the range sensor sees nearer than this within 50 deg of the nose")
     ap.add_argument("--tlog", type=Path, default=None,
                     help="record every message received to this .tlog (what `gcs replay` maps from)")
     args = ap.parse_args(argv)
 
-    world = load_world(args.world)
+    try:
+        world = load_world(args.world)
+    except (WorldError, OSError) as e:
+        ap.error(f"--world {args.world}: {e}")
+    if not all(lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M)):  # a strip narrower than a lane
+        most = next(n for n in range(args.vehicles, 0, -1) if all(lawnmower(world, n, LANE_SPACING_M, LANE_ALT_M)))
+        ap.error(f"--vehicles {args.vehicles}: world '{world.name}' has room for at most {most} "
+                 f"(one {LANE_SPACING_M:g} m lane each at least)")
+    try:
+        client = Client(f"udpin:127.0.0.1:{args.port}")
+    except OSError as e:
+        ap.error(f"--port {args.port}: cannot listen on 127.0.0.1:{args.port} ({e.strerror or e}); "
+                 "a ground station or another stub may hold it: --port 0 takes any free one")
+    port = client.conn.port.getsockname()[1]
     summary_path = Path(tempfile.mkdtemp(prefix="stub-demo-")) / "summary.json"
     cmd = [sys.executable, "-m", "sitl_stub", "--world", args.world, "--vehicles", str(args.vehicles),
            "--frame", args.frame, "--autopilot", args.autopilot, "--speedup", str(args.speedup),
-           "--gcs", f"udp:127.0.0.1:{args.port}", "--quiet", "--summary-json", str(summary_path),
+           "--gcs", f"udp:127.0.0.1:{port}", "--quiet", "--summary-json", str(summary_path),
            "--streams", "on"]
     print(f"demo: {args.vehicles} {args.autopilot} {args.frame}s over world '{world.name}' "
-          f"({world.area.area / 1e6:.2f} km^2), x{args.speedup:g} real time", flush=True)
-    client = Client(f"udpin:127.0.0.1:{args.port}")
+          f"({world.area.area / 1e6:.2f} km^2), x{args.speedup:g} real time, on udp port {port}", flush=True)
     if args.tlog is not None:
-        args.tlog.parent.mkdir(parents=True, exist_ok=True)
-        client.tlog = args.tlog.open("wb")
+        try:
+            args.tlog.parent.mkdir(parents=True, exist_ok=True)
+            client.tlog = args.tlog.open("wb")
+        except OSError as e:
+            ap.error(f"--tlog {args.tlog}: cannot write it ({e.strerror or e})")
     stub = subprocess.Popen(cmd)
     interrupted = False
     avoider: Avoider | None = None
@@ -316,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
                 print("demo: the stub sent no heartbeat within 5 s", file=sys.stderr)
                 return 1
             seen.add(hb.get_srcSystem())
-        plans = lawnmower(world, args.vehicles, 100.0, 40.0)
+        plans = lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M)
         for sysid, wps in enumerate(plans, start=1):
             rows = mission_items(world, wps, args.autopilot)
             ok = client.upload(sysid, rows)
@@ -369,8 +390,9 @@ def main(argv: list[str] | None = None) -> int:
               f"the avoidance turns late; --speedup {args.speedup / 2:g} gives it more time", flush=True)
     if summary_path.exists():
         s = json.loads(summary_path.read_text())
+        sent = sum(link["tx_messages"] for link in s["links"])  # telemetry and replies: the links' own count
         print(f"demo: stub ran {s['sim_time_s']:.0f} s simulated in {s['wall_time_s']:.1f} s wall "
-              f"(x{s['speedup']:.1f}), {s['messages']} messages sent")
+              f"(x{s['speedup']:.1f}), {sent} messages sent")
     if client.tlog is not None:
         client.tlog.close()
         print(f"demo: telemetry recorded in {args.tlog}")

@@ -222,12 +222,22 @@ def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path) -> None:
     import signal
 
     tlog = tmp_path / "flight.tlog"
-    p = subprocess.Popen([sys.executable, "-m", "sitl_stub.demo", "--vehicles", "2", "--port", "14593",
-                          "--tlog", str(tlog)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Another stub already sends to 14550: the demo listens on a free port of its own, and flies only its own.
+    decoy = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--vehicles", "3", "--speedup", "1", "--duration", "60",
+                              "--gcs", "udp:127.0.0.1:14550", "--quiet"], cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen([sys.executable, "-m", "sitl_stub.demo", "--vehicles", "2", "--tlog", str(tlog)],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert p.stdout is not None
-    for line in p.stdout:  # interrupted in flight, once the missions are up
-        if "start ok" in line:
-            break
+    try:
+        for line in p.stdout:  # interrupted in flight, once the missions are up
+            if "on udp port" in line:
+                assert "on udp port 14550" not in line, line
+            if "start ok" in line:
+                break
+    finally:
+        decoy.kill()
+        decoy.wait()
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "Traceback" not in err, err
@@ -237,3 +247,28 @@ def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path) -> None:
 
     seen = {(m.get_srcSystem(), m.get_type()) for _, m in decode_tlog(tlog)}
     assert {(1, "GLOBAL_POSITION_INT"), (2, "GLOBAL_POSITION_INT"), (1, "HEARTBEAT")} <= seen, sorted(seen)
+    assert {src for src, _ in seen} <= {1, 2, 255}, sorted(seen)  # the decoy's vehicle 3 never heard
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["--world", "nosuch"], "--world nosuch: nosuch: world file not found"),
+    (["--vehicles", "0"], "--vehicles: '0' is not an integer >= 1"),
+    (["--vehicles", "40"], "--vehicles 40: world 'default' has room for at most 18"),
+    (["--speedup", "nan"], "--speedup: 'nan' is not a number >= 0"),
+    (["--tlog", "/proc/no/such/flight.tlog"], "--tlog /proc/no/such/flight.tlog: cannot write it"),
+])
+def test_the_demo_refuses_bad_options_before_it_flies(args: list[str], says: str) -> None:
+    r = subprocess.run([sys.executable, "-m", "sitl_stub.demo", *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_the_demo_names_a_port_that_is_taken() -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "sitl_stub.demo", "--port", str(port)], cwd=ROOT,
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"--port {port}: cannot listen" in r.stderr and "--port 0" in r.stderr, r.stderr
