@@ -10,6 +10,7 @@ import math
 import os
 import socket
 import sys
+import tempfile
 from pathlib import Path
 from collections.abc import Callable, Sequence
 from typing import IO, TypeVar
@@ -253,14 +254,20 @@ def _check_writable(path: Path | None, option: str) -> None:
     if path is None:
         return
     if path.is_dir():
-        why = "is a directory"
-    elif not path.parent.is_dir():
-        why = f"there is no directory {path.parent}"
-    elif not os.access(path if path.exists() else path.parent, os.W_OK):
-        why = "not writable"
-    else:
-        return
-    raise ValueError(f"{option} {path}: {why}")
+        raise ValueError(f"{option} {path}: is a directory")
+    if not path.parent.is_dir():
+        raise ValueError(f"{option} {path}: there is no directory {path.parent}")
+    # Tried, not asked: os.access says yes to root in /sys or /proc, where the write then fails.
+    try:
+        if path.exists():
+            with open(path, "ab"):  # appends nothing: the file is as it was
+                pass
+        else:
+            fd, probe = tempfile.mkstemp(dir=path.parent, prefix=".sitl-stub-probe-")
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{option} {path}: not writable ({exc.strerror or exc})") from None
 
 
 def _start(args: argparse.Namespace) -> tuple[Simulation, NetConfig, IO[str] | None]:

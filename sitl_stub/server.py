@@ -17,6 +17,7 @@ retries behave the same at any speed-up.
 from __future__ import annotations
 
 import asyncio
+import errno
 import hashlib
 import math
 import signal
@@ -78,7 +79,18 @@ def parse_udp_address(text: str, bind: str = "127.0.0.1") -> tuple[str, int]:
         version = "IPv6" if family == socket.AF_INET6 else "IPv4"
         raise ValueError(f"ground-station address {text!r}: {host!r} has no {version} address to send to from "
                          f"--bind {bind} ({getattr(exc, 'strerror', None) or exc})") from None
-    return info[0][4][0], info[0][4][1]
+    target = info[0][4][:2]
+    # A socket bound to loopback cannot send off the machine (EINVAL on every datagram, a whole flight
+    # of them): a throwaway socket's connect() asks the kernel the same question once, at start.
+    with socket.socket(family, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind((bind, 0))
+            probe.connect(target)
+        except OSError as exc:
+            hint = " (--bind 0.0.0.0 sends off this machine)" if exc.errno == errno.EINVAL else ""
+            raise ValueError(f"ground-station address {text!r}: a socket bound to --bind {bind} cannot send "
+                             f"there ({exc.strerror or exc}){hint}") from None
+    return target[0], target[1]
 
 
 def address_family(bind: str) -> int:

@@ -70,6 +70,9 @@ def test_missing_world_and_not_json(tmp_path: Path, capsys) -> None:
     (["--truth-log", "/missing/dir/t.jsonl"], "--truth-log /missing/dir/t.jsonl: there is no directory /missing/dir"),
     (["--summary-json", "/missing/dir/s.json"], "--summary-json /missing/dir/s.json: there is no directory"),
     (["--summary-json", "."], "--summary-json .: is a directory"),
+    # os.access says yes to root there; the summary's write, after the whole run, said no
+    (["--summary-json", "/proc/s.json"], "--summary-json /proc/s.json: not writable"),
+    (["--gcs", "udp:255.255.255.255:14550"], "cannot send there (Permission denied)"),
 ])
 def test_bad_options_say_what_is_accepted(args: list[str], needle: str, capsys) -> None:
     try:
@@ -108,8 +111,12 @@ def test_a_world_the_fleet_cannot_start_in_is_one_line(tmp_path: Path, capsys, h
     assert needle in err and err.count("\n") == 1
 
 
-def test_failed_sends_are_reported_not_counted_as_sent(capsys) -> None:
-    # Broadcast without SO_BROADCAST: the address resolves, every sendto is refused (EACCES).
+def test_failed_sends_are_reported_not_counted_as_sent(capsys, monkeypatch) -> None:
+    # Broadcast without SO_BROADCAST: every sendto is refused (EACCES).  The start's check refuses that
+    # address (below); a route that goes away in flight fails the same way, so the check is skipped here.
+    import sitl_stub.cli
+
+    monkeypatch.setattr(sitl_stub.cli, "parse_udp_address", lambda text, bind: ("255.255.255.255", 14550))
     assert main(["--gcs", "udp:255.255.255.255:14550", "--speedup", "0", "--duration", "0.2", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "failed to send" in out and "Permission denied" in out and "sent " not in out
