@@ -17,8 +17,9 @@ import os
 import signal
 import sys
 import time
+from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 from . import __version__
 from .event_loop import EventLoopError
@@ -410,6 +411,8 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
                 mapper = LiveMapper.attach(fleet, home=args.home)
             t0 = last_map = time.monotonic()
             far: set[int] = set()
+            texts: list[object] = []  # what the vehicles said since the last table (a crash, a failsafe)
+            listener = asyncio.create_task(_collect(fleet.events(), texts))
             try:
                 while args.duration is None or time.monotonic() - t0 < args.duration:
                     try:
@@ -417,6 +420,9 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
                         break
                     except asyncio.TimeoutError:
                         pass
+                    for line in status_lines(texts):
+                        print(line)
+                    texts.clear()
                     print(watch_table(fleet), flush=True)
                     if mapper is not None:
                         _warn_far(mapper, far)
@@ -430,6 +436,14 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
                 interrupted = True
             except Exception as exc:  # noqa: BLE001 - e.g. a broken pipe under `| head`: raised after the map
                 failure = exc
+            finally:
+                listener.cancel()
+            if failure is None:
+                try:
+                    for line in status_lines(texts):  # said after the last table
+                        print(line, flush=True)
+                except Exception as exc:  # noqa: BLE001 - the reader went away
+                    failure = exc
     except asyncio.CancelledError:  # a Ctrl-C as the links closed
         _uncancel()
         interrupted = True
@@ -615,6 +629,30 @@ def _refusals(mapper: LiveMapper) -> str:
     return out + "".join(f"; {c}" for c in clash)
 
 
+# HEARTBEAT.system_status beyond standby/active (and uninitialised: a vehicle heard before its heartbeat),
+# as the table's state column shows it (MAV_STATE)
+_STATES = {1: "BOOT", 2: "CALIB", 5: "CRIT", 6: "EMERG", 7: "OFF", 8: "TERM"}
+# MAV_SEVERITY by value; the watch shows warnings and worse (INFO is chatter: "Takeoff detected")
+_SEVERITIES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+_TEXT_SEVERITY = 4
+
+
+def vehicle_state(lost: bool, system_status: int) -> str:
+    """The state column: LOST (no heartbeat), ok (standby or active), else MAV_STATE's short name."""
+    return "LOST" if lost else _STATES.get(system_status, "ok")
+
+
+def status_lines(events: list[object]) -> list[str]:
+    """A line per status_text event of warning severity or worse, as the watch prints them."""
+    return [f"vehicle {ev.sysid}: {_SEVERITIES[ev.data['severity']]}: {ev.data['text']}"
+            for ev in events if ev.kind == "status_text" and 0 <= ev.data["severity"] <= _TEXT_SEVERITY]
+
+
+async def _collect(events: AsyncIterator[object], into: list[object]) -> None:
+    async for ev in events:
+        into.append(ev)
+
+
 def watch_table(fleet: object) -> str:
     rows = [f"{'sysid':>5} {'firmware':<10} {'mode':<13} {'armed':<5} {'lat':>11} {'lon':>11} {'alt':>6} "
             f"{'hdg':>5} {'mission':>9} {'msgs':>7} {'loss':>5} {'state':<5}"]
@@ -626,10 +664,19 @@ def watch_table(fleet: object) -> str:
         hdg = f"{t.heading_deg:>5.0f}" if math.isfinite(t.heading_deg) else f"{'-':>5}"
         mission = f"{t.mission_seq}/{t.mission_total}" if t.mission_total else "-"
         rows.append(f"{sysid:>5} {v.profile.name:<10} {t.mode:<13} {'yes' if t.armed else 'no':<5} {pos} {hdg} "
-                    f"{mission:>9} {v.messages_seen:>7} {v.link_loss:>5.1%} {'LOST' if v.lost else 'ok':<5}")
-    links = "  ".join(f"{l.address}: rx {l.counters.received} tx {l.counters.sent} bad crc {l.counters.bad_crc}"
-                      for l in fleet.router.links)
+                    f"{mission:>9} {v.messages_seen:>7} {v.link_loss:>5.1%} {vehicle_state(v.lost, t.system_status):<5}")
+    links = "  ".join(_link_summary(link) for link in fleet.router.links)
     return "\n".join(rows + [links, ""])
+
+
+def _link_summary(link: object) -> str:
+    c = link.counters
+    text = f"{link.address}: rx {c.received} tx {c.sent} bad crc {c.bad_crc}"
+    if c.bad_signature:  # a wrong --signing-key: every frame refused, and the table stays empty
+        text += f" bad signature {c.bad_signature} (another --signing-key?)"
+    if c.unsigned_rejected:
+        text += f" unsigned refused {c.unsigned_rejected} (the vehicle does not sign)"
+    return text
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -153,6 +153,10 @@ class _QuietFleet:
     async def __aenter__(self) -> _QuietFleet:
         return self
 
+    async def events(self):  # type: ignore[no-untyped-def]
+        await asyncio.Event().wait()  # nothing is ever said
+        yield
+
     async def __aexit__(self, *exc: object) -> None:
         await asyncio.sleep(0)
 
@@ -200,3 +204,56 @@ def test_ctrl_c_during_the_final_fusion_leaves_the_map_file_at_once(
     for thread in threading.enumerate():  # left to run on (the command exits); here, not into the next test
         if thread.name == "gcs-final-map":
             thread.join(15)
+
+
+def _watch_hearing(send: object, *args: str) -> str:
+    """`gcs watch` for 4 s on a free port, while ``send(mav)`` is called every 0.2 s for 3 s; its output."""
+    import socket
+
+    from pymavlink import mavutil
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    watch = subprocess.Popen([sys.executable, "-m", "gcs", "watch", "--connect", f"udpin:127.0.0.1:{port}",
+                              "--interval", "0.3", "--duration", "4", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7, source_component=1)
+    try:
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and watch.poll() is None:
+            send(sender.mav, end - time.monotonic())  # type: ignore[operator]
+            time.sleep(0.2)
+        out, err = watch.communicate(timeout=30)
+    finally:
+        sender.close()
+        if watch.poll() is None:
+            watch.kill()
+    assert watch.returncode == 0, err
+    return out
+
+
+def test_the_watch_shows_a_vehicle_in_emergency_and_what_it_said() -> None:
+    # Four planes crashed into obstacles: their heartbeats said EMERGENCY, their STATUSTEXT "Crash", and
+    # the table showed them "ok", with no text anywhere.
+    def send(mav: object, left: float) -> None:
+        mav.heartbeat_send(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                           0, M.MAV_STATE_EMERGENCY)
+        if left < 1.0:
+            mav.statustext_send(M.MAV_SEVERITY_EMERGENCY, b"Crash: collision detected, vehicle down")
+            mav.statustext_send(M.MAV_SEVERITY_INFO, b"Takeoff detected")
+
+    out = _watch_hearing(send)
+    rows = [line for line in out.splitlines() if line.split()[:1] == ["7"]]
+    assert rows and rows[-1].split()[-1] == "EMERG", out
+    assert "vehicle 7: EMERGENCY: Crash: collision detected, vehicle down" in out, out
+    assert "Takeoff detected" not in out  # INFO is chatter
+
+
+def test_the_watch_says_why_a_signed_link_hears_nothing() -> None:
+    def send(mav: object, left: float) -> None:
+        mav.heartbeat_send(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_ACTIVE)
+
+    out = _watch_hearing(send, "--signing-key", "a passphrase")
+    assert "unsigned refused" in out and "(the vehicle does not sign)" in out, out
+    assert not [line for line in out.splitlines() if line.split()[:1] == ["7"]]  # refused, not shown
