@@ -208,20 +208,36 @@ def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, fl
 
 def _check_writable(path: Path) -> None:
     """Before a download: a file we could not write would lose the mission fetched. (The file itself is
-    written, not a temporary beside it: a writable file in a read-only directory will do.)"""
-    import os
-
+    written, not a temporary beside it: a writable file in a read-only directory will do.)  Tried, not
+    asked: ``os.access`` says yes to root in /sys and /proc."""
     if path.is_dir():
         raise FileProblem(f"{path}: is a directory")
     if path.exists():
-        if not os.access(path, os.W_OK):
-            raise FileProblem(f"{path}: not writable")
+        try:
+            with open(path, "ab"):  # appends nothing
+                pass
+        except OSError as exc:
+            raise FileProblem(f"{path}: not writable ({exc.strerror or exc})") from None
         return
     parent = path.parent
     if not parent.is_dir():
         raise FileProblem(f"{path}: no directory {parent}")
-    if not os.access(parent, os.W_OK):
-        raise FileProblem(f"{path}: directory {parent} is not writable")
+    try:
+        probe_directory(parent)
+    except OSError as exc:
+        raise FileProblem(f"{path}: cannot write in {parent} ({exc.strerror or exc})") from None
+
+
+def _check_tlog(path: Path) -> None:
+    """Before the links open: the tlog is a new file (`TlogWriter` makes its directory and never writes
+    over a file), so its directory must take one; it had failed as the fleet started, with a bare errno."""
+    if path.is_dir():
+        raise FileProblem(f"--tlog {path}: is a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe_directory(path.parent)
+    except OSError as exc:
+        raise FileProblem(f"--tlog {path}: cannot write in {path.parent} ({exc.strerror or exc})") from None
 
 
 def _check_map_file(path: Path, tlog: str | Path | None) -> None:
@@ -281,6 +297,8 @@ def _fleet_settings(args: argparse.Namespace, sysids: Sequence[int] = ()) -> obj
     from .fleet import FleetSettings
     from .protocol.mission import TransferSettings
 
+    if args.tlog is not None:
+        _check_tlog(Path(args.tlog))
     keys: tuple[tuple[int, bytes], ...] = ()
     if args.signing_key is not None:
         keys = tuple((sysid, args.signing_key) for sysid in (sysids or range(1, 256)))
@@ -327,8 +345,12 @@ async def _mission(args: argparse.Namespace) -> int:
         print("gcs mission: --connect URL is needed (e.g. --connect udpin:0.0.0.0:14550)", file=sys.stderr)
         return 2
     # The file is checked before any link opens: a typo must not wait out a heartbeat first.
-    if args.action == "upload":
-        read_mission_file(args.file, mission_type=mtype)
+    if args.action == "upload" and not read_mission_file(args.file, mission_type=mtype):
+        # An empty upload replaces what the vehicle holds with nothing: a plan without a geoFence
+        # given with --type fence cleared the vehicle's fence, and said "uploaded 0 fence items".
+        part = {"mission": "mission items", "fence": "geoFence", "rally": "rallyPoints"}[args.type]
+        raise FileProblem(f"{args.file}: no {part} to upload; the vehicle's are left as they are "
+                          f"(`gcs mission clear --type {args.type}` empties them)")
     elif args.action == "download":
         _check_writable(args.file)
     async with Fleet(_fleet_settings(args, (args.sysid,))) as fleet:

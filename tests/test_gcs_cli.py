@@ -64,6 +64,12 @@ def test_clear_errors(tmp_path: Path) -> None:
     bad.write_text("QGC WPL 110\n0\t1\t0\tsixteen\n")
     r = gcs("mission", "show", str(bad))
     assert r.returncode != 0 and "line 2" in r.stderr
+    # A plan without a geoFence, uploaded as a fence, had emptied the vehicle's fence ("uploaded 0 fence items").
+    empty = tmp_path / "no_fence.plan"
+    empty.write_text(json.dumps({**FENCE_PLAN, "geoFence": {"version": 2, "circles": [], "polygons": []}}))
+    r = gcs("mission", "upload", "--connect", "udpin:127.0.0.1:1", "--type", "fence", str(empty), "--timeout", "0.5")
+    assert r.returncode == 2 and "no geoFence to upload; the vehicle's are left as they are" in r.stderr, r.stderr
+    assert "gcs mission clear --type fence" in r.stderr
 
 
 FENCE_PLAN = {

@@ -257,3 +257,15 @@ def test_the_watch_says_why_a_signed_link_hears_nothing() -> None:
     out = _watch_hearing(send, "--signing-key", "a passphrase")
     assert "unsigned refused" in out and "(the vehicle does not sign)" in out, out
     assert not [line for line in out.splitlines() if line.split()[:1] == ["7"]]  # refused, not shown
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["watch", "--tlog", "/proc/flight.tlog"], "--tlog /proc/flight.tlog: cannot write in /proc"),
+    (["watch", "--tlog", "."], "--tlog .: is a directory"),
+    (["mission", "download", "--connect", "udpin:127.0.0.1:1", "/proc/back.plan"], "/proc/back.plan: cannot write in"),
+])
+def test_files_the_command_cannot_write_are_refused_before_the_links_open(
+        args: list[str], says: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # os.access says yes to root in /proc: the tlog had failed as the fleet started, with a bare errno, exit 1
+    assert gcs_main([*args, "--duration", "0.1"] if args[0] == "watch" else args) == 2
+    assert says in capsys.readouterr().err
