@@ -122,7 +122,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     """Stream a tlog through a `MappingSession` (the I/O shell round the pure layers); ``settings``
     default to `MapSettings()`; ``update_every_s`` and ``fuse_on_update`` are `SessionSettings`'
     (a live run with other settings is rebuilt with the same ones)."""
-    from gcs.estimation.frames import LocalFrame
+    from gcs.estimation.frames import LocalFrame, ground_distance_m
     from gcs.formats.tracks import TrackLog
     from gcs.link.tlog import TlogStats, decode_tlog
     from gcs.mapping.local_map import MapSettings
@@ -145,8 +145,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
             lonlat = _global_fix(msg)
             if lonlat is not None:
                 near_home.add(sysid)
-                x, y = session.frame.to_enu(*lonlat)
-                _check_home(home, sysid, math.hypot(float(x), float(y)))
+                _check_home(home, sysid, ground_distance_m(home[0], home[1], *lonlat))
         if msg.get_type() in _POSITION_MESSAGES:
             t = tracker.time(sysid)
             if t is not None and tracks.due(sysid, t):
@@ -159,8 +158,9 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
             print(f"replay: {100 * stats.bytes_read / max(stats.bytes_total, 1):.0f} % of the tlog, "
                   f"{session.counters['messages']} messages, {n} vehicle{'s' if n != 1 else ''}, "
                   f"{session.builder.counters['hits']} hits", file=sys.stderr)
-    if progress:
-        print(f"replay: the final fusion of {session.builder.counters['hits']} hits", file=sys.stderr)
+    if progress and session.counters["messages"]:  # none: not a tlog, which the caller says
+        # No count here: the final fusion first takes the returns still batched (the summary counts them).
+        print(f"replay: the tlog read ({session.counters['messages']} messages); the final fusion", file=sys.stderr)
     session.fuse(final=True)
     wall = time.perf_counter() - t0
     builder = session.builder

@@ -238,6 +238,9 @@ def test_a_home_far_from_the_vehicles_is_refused_and_nothing_written(
     first.write_bytes(first.read_bytes() + tlog.read_bytes())
     assert gcs_main(["replay", str(first), "--out", str(tmp_path / "o2"), "--quiet", "--home", "8.55,46.4"]) == 2
     assert "vehicle 3's first fix is 111 km from --home" in capsys.readouterr().err
+    # Measured on the ellipsoid: the ENU plane's east and north had read 4716 km for Zurich from 0,0 (5317 km).
+    assert gcs_main(["replay", str(tlog), "--out", str(tmp_path / "o3"), "--quiet", "--home", "0,0"]) == 2
+    assert "first fix is 5317 km from --home 0.0,0.0" in capsys.readouterr().err
 
 
 def test_outputs_are_put_in_place_together_or_not_at_all(

@@ -28,7 +28,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
-__all__ = ["LocalFrame"]
+__all__ = ["LocalFrame", "ground_distance_m"]
 
 F64 = NDArray[np.float64]
 
@@ -121,3 +121,12 @@ class LocalFrame:
             np.asarray(lat, dtype=np.float64),
             np.asarray(alt, dtype=np.float64),
         )
+
+
+def ground_distance_m(lon1: float, lat1: float, lon2: float, lat2: float) -> float:
+    """Distance along the WGS-84 ellipsoid between two points (Vincenty, pymap3d).  Not the ENU
+    plane's: far off, the point is below that plane, and hypot(east, north) of a fix 5300 km away
+    read 4700 km."""
+    from pymap3d.vincenty import vdist
+
+    return float(vdist(lat1, lon1, lat2, lon2)[0])
