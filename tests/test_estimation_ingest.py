@@ -43,9 +43,9 @@ def att(ms: int = 1000, yaw: float = 0.3, yawspeed: float = 0.1):
 
 
 def ds(ms: int = 1000, d: int = 5000, lo: int = 20, hi: int = 12000, orient: int = 0, q=(0.0, 0.0, 0.0, 0.0),
-       cov: int = 25, sid: int = 0):
+       cov: int = 25, sid: int = 0, quality: int = 100):
     return M.MAVLink_distance_sensor_message(ms, lo, hi, d, M.MAV_DISTANCE_SENSOR_LASER, sid, orient, cov,
-                                             0.39, 0.017, list(q), 100)
+                                             0.39, 0.017, list(q), quality)
 
 
 def od(us: int = 1_000_000, distances=None, inc: int = 5, inc_f: float = 0.0, offset: float = 0.0,
@@ -250,8 +250,10 @@ def test_distance_sensor_free_space_limits_and_covariance():
     assert o.hit and o.distance_m == pytest.approx(119.99) and o.sigma_m == pytest.approx(0.05)
     for cov in (0, 255):  # unknown
         assert math.isnan(MessageIngest().observe(ds(cov=cov)).sigma_m)
+    for quality in (0, 2, 100):  # unknown (PX4 sends 0), poor, perfect: taken
+        assert MessageIngest().observe(ds(quality=quality)).hit
     for kw, reason in (({"d": 10}, Reason.BELOW_MIN), ({"lo": 500, "hi": 500}, Reason.BAD_LIMITS),
-                       ({"d": U16, "hi": U16 - 1}, Reason.UNKNOWN)):
+                       ({"d": U16, "hi": U16 - 1}, Reason.UNKNOWN), ({"quality": 1}, Reason.INVALID_SIGNAL)):
         ing = MessageIngest()
         assert ing.observe(ds(**kw)) is None
         only(ing, reason)

@@ -98,6 +98,7 @@ class Reason(StrEnum):
     NO_ACCURACY = "no_accuracy"  # GPS_RAW_INT with neither h_acc nor eph
     BAD_LIMITS = "bad_limits"  # min_distance >= max_distance
     BELOW_MIN = "below_min_distance"
+    INVALID_SIGNAL = "invalid_signal"  # DISTANCE_SENSOR signal_quality 1
     NOT_HORIZONTAL = "orientation_not_horizontal"
     BAD_QUATERNION = "bad_quaternion"
     BAD_FRAME = "unsupported_frame"
@@ -594,6 +595,11 @@ class MessageIngest:
             return None
         if d < lo:
             self.reject(Reason.BELOW_MIN)
+            return None
+        # signal_quality: 0 unknown, 1 invalid, 100 perfect (common.xml).  ArduPilot sends 1 for its own
+        # "poor" (0-1 %) too; PX4 leaves it 0.  An invalid reading is no hit, and no free ray either.
+        if getattr(m, "signal_quality", 0) == 1:
+            self.reject(Reason.INVALID_SIGNAL)
             return None
         orient = m.orientation
         if orient == M.MAV_SENSOR_ROTATION_CUSTOM:
