@@ -286,7 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="sitl_stub.demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--world", default="default", help="a bundled world's name or a world GeoJSON (default: default)")
     ap.add_argument("--vehicles", type=_positive_int, default=4, help="one lawnmower strip each (default 4)")
-    ap.add_argument("--frame", choices=("plane", "copter"), default="plane")
+    ap.add_argument("--frame", choices=("plane", "copter"), default="plane",
+                    help="plane (default) or copter; the naive avoidance is tuned for planes: copters give up "
+                         "waypoints behind obstacles and map less (one flight: 5 of 6 found, mean IoU 0.59)")
     ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     ap.add_argument("--speedup", type=_nonneg, default=20.0, help="times real time (0: as fast as it goes; default 20)")
     ap.add_argument("--max-sim-time", type=_positive, default=900.0, help="stop after this many simulated seconds")
