@@ -213,6 +213,10 @@ def _check_writable(path: Path) -> None:
     if path.is_dir():
         raise FileProblem(f"{path}: is a directory")
     if path.exists():
+        if not path.is_file():  # a FIFO: its reader takes an open and close for the end of what it reads
+            if not os.access(path, os.W_OK):
+                raise FileProblem(f"{path}: not writable")
+            return
         try:
             with open(path, "ab"):  # appends nothing
                 pass
@@ -651,8 +655,8 @@ def _refusals(mapper: LiveMapper) -> str:
     return out + "".join(f"; {c}" for c in clash)
 
 
-# HEARTBEAT.system_status beyond standby/active (and uninitialised: a vehicle heard before its heartbeat),
-# as the table's state column shows it (MAV_STATE)
+# HEARTBEAT.system_status as the table's state column shows it (MAV_STATE); standby, active, uninitialised
+# (a vehicle heard before its heartbeat) and values past the enum show "ok"
 _STATES = {1: "BOOT", 2: "CALIB", 5: "CRIT", 6: "EMERG", 7: "OFF", 8: "TERM"}
 # MAV_SEVERITY by value; the watch shows warnings and worse (INFO is chatter: "Takeoff detected")
 _SEVERITIES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
@@ -666,8 +670,13 @@ def vehicle_state(lost: bool, system_status: int) -> str:
 
 def status_lines(events: list[object]) -> list[str]:
     """A line per status_text event of warning severity or worse, as the watch prints them."""
-    return [f"vehicle {ev.sysid}: {_SEVERITIES[ev.data['severity']]}: {ev.data['text']}"
+    return [f"vehicle {ev.sysid}: {_SEVERITIES[ev.data['severity']]}: {_printable(ev.data['text'])}"
             for ev in events if ev.kind == "status_text" and 0 <= ev.data["severity"] <= _TEXT_SEVERITY]
+
+
+def _printable(text: str) -> str:
+    """What a vehicle said, without the control characters (a terminal's escape codes) it may hold."""
+    return "".join(ch if ch.isprintable() else "?" for ch in text)
 
 
 async def _collect(events: AsyncIterator[object], into: list[object]) -> None:
@@ -698,6 +707,8 @@ def _link_summary(link: object) -> str:
         text += f" bad signature {c.bad_signature} (another --signing-key?)"
     if c.unsigned_rejected:
         text += f" unsigned refused {c.unsigned_rejected} (the vehicle does not sign)"
+    if c.old_timestamp:  # the right key, but a signing clock over a minute behind ours (or replayed frames)
+        text += f" old signature time {c.old_timestamp} (the vehicle's signing clock behind?)"
     return text
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -260,8 +261,12 @@ def _check_writable(path: Path | None, option: str) -> None:
     # Tried, not asked: os.access says yes to root in /sys or /proc, where the write then fails.
     try:
         if path.exists():
-            with open(path, "ab"):  # appends nothing: the file is as it was
-                pass
+            if not path.is_file():  # a FIFO's reader takes an open and close for the end of what it reads
+                if not os.access(path, os.W_OK):
+                    raise PermissionError(errno.EACCES, "Permission denied")
+            else:
+                with open(path, "ab"):  # appends nothing: the file is as it was
+                    pass
         else:
             fd, probe = tempfile.mkstemp(dir=path.parent, prefix=".sitl-stub-probe-")
             os.close(fd)

@@ -305,8 +305,15 @@ def main(argv: list[str] | None = None) -> int:
         world = load_world(args.world)
     except (WorldError, OSError) as e:
         ap.error(f"--world {args.world}: {e}")
-    if not all(lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M)):  # a strip narrower than a lane
-        most = next(n for n in range(args.vehicles, 0, -1) if all(lawnmower(world, n, LANE_SPACING_M, LANE_ALT_M)))
+    if not all(lawnmower(world, 1, LANE_SPACING_M, LANE_ALT_M)):
+        ap.error(f"--world {args.world}: the search area is too small for one {LANE_SPACING_M:g} m lane "
+                 "60 m inside its edge")
+    # A strip narrower than half a lane spacing may hold no lane (each strip's first lies half a spacing in).
+    x0, _, x1, _ = world.area.buffer(-60.0).bounds
+    upper = int(2 * (x1 - x0) / LANE_SPACING_M) + 1
+    if args.vehicles > upper or not all(lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M)):
+        most = next(n for n in range(min(args.vehicles, upper), 0, -1)
+                    if all(lawnmower(world, n, LANE_SPACING_M, LANE_ALT_M)))
         ap.error(f"--vehicles {args.vehicles}: world '{world.name}' has room for at most {most} "
                  f"(one {LANE_SPACING_M:g} m lane each at least)")
     try:
@@ -315,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--port {args.port}: cannot listen on 127.0.0.1:{args.port} ({e.strerror or e}); "
                  "a ground station or another stub may hold it: --port 0 takes any free one")
     port = client.conn.port.getsockname()[1]
-    summary_path = Path(tempfile.mkdtemp(prefix="stub-demo-")) / "summary.json"
+    scratch = tempfile.TemporaryDirectory(prefix="stub-demo-")  # the stub's summary, read at the end
+    summary_path = Path(scratch.name) / "summary.json"
     cmd = [sys.executable, "-m", "sitl_stub", "--world", args.world, "--vehicles", str(args.vehicles),
            "--frame", args.frame, "--autopilot", args.autopilot, "--speedup", str(args.speedup),
            "--gcs", f"udp:127.0.0.1:{port}", "--quiet", "--summary-json", str(summary_path),
@@ -390,8 +398,9 @@ def main(argv: list[str] | None = None) -> int:
         # its sockets; none in 10 since.  A machine too busy for the stub's pace can still do it.
         print(f"demo: at x{args.speedup:g} a busy machine's pauses are {args.speedup:g} times longer in flight and "
               f"the avoidance turns late; --speedup {args.speedup / 2:g} gives it more time", flush=True)
-    if summary_path.exists():
-        s = json.loads(summary_path.read_text())
+    s = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    scratch.cleanup()
+    if s is not None:
         sent = sum(link["tx_messages"] for link in s["links"])  # telemetry and replies: the links' own count
         print(f"demo: stub ran {s['sim_time_s']:.0f} s simulated in {s['wall_time_s']:.1f} s wall "
               f"(x{s['speedup']:.1f}), {sent} messages sent")

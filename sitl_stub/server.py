@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import errno
 import hashlib
+import ipaddress
 import math
 import signal
 import socket
@@ -79,18 +80,39 @@ def parse_udp_address(text: str, bind: str = "127.0.0.1") -> tuple[str, int]:
         version = "IPv6" if family == socket.AF_INET6 else "IPv4"
         raise ValueError(f"ground-station address {text!r}: {host!r} has no {version} address to send to from "
                          f"--bind {bind} ({getattr(exc, 'strerror', None) or exc})") from None
-    target = info[0][4][:2]
-    # A socket bound to loopback cannot send off the machine (EINVAL on every datagram, a whole flight
-    # of them): a throwaway socket's connect() asks the kernel the same question once, at start.
+    target = info[0][4]
+    _check_can_send(text, bind, family, target)
+    return target[0], target[1]
+
+
+def _check_can_send(text: str, bind: str, family: int, target: tuple) -> None:
+    """Refuse what every datagram of the flight would fail on, said once at start instead of at the end:
+    another machine from a loopback ``bind`` (EINVAL on each send), a broadcast address (EACCES).
+    Anything else a throwaway socket's connect() reports (no route yet) is left to the run: the
+    network may come up, and the run counts what fails."""
+    bind_sa = socket.getaddrinfo(bind, 0, family, socket.SOCK_DGRAM)[0][4]  # keeps an IPv6 scope id
+    anywhere = "::" if family == socket.AF_INET6 else "0.0.0.0"
+    if _is_loopback(bind_sa[0]) and not _is_loopback(target[0]):  # decided here: no route is needed to see it
+        raise ValueError(f"ground-station address {text!r}: a socket bound to --bind {bind} sends only to this "
+                         f"machine (--bind {anywhere} sends off it)")
     with socket.socket(family, socket.SOCK_DGRAM) as probe:
         try:
-            probe.bind((bind, 0))
+            probe.bind(bind_sa)
+        except OSError as exc:
+            raise ValueError(f"--bind {bind}: not an address of this machine ({exc.strerror or exc})") from None
+        try:
             probe.connect(target)
         except OSError as exc:
-            hint = " (--bind 0.0.0.0 sends off this machine)" if exc.errno == errno.EINVAL else ""
-            raise ValueError(f"ground-station address {text!r}: a socket bound to --bind {bind} cannot send "
-                             f"there ({exc.strerror or exc}){hint}") from None
-    return target[0], target[1]
+            if exc.errno in (errno.EINVAL, errno.EACCES):
+                raise ValueError(f"ground-station address {text!r}: a socket bound to --bind {bind} cannot send "
+                                 f"there ({exc.strerror or exc})") from None
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host.partition("%")[0]).is_loopback
+    except ValueError:
+        return False
 
 
 def address_family(bind: str) -> int:

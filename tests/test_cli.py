@@ -72,7 +72,8 @@ def test_missing_world_and_not_json(tmp_path: Path, capsys) -> None:
     (["--summary-json", "."], "--summary-json .: is a directory"),
     # os.access says yes to root there; the summary's write, after the whole run, said no
     (["--summary-json", "/proc/s.json"], "--summary-json /proc/s.json: not writable"),
-    (["--gcs", "udp:255.255.255.255:14550"], "cannot send there (Permission denied)"),
+    (["--gcs", "udp:255.255.255.255:14550"], "sends only to this machine (--bind 0.0.0.0 sends off it)"),
+    (["--bind", "192.0.2.99"], "--bind 192.0.2.99: not an address of this machine"),
 ])
 def test_bad_options_say_what_is_accepted(args: list[str], needle: str, capsys) -> None:
     try:
@@ -261,6 +262,7 @@ def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path) -> None:
     (["--world", "nosuch"], "--world nosuch: nosuch: world file not found"),
     (["--vehicles", "0"], "--vehicles: '0' is not an integer >= 1"),
     (["--vehicles", "40"], "--vehicles 40: world 'default' has room for at most 18"),
+    (["--vehicles", "100000"], "--vehicles 100000: world 'default' has room for at most 18"),
     (["--speedup", "nan"], "--speedup: 'nan' is not a number >= 0"),
     (["--tlog", "/proc/no/such/flight.tlog"], "--tlog /proc/no/such/flight.tlog: cannot write it"),
 ])
@@ -279,3 +281,35 @@ def test_the_demo_names_a_port_that_is_taken() -> None:
         r = subprocess.run([sys.executable, "-m", "sitl_stub.demo", "--port", str(port)], cwd=ROOT,
                            capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and f"--port {port}: cannot listen" in r.stderr and "--port 0" in r.stderr, r.stderr
+
+
+def test_a_fifo_as_the_summary_file_gets_the_summary(tmp_path: Path) -> None:
+    # The start's write check opened and closed the FIFO: its reader took that for the end and left,
+    # and the summary's write then blocked for ever.
+    import os
+    import threading
+
+    fifo = tmp_path / "summary.fifo"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()), daemon=True)
+    reader.start()
+    r = subprocess.run([sys.executable, "-m", "sitl_stub", "--speedup", "0", "--duration", "0.2", "--quiet",
+                        "--summary-json", str(fifo)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    reader.join(10)
+    assert r.returncode == 0, r.stderr
+    assert got and json.loads(got[0])["sim_time_s"] == pytest.approx(0.2)
+
+
+def test_the_demo_refuses_an_area_too_small_for_a_lane(tmp_path: Path) -> None:
+    w = json.loads((ROOT / "sitl_stub" / "worlds" / "default.geojson").read_text())
+    area = next(f for f in w["features"] if f["properties"].get("role") == "area")
+    lon, lat = area["properties"]["home"][0] - 0.0005, area["properties"]["home"][1] - 0.0004
+    area["geometry"]["coordinates"] = [[[lon, lat], [lon + 0.0013, lat], [lon + 0.0013, lat + 0.0009],
+                                        [lon, lat + 0.0009], [lon, lat]]]  # about 100 x 100 m
+    w["features"] = [area]
+    tiny = tmp_path / "tiny.geojson"
+    tiny.write_text(json.dumps(w))
+    r = subprocess.run([sys.executable, "-m", "sitl_stub.demo", "--world", str(tiny)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "too small for one 100 m lane" in r.stderr and "Traceback" not in r.stderr, r.stderr

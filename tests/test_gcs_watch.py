@@ -269,3 +269,33 @@ def test_files_the_command_cannot_write_are_refused_before_the_links_open(
     # os.access says yes to root in /proc: the tlog had failed as the fleet started, with a bare errno, exit 1
     assert gcs_main([*args, "--duration", "0.1"] if args[0] == "watch" else args) == 2
     assert says in capsys.readouterr().err
+
+
+def test_the_watch_says_when_signed_frames_are_refused_for_their_time() -> None:
+    # The right key, but a signing clock an hour behind ours: every frame refused, the table empty, no word.
+    from gcs.cli import signing_key
+
+    behind = int((time.time() - 1_420_070_400 - 3600) * 100_000)  # 10 us since 2015-01-01, an hour ago
+
+    def send(mav: object, left: float) -> None:
+        if mav.signing.secret_key is None:
+            mav.signing.secret_key = signing_key("a passphrase")
+            mav.signing.sign_outgoing = True
+            mav.signing.timestamp = behind
+        mav.heartbeat_send(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_ACTIVE)
+
+    out = _watch_hearing(send, "--signing-key", "a passphrase")
+    assert "old signature time" in out and "signing clock behind?" in out, out
+
+
+def test_status_lines_and_states_as_the_table_shows_them() -> None:
+    from gcs.cli import status_lines, vehicle_state
+    from gcs.fleet.vehicle import VehicleEvent
+
+    said = [VehicleEvent(2, "status_text", {"severity": 0, "text": "Crash\x1b[2J down"}, 0.0),
+            VehicleEvent(2, "status_text", {"severity": 6, "text": "Takeoff detected"}, 0.0),
+            VehicleEvent(2, "status_text", {"severity": 9, "text": "past the enum"}, 0.0),
+            VehicleEvent(3, "mode", {"mode": "RTL"}, 0.0)]
+    assert status_lines(said) == ["vehicle 2: EMERGENCY: Crash?[2J down"]  # no escape code reaches the terminal
+    assert [vehicle_state(False, s) for s in (0, 3, 4, 5, 6, 42)] == ["ok", "ok", "ok", "CRIT", "EMERG", "ok"]
+    assert vehicle_state(True, 6) == "LOST"

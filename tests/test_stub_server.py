@@ -196,7 +196,8 @@ def test_the_documented_address_is_resolved_at_start(text: str, bind: str, addre
     ("udp:nosuch.invalid:14550", "127.0.0.1", "'nosuch.invalid' has no IPv4 address"),
     ("udp:a..b:14550", "127.0.0.1", "'a..b' has no IPv4 address"),
     # a laptop's QGC from a stub bound to loopback: every datagram of the flight had failed, said at its end
-    ("udp:192.0.2.10:14550", "127.0.0.1", "cannot send there (Invalid argument) (--bind 0.0.0.0 sends off"),
+    ("udp:192.0.2.10:14550", "127.0.0.1", "sends only to this machine (--bind 0.0.0.0 sends off it)"),
+    ("udp:[2001:db8::1]:14550", "::1", "sends only to this machine (--bind :: sends off it)"),
 ])
 def test_an_address_this_socket_cannot_send_to_is_refused(text: str, bind: str, needle: str) -> None:
     with pytest.raises(ValueError, match=r"ground-station address") as info:

@@ -597,7 +597,8 @@ class MessageIngest:
             self.reject(Reason.BELOW_MIN)
             return None
         # signal_quality: 0 unknown, 1 invalid, 100 perfect (common.xml).  ArduPilot sends 1 for its own
-        # "poor" (0-1 %) too; PX4 leaves it 0.  An invalid reading is no hit, and no free ray either.
+        # "poor" (0-1 %) too.  An invalid reading is no hit, and no free ray either: nothing says it is
+        # a "no target" rather than a bad reading.
         if getattr(m, "signal_quality", 0) == 1:
             self.reject(Reason.INVALID_SIGNAL)
             return None
