@@ -248,3 +248,30 @@ def test_an_outline_too_large_for_its_cells_is_carved_by_every_vehicles_rays_all
         both = shapely.union_all([shapely.Polygon(r) for r in outline(pts, o[hit], s, free=(a, b)).rings])
         assert alone.bounds[1] < 6.0  # the shadow, uncarved, runs on south past B's lane
         assert 10.0 < both.bounds[1] < 14.0 and both.intersection(block).area > 0.8 * block.area
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 80))
+def test_a_batch_counted_on_one_raster_holds_what_counting_sample_by_sample_does(seed: int, n: int) -> None:
+    # `_count` counts a batch's raster whole and cuts it into tiles; a batch too wide for that takes the
+    # per-sample path: the two give the same tiles and the same marks.
+    import gcs.mapping.free_space as fs
+
+    rng = np.random.default_rng(seed)
+    org = rng.uniform(-300, 300, (n, 2))
+    end = org + rng.uniform(-130, 130, (n, 2))
+    dense, sparse = FreeSpace(0.5), FreeSpace(0.5)
+    for k in range(0, n, 7):  # several batches, each flushed: the marks see the tiles grow
+        dense.add(org[k:k + 7], end[k:k + 7])
+        _ = dense.rays
+    limit = fs.MAX_DENSE_CELLS
+    fs.MAX_DENSE_CELLS = 0
+    try:
+        for k in range(0, n, 7):
+            sparse.add(org[k:k + 7], end[k:k + 7])
+            _ = sparse.rays
+    finally:
+        fs.MAX_DENSE_CELLS = limit
+    assert dense._tiles.keys() == sparse._tiles.keys()
+    assert all(np.array_equal(dense._tiles[t], sparse._tiles[t]) for t in dense._tiles)
+    assert dense._marks == sparse._marks

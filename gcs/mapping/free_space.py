@@ -43,6 +43,7 @@ MAX_PENDING = 100_000  # rays held back before they are counted anyway (memory: 
 # 0.35 m at 0.5 m cells (a vehicle's first 100,000 rays in one pass held 320 MB; 250 km of rays, ~60 MB).
 MAX_COUNT_M = 250_000.0
 MAX_TILE_TABLE = 1 << 16  # tiles in a batch's span numbered by a lookup table (a 16 km square)
+MAX_DENSE_CELLS = 1 << 22  # a batch's raster counted whole (32 MB of counts, a 1 km square at 0.5 m)
 MAX_RAY_M = 1000.0  # longer than any range sensor's reach (OBSTACLE_DISTANCE's cm in uint16: 655 m): a glitch
 
 
@@ -110,18 +111,37 @@ class FreeSpace:
         s, u, t1 = s[ok], u[ok], t1[ok]
         e = s + u * t1[:, None]
         c = self.cell
-        i0 = np.floor(np.minimum(s.min(axis=0), e.min(axis=0)) / c).astype(np.int64)
-        i1 = np.floor(np.maximum(s.max(axis=0), e.max(axis=0)) / c).astype(np.int64) + 1
-        nx, ny = (i1 - i0 + 1).tolist()
-        _, flat = samples(s, u, t1, i0 * c, c, (ny, nx))
+        # The batch's raster, widened to whole tiles: samples sit at whole steps from each ray's start
+        # wherever a raster cuts it (`samples`), so the wider raster counts the same ones.
+        i0 = np.floor(np.floor(np.minimum(s.min(axis=0), e.min(axis=0)) / c) / TILE).astype(np.int64) * TILE
+        i1 = (np.floor(np.floor(np.maximum(s.max(axis=0), e.max(axis=0)) / c) / TILE).astype(np.int64) + 1) * TILE
+        nx, ny = (i1 - i0).tolist()
         self._rays += len(s)
+        if nx * ny <= MAX_DENSE_CELLS:
+            _, flat = samples(s, u, t1, i0 * c, c, (ny, nx))
+            if len(flat):
+                # One bincount over the samples, then the raster cut into its tiles: the samples'
+                # own tile and cell numbers (five integer passes over tens of millions in a search
+                # flight's batch) were a quarter of a demo replay.
+                grid = np.bincount(flat, minlength=ny * nx).reshape(ny // TILE, TILE, nx // TILE, TILE)
+                tiles = grid.transpose(0, 2, 1, 3)  # (tile row, tile column, row, column): views
+                # tile by tile in (x, y) order, as the per-sample path numbers them: the same marks
+                for tx, ty in zip(*np.nonzero(grid.any(axis=(1, 3)).T), strict=True):
+                    self._merge((int(i0[0]) // TILE + int(tx), int(i0[1]) // TILE + int(ty)), tiles[ty, tx])
+            return
+        self._count_sparse(s, u, t1, i0, nx, ny)
+
+    def _count_sparse(self, s: F64, u: F64, t1: F64, i0: NDArray[np.int64], nx: int, ny: int) -> None:
+        """`_count` for a batch spread too wide for one raster (a position glitch kilometres off):
+        each sample's tile and cell numbered, the tiles it holds counted one by one."""
+        _, flat = samples(s, u, t1, i0 * self.cell, self.cell, (ny, nx))
         if not len(flat):
             return
         ix = flat % nx + i0[0]
         iy = flat // nx + i0[1]
         tx, ty = ix // TILE, iy // TILE
         # Tiles numbered within the batch's span: a table as big as the span is cheaper than sorting the
-        # samples (np.unique was half the cost), but rays kilometres apart (a position glitch) take the sort.
+        # samples (np.unique was half the cost), but rays kilometres apart take the sort.
         tx0, ty0 = int(tx.min()), int(ty.min())
         span = int(ty.max()) - ty0 + 1
         key = (tx - tx0) * span + (ty - ty0)
@@ -137,13 +157,15 @@ class FreeSpace:
         counts = np.bincount(slot * (TILE * TILE) + local, minlength=len(present) * TILE * TILE)
         counts = counts.reshape(len(present), TILE, TILE)
         for k, p in enumerate(present.tolist()):
-            tile = (tx0 + p // span, ty0 + p % span)
-            got = self._tiles.get(tile)
-            if got is None or bool(np.any(counts[k][got == 0])):
-                self._mark += 1
-                self._marks[tile] = self._mark
-            total = counts[k] if got is None else counts[k] + got
-            self._tiles[tile] = np.minimum(total, SATURATE).astype(np.uint8)
+            self._merge((tx0 + p // span, ty0 + p % span), counts[k])
+
+    def _merge(self, tile: tuple[int, int], counts: NDArray[np.int64]) -> None:
+        got = self._tiles.get(tile)
+        if got is None or bool(np.any(counts[got == 0])):
+            self._mark += 1
+            self._marks[tile] = self._mark
+        total = counts if got is None else counts + got
+        self._tiles[tile] = np.minimum(total, SATURATE).astype(np.uint8)
 
     def window(self, lo: F64, shape: tuple[int, int]) -> NDArray[np.int64]:
         """The counts of the ``shape`` (rows, columns) cells whose corner nearest the origin is ``lo``,
