@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from gcs.estimation.frames import LocalFrame
 from gcs.geometry.dubins import bisector_headings, dubins_shortest
 from gcs.planner.mission_items import (
-    FRAME_GLOBAL_RELATIVE_ALT_INT,
+    FRAME_GLOBAL_RELATIVE_ALT,
     NAV_LOITER_UNLIM,
     NAV_RETURN_TO_LAUNCH,
     NAV_TAKEOFF,
@@ -69,7 +69,7 @@ def test_layout_of_the_mission() -> None:
     assert [it.seq for it in items] == list(range(1, len(items) + 1))
     assert items[0].command == NAV_TAKEOFF and items[-1].command == NAV_LOITER_UNLIM
     assert all(it.command == NAV_WAYPOINT for it in items[1:-1])
-    assert all(it.frame == FRAME_GLOBAL_RELATIVE_ALT_INT and it.z == 60.0 for it in items)
+    assert all(it.frame == FRAME_GLOBAL_RELATIVE_ALT and it.z == 60.0 for it in items)
     assert all(it.param2 == 7.0 for it in items[1:-1])
     assert items[-1].param3 == 40.0 and (items[-1].x, items[-1].y) == (items[-2].x, items[-2].y)
     # Takeoff at the start pose, waypoints through every path end (the circle centres).

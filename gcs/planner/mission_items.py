@@ -21,7 +21,7 @@ allows.  `leg_deviation` measures the real thing from the items as they
 would be uploaded (degE7), for the tests and the benchmark.
 
 Items: NAV_TAKEOFF at the start position first, NAV_WAYPOINT in
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6) with the acceptance radius in
+MAV_FRAME_GLOBAL_RELATIVE_ALT (3) with the acceptance radius in
 param2, and NAV_LOITER_UNLIM at the last point (radius in param3) or
 NAV_RETURN_TO_LAUNCH last.  ``first_seq`` is 1 by default: seq 0 is home
 on ArduPilot and in both mission file formats; a PX4 upload numbers from
@@ -59,7 +59,7 @@ __all__ = [
     "NAV_TAKEOFF",
     "FRAME_GLOBAL",
     "FRAME_MISSION",
-    "FRAME_GLOBAL_RELATIVE_ALT_INT",
+    "FRAME_GLOBAL_RELATIVE_ALT",
 ]
 
 F64 = NDArray[np.float64]
@@ -70,7 +70,10 @@ NAV_RETURN_TO_LAUNCH: Final = 20
 NAV_TAKEOFF: Final = 22
 FRAME_GLOBAL: Final = 0
 FRAME_MISSION: Final = 2
-FRAME_GLOBAL_RELATIVE_ALT_INT: Final = 6
+# Frame 3, not its _INT twin 6: common.xml deprecates the _INT frames (the message says whether x/y are
+# integers), QGroundControl and Mission Planner write 3, and QGC shows a 6 item's altitude as
+# AMSL and opens it only in raw edit.
+FRAME_GLOBAL_RELATIVE_ALT: Final = 3
 
 #: Upper bound on how far rounding both ends of a leg to degE7 moves it (m).
 QUANTISATION_M: Final = 0.01
@@ -199,18 +202,18 @@ def mission_items(paths: DubinsPaths, frame: LocalFrame, settings: MissionSettin
     lon, lat = frame.to_lonlat(pts[:, 0], pts[:, 1])
     xs, ys = _degE7(lat), _degE7(lon)  # MISSION_ITEM_INT x = latitude, y = longitude
     alt = settings.altitude_m
-    f6 = FRAME_GLOBAL_RELATIVE_ALT_INT
+    f3 = FRAME_GLOBAL_RELATIVE_ALT
     seq = settings.first_seq
     nan = math.nan
-    items = [MissionItemInt(seq, f6, NAV_TAKEOFF, 0, 1, settings.takeoff_pitch_deg, 0.0, 0.0, nan, int(xs[0]), int(ys[0]), alt, MISSION)]
+    items = [MissionItemInt(seq, f3, NAV_TAKEOFF, 0, 1, settings.takeoff_pitch_deg, 0.0, 0.0, nan, int(xs[0]), int(ys[0]), alt, MISSION)]
     acc = settings.acceptance_radius_m
     for k in range(1, len(pts)):
-        items.append(MissionItemInt(seq + k, f6, NAV_WAYPOINT, 0, 1, 0.0, acc, 0.0, nan, int(xs[k]), int(ys[k]), alt, MISSION))
+        items.append(MissionItemInt(seq + k, f3, NAV_WAYPOINT, 0, 1, 0.0, acc, 0.0, nan, int(xs[k]), int(ys[k]), alt, MISSION))
     nxt = seq + len(pts)
     if settings.end == "loiter":
         r = settings.loiter_radius_m if settings.loiter_radius_m is not None else float(paths.rho[-1])
         # param3 > 0: clockwise (MAV_CMD_NAV_LOITER_UNLIM).
-        items.append(MissionItemInt(nxt, f6, NAV_LOITER_UNLIM, 0, 1, 0.0, 0.0, r, nan, int(xs[-1]), int(ys[-1]), alt, MISSION))
+        items.append(MissionItemInt(nxt, f3, NAV_LOITER_UNLIM, 0, 1, 0.0, 0.0, r, nan, int(xs[-1]), int(ys[-1]), alt, MISSION))
     else:
         items.append(MissionItemInt(nxt, FRAME_MISSION, NAV_RETURN_TO_LAUNCH, 0, 1, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.0, MISSION))
     return tuple(items)
