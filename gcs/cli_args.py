@@ -6,7 +6,7 @@ import argparse
 import math
 from collections.abc import Callable
 
-__all__ = ["non_negative", "positive", "whole"]
+__all__ = ["non_negative", "positive", "positive_up_to", "whole"]
 
 
 def _finite(text: str, low: float, strict: bool) -> float:
@@ -22,6 +22,18 @@ def _finite(text: str, low: float, strict: bool) -> float:
 def positive(text: str) -> float:
     """A finite number > 0 (a NaN or negative duration, radius or speed has no meaning)."""
     return _finite(text, 0.0, strict=True)
+
+
+def positive_up_to(high: float, what: str) -> Callable[[str], float]:
+    """A finite number in (0, ``high``]; ``what`` says why the bound (a 100 km altitude, a 1e9 m/s cruise
+    speed went into the files as given)."""
+    def parse(text: str) -> float:
+        v = positive(text)
+        if v > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high:g} ({what}), got {text}")
+        return v
+
+    return parse
 
 
 def non_negative(text: str) -> float:

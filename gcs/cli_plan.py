@@ -1,7 +1,7 @@
 """``gcs plan``: cover an area with sensor circles, split them among vehicles, write their missions.
 
     gcs plan --area AREA.geojson --vehicles N --radius R --turn-radius RHO --out DIR
-             [--alt M] [--spacing M | --max-deviation M] [--straight-spacing M]
+             [--alt M] [--spacing M] [--max-deviation M] [--straight-spacing M]
              [--acceptance M] [--end loiter|rtl] [--heading DEG] [--firmware ardupilot|px4]
              [--frame plane|copter] [--headings dp|bisector] [--no-figure]
 
@@ -58,12 +58,20 @@ class _InputError(Exception):
     """Bad input: reported on one line, exit status 2."""
 
 
+# The settings' own names in their messages, as the user typed them
+_OPTION_NAMES = {"max_deviation_m": "--max-deviation", "straight_spacing_m": "--straight-spacing",
+                 "acceptance_radius_m": "--acceptance", "altitude_m": "--alt", "spacing_m": "--spacing"}  # in order
+
+
 def run(args: argparse.Namespace) -> int:
     """Carry out ``gcs plan``; 0 on success, 2 on bad input (the message on stderr)."""
     try:
         return _run(args)
     except (_InputError, AreaError, MissionFileError, ValueError) as err:
-        print(f"gcs plan: error: {err}", file=sys.stderr)
+        text = str(err)
+        for name, option in _OPTION_NAMES.items():
+            text = text.replace(name, option)
+        print(f"gcs plan: error: {text}", file=sys.stderr)
         return 2
 
 
@@ -78,12 +86,25 @@ def _run(args: argparse.Namespace) -> int:
     )
     msettings.arc_step(args.turn_radius)  # refuse an impossible --spacing before any work
     centres = hex_cover(area.polygon, args.radius)
+    if len(centres) < args.vehicles:  # the others would get empty missions, refused only at upload
+        raise _InputError(f"--vehicles {args.vehicles}: the area takes {len(centres)} circle(s) of R {args.radius:g} m, "
+                          f"one vehicle each at most (fewer vehicles, or a smaller --radius)")
+    if len(centres) > 2000:  # tens of seconds for the largest plans: say what is going on
+        print(f"gcs plan: {len(centres)} circles to share among {args.vehicles} vehicle(s)...", file=sys.stderr,
+              flush=True)
     starts = np.tile([0.0, 0.0, float(compass_to_math(math.radians(args.heading)))], (args.vehicles, 1))
     alloc = allocate(centres, starts, args.turn_radius, args.radius, AllocationSettings(headings=args.headings))
     missions = []
     for v in range(args.vehicles):
-        missions.append(mission_items(alloc.paths(v), area.frame, msettings) if len(alloc.tours[v]) else ())
+        try:
+            missions.append(mission_items(alloc.paths(v), area.frame, msettings) if len(alloc.tours[v]) else ())
+        except ValueError as err:
+            raise _InputError(f"vehicle {v + 1}'s mission: {err}") from None
     t_plan = time.perf_counter() - t0
+    devs = [leg_deviation(m, area.frame, alloc.paths(v), step=0.5) for v, m in enumerate(missions) if m]
+    if max(devs, default=0.0) > args.max_deviation + 0.01:  # the check of the whole chain, before any file
+        raise _InputError(f"the missions' legs stray {max(devs):.2f} m from the curves, more than --max-deviation "
+                          f"{args.max_deviation:g} m (the area too far from home for one flat frame?)")
 
     out: Path = args.out
     try:
@@ -100,8 +121,7 @@ def _run(args: argparse.Namespace) -> int:
         _write(out / f"vehicle_{v}.waypoints", dump_waypoints((home_item(area.home), *items)))
     if not args.no_figure:
         _figure(out / "plan.png", area, alloc, args.radius)
-
-    devs = [leg_deviation(m, area.frame, alloc.paths(v), step=0.5) for v, m in enumerate(missions) if m]
+    stale = _stale_outputs(out, args.vehicles, args.no_figure)
     print(f"gcs plan: {len(centres)} circles of R {args.radius:g} m over {area.area_m2 / 1e6:.3f} km2, "
           f"{args.vehicles} vehicles, turn radius {args.turn_radius:g} m; planned in {t_plan:.2f} s")
     for v in range(args.vehicles):
@@ -109,12 +129,32 @@ def _run(args: argparse.Namespace) -> int:
               f"+ transit {alloc.transit[v] / 1000:5.2f} km, {len(missions[v])} items")
     print(f"  balance (max/min cost) {alloc.balance:.3f}; legs within {max(devs, default=0.0):.2f} m of the curves "
           f"(stated {args.max_deviation:g} m); written to {out}")
+    if stale:
+        print(f"  removed {', '.join(stale)}: an earlier plan's, in the same folder", flush=True)
     return 0
+
+
+def _stale_outputs(out: Path, vehicles: int, no_figure: bool) -> list[str]:
+    """Remove what an earlier plan wrote into ``out`` that this one did not (its vehicle_7.plan beside
+    this plan's six was a mission of another plan, ready to upload); the names removed."""
+    gone = []
+    for path in sorted(out.glob("vehicle_*.*")):
+        stem, _, number = path.stem.partition("_")
+        if path.suffix in (".plan", ".waypoints") and number.isdigit() and int(number) > vehicles:
+            gone.append(path)
+    if no_figure and (out / "plan.png").exists():
+        gone.append(out / "plan.png")
+    for path in gone:
+        try:
+            path.unlink()
+        except OSError as err:
+            raise _InputError(f"cannot remove {path}, an earlier plan's: {err.strerror or err}") from None
+    return [p.name for p in gone]
 
 
 def _read_area(path: Path, radius: float, max_circles: int) -> SearchArea:
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a BOM, as some editors on Windows write
     except FileNotFoundError:
         raise _InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as err:

@@ -136,3 +136,56 @@ def test_argparse_refuses_numbers_out_of_range(option: str, value: str, capsys: 
     with pytest.raises(SystemExit) as exc:
         parse([x for kv in argv.items() for x in kv])
     assert exc.value.code == 2 and f"argument {option}: must be" in capsys.readouterr().err
+
+
+def _variant(area_file: Path, tmp_path: Path, change: str) -> Path:
+    data = json.loads(area_file.read_text())
+    ring = data["features"][0]["geometry"]["coordinates"]
+    if change == "swapped":  # lon/lat swapped in the ring, home right: a plan in a frame 5,600 km off
+        data["features"][0]["geometry"]["coordinates"] = [[[b, a] for a, b in r] for r in ring]
+    elif change == "crs":  # what QGIS writes for web-mercator metres
+        data["crs"] = {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::3857"}}
+    path = tmp_path / f"{change}.geojson"
+    path.write_text(json.dumps(data), encoding="utf-8-sig" if change == "bom" else "utf-8")
+    return path
+
+
+@pytest.mark.parametrize(("change", "argv", "words"), [
+    ("swapped", [], "the area reaches 5654 km from its home 8.55,47.4, more than 50 km"),
+    ("crs", [], "an area must be in lon/lat degrees (RFC 7946, CRS84): reproject it to EPSG:4326"),
+    ("none", ["--vehicles", "200", "--radius", "200"], "--vehicles 200: the area takes 14 circle(s) of R 200 m"),
+    ("none", ["--straight-spacing", "0.01"], "vehicle 1's mission: 489496 items, more than a MAVLink mission numbers"),
+    ("none", ["--max-deviation", "0.005"], "--max-deviation must exceed 0.01 m"),  # not the setting's own name
+])
+def test_plans_that_would_mislead_are_refused_before_any_file(
+        tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str], change: str, argv: list[str],
+        words: str) -> None:
+    base = {"--vehicles": "2", "--radius": "60", "--turn-radius": "40"}
+    base.update(zip(argv[::2], argv[1::2]))
+    args = parse(["--area", str(_variant(area_file, tmp_path, change)), "--out", str(tmp_path / "o"), "--no-figure",
+                  *[x for kv in base.items() for x in kv]])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gcs plan: error:") and words in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_replan_into_the_same_folder_leaves_no_mission_of_the_last_plan(
+        tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "o"
+    bom = _variant(area_file, tmp_path, "bom")  # a BOM, as Windows editors write, is read
+    for n in ("4", "2"):
+        args = parse(["--area", str(bom), "--vehicles", n, "--radius", "60", "--turn-radius", "40",
+                      "--out", str(out), "--no-figure"])
+        assert args.func(args) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["coverage.geojson", "vehicle_1.plan", "vehicle_1.waypoints",
+                                                     "vehicle_2.plan", "vehicle_2.waypoints"]
+    assert "removed vehicle_3.plan, vehicle_3.waypoints, vehicle_4.plan, vehicle_4.waypoints" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("option", "value"), [("--alt", "100000"), ("--acceptance", "1e9"), ("--cruise-speed", "1e9")])
+def test_values_no_mission_means_are_refused(option: str, value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = {"--area": "a", "--vehicles": "2", "--radius": "1", "--turn-radius": "1", "--out": "o", option: value}
+    with pytest.raises(SystemExit):
+        parse([x for kv in argv.items() for x in kv])
+    assert f"argument {option}: must be at most" in capsys.readouterr().err

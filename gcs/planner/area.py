@@ -26,16 +26,21 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from gcs.estimation.frames import LocalFrame
+from gcs.estimation.frames import LocalFrame, ground_distance_m
 
 __all__ = [
     "AreaError", "SearchArea", "parse_area", "check_radius", "circle_counts",
-    "MAX_AREA_SIZE_M", "MAX_CIRCLES", "MAX_LATTICE_CELLS",
+    "MAX_AREA_SIZE_M", "MAX_CIRCLES", "MAX_HOME_DISTANCE_M", "MAX_LATTICE_CELLS",
 ]
 
 #: Beyond this the flat local frame (and a one-battery swarm) stops making sense;
 #: a bigger "area" is nearly always projected metres read as degrees.
 MAX_AREA_SIZE_M: Final = 50_000.0
+
+#: Home is "a launch site beside the field": an area whose farthest point is farther than this
+#: from it is another site's home, or lon/lat swapped on one side (the plan was made in a flat frame
+#: about a home 4,900 km off, and its legs strayed 665 m from the curves).
+MAX_HOME_DISTANCE_M: Final = 50_000.0
 
 #: Planning time grows about as n^1.5 in the circle count n and memory with n (37,000 circles of the
 #: default world: 90 s and 0.8 GB); a plan past this is minutes of work and gigabytes, and a radius
@@ -87,7 +92,9 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
     """
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
         got = _show(data.get("type")) if isinstance(data, dict) else repr(type(data).__name__)
-        raise AreaError(f"{source}: must be a GeoJSON FeatureCollection holding the role 'area' feature, got {got}")
+        raise AreaError(f"{source}: must be a GeoJSON FeatureCollection holding the role 'area' feature, got {got} "
+                        '(wrap it: {"type": "FeatureCollection", "features": [...]}; docs/formats.md "Search area")')
+    _check_crs(data.get("crs"), source)
     features = data.get("features")
     if not isinstance(features, list):
         raise AreaError(f'{source}: "features" must be a list')
@@ -99,7 +106,8 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
         if isinstance(props, dict) and props.get("role") == "area":
             found.append(i)
     if not found:
-        raise AreaError(f'{source}: no feature with "role": "area" (the search area must be marked so)')
+        raise AreaError(f'{source}: no feature with "role": "area" in its properties (mark the search area\'s Polygon '
+                        'so, with "home": [lon, lat, alt_m] beside it; docs/formats.md "Search area")')
     if len(found) > 1:
         raise AreaError(f"{source}: features {found[0]} and {found[1]} both have role 'area' (exactly one is allowed)")
     idx = found[0]
@@ -112,6 +120,11 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
 
     home = _home(props, fail)
     poly_ll = _polygon(feature.get("geometry"), fail)
+    # the farthest point is a corner of the hull (a few, where the ring may have thousands)
+    far = max(ground_distance_m(home[0], home[1], lon, lat) for lon, lat in poly_ll.convex_hull.exterior.coords)
+    if far > MAX_HOME_DISTANCE_M:
+        raise fail(f"the area reaches {far / 1000:.0f} km from its home {home[0]:g},{home[1]:g}, more than "
+                   f"{MAX_HOME_DISTANCE_M / 1000:.0f} km (home of another site, or lon/lat swapped?)")
     frame = LocalFrame(lon=home[0], lat=home[1], alt=home[2])
     poly = frame.geom_to_enu(poly_ll)
     assert isinstance(poly, Polygon)
@@ -228,6 +241,23 @@ def _home(props: dict[str, Any], fail: Any) -> tuple[float, float, float]:
     if abs(lon) > 180.0 or abs(lat) > 90.0:
         raise fail(f'"home" [{lon}, {lat}] is not lon/lat in degrees (GeoJSON order is lon, lat)')
     return lon, lat, alt
+
+
+#: The old GeoJSON "crs" member's names for lon/lat degrees (RFC 7946 dropped the member: degrees only)
+_LONLAT_CRS: Final = frozenset({"urn:ogc:def:crs:OGC:1.3:CRS84", "urn:ogc:def:crs:OGC::CRS84", "CRS84",
+                                "EPSG:4326", "urn:ogc:def:crs:EPSG::4326", "urn:ogc:def:crs:EPSG:6.6:4326"})
+
+
+def _check_crs(crs: Any, source: str) -> None:
+    """Refuse a file that says it is in another CRS (QGIS exports one in EPSG:3857 metres): its
+    numbers are not degrees, whatever they look like."""
+    if crs is None:
+        return
+    name = crs.get("properties", {}).get("name") if isinstance(crs, dict) and isinstance(crs.get("properties"), dict) \
+        else None
+    if name not in _LONLAT_CRS:
+        raise AreaError(f'{source}: "crs" is {_show(name if name is not None else crs)}; an area must be in lon/lat '
+                        "degrees (RFC 7946, CRS84): reproject it to EPSG:4326 first")
 
 
 def _polygon(geom: Any, fail: Any) -> Polygon:

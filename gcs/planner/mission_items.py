@@ -74,6 +74,7 @@ FRAME_MISSION: Final = 2
 # integers), QGroundControl and Mission Planner write 3, and QGC shows a 6 item's altitude as
 # AMSL and opens it only in raw edit.
 FRAME_GLOBAL_RELATIVE_ALT: Final = 3
+MAX_SEQ: Final = 65535  # MISSION_ITEM_INT.seq is a uint16
 
 #: Upper bound on how far rounding both ends of a leg to degE7 moves it (m).
 QUANTISATION_M: Final = 0.01
@@ -199,6 +200,9 @@ def mission_items(paths: DubinsPaths, frame: LocalFrame, settings: MissionSettin
     pts = tour_points(paths, settings)
     if len(pts) == 0:
         raise ValueError("no paths: a vehicle without circles has no mission")
+    if settings.first_seq + len(pts) > MAX_SEQ:  # the last item (loiter or RTL) takes one seq more
+        raise ValueError(f"{len(pts) + 1} items, more than a MAVLink mission numbers (seq up to {MAX_SEQ}): "
+                         "fewer waypoints (a larger straight_spacing_m or max_deviation_m, or more vehicles)")
     lon, lat = frame.to_lonlat(pts[:, 0], pts[:, 1])
     xs, ys = _degE7(lat), _degE7(lon)  # MISSION_ITEM_INT x = latitude, y = longitude
     alt = settings.altitude_m
