@@ -267,6 +267,28 @@ def _check_map_file(path: Path, tlog: str | Path | None) -> None:
             raise FileProblem(f"--map {path}: exists and is not a GeoJSON map; not replaced")
 
 
+FAR_ITEM_M = 50_000.0  # a mission item this far from the vehicle is most likely another site's plan
+
+
+def _warn_far_items(items: Sequence, t: object, path: Path, sysid: int) -> None:
+    """Say so, before the upload, when the file's first positioned item is far from where the vehicle is:
+    a plan of another site (a Boulder plan went up to a vehicle in Zurich without a word).  Only when the
+    vehicle has sent its position; the upload goes ahead (a plan made in the office is legitimate)."""
+    from .estimation.frames import ground_distance_m
+    from .formats._common import GLOBAL_FRAMES, NAN_XY
+
+    if not (math.isfinite(t.lat) and math.isfinite(t.lon)):
+        return
+    for it in items:
+        if it.frame in GLOBAL_FRAMES and NAN_XY not in (it.x, it.y) and (it.x, it.y) != (0, 0):
+            lat, lon = it.x * 1e-7, it.y * 1e-7
+            d = ground_distance_m(t.lon, t.lat, lon, lat)
+            if d > FAR_ITEM_M:
+                print(f"gcs mission: warning: {path}'s item {it.seq} is {d / 1000:.0f} km from sysid {sysid} "
+                      f"({t.lat:.5f}, {t.lon:.5f}): a plan of another site?", file=sys.stderr, flush=True)
+            return
+
+
 def format_items(items: Sequence) -> str:
     from .formats._common import xy_to_file
 
@@ -370,6 +392,7 @@ async def _mission(args: argparse.Namespace) -> int:
             if args.action == "upload":
                 first = v.profile.mission.first_seq(mtype)
                 items = read_mission_file(args.file, first_seq=first, mission_type=mtype)
+                _warn_far_items(items, v.telemetry(), args.file, v.sysid)
                 done = await v.upload_mission(items, mission_type=mtype, progress=Progress("upload"))
                 print(f"uploaded {_counted(v, mtype, args.type, done.count)} to sysid {v.sysid} "
                       f"({v.profile.name}), plan id {done.opaque_id}")

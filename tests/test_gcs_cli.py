@@ -193,3 +193,21 @@ def test_sigterm_ends_a_watch_with_its_final_map(stub, tmp_path: Path) -> None:
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert json.loads(out.read_text())["type"] == "FeatureCollection"
     assert "map:" in err and "Traceback" not in err
+
+
+def test_an_upload_far_from_the_vehicle_is_warned_of(capsys: pytest.CaptureFixture[str]) -> None:
+    import math
+    from types import SimpleNamespace
+
+    from gcs.cli import _warn_far_items
+    from gcs.protocol.mission import MissionItemInt
+
+    boulder = [MissionItemInt(1, 3, 22, 0, 1, 15.0, 0.0, 0.0, math.nan, 400150000, -1052700000, 50.0),
+               MissionItemInt(2, 3, 16, 0, 1, 0.0, 10.0, 0.0, math.nan, 400160000, -1052710000, 50.0)]
+    zurich = SimpleNamespace(lat=47.4, lon=8.55)
+    _warn_far_items(boulder, zurich, Path("boulder.plan"), 1)
+    err = capsys.readouterr().err
+    assert "boulder.plan's item 1 is 8" in err and "km from sysid 1 (47.40000, 8.55000): a plan of another site?" in err
+    _warn_far_items(boulder, SimpleNamespace(lat=40.02, lon=-105.27), Path("boulder.plan"), 1)  # on site
+    _warn_far_items(boulder, SimpleNamespace(lat=math.nan, lon=math.nan), Path("boulder.plan"), 1)  # no fix yet
+    assert capsys.readouterr().err == ""
