@@ -10,7 +10,9 @@ the tlog alone, and the stub scores it.  Figures: per flight, mean IoU,
 obstacles found, merged and split; and over the flights, the mean, the
 worst and the best mean IoU.  ``MAPPING_SEARCH_FLIGHTS`` sets how many
 (default 3; about 40 s each); ``MAPPING_SEARCH_KEEP=DIR`` keeps the tlogs
-there (``search_K.tlog``: `gcs replay` maps them again).
+there (``search_K.tlog``: `gcs replay` maps them again).  ``map_search_replay_msgs_per_s``: how fast
+`replay_tlog` maps a flight, the whole pipeline (decode, EKFs, range points, local and global maps,
+the final polished fusion) over the tlog's messages, median over the flights.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -35,6 +38,7 @@ def run() -> Iterator[dict[str, Any]]:
     flights = int(os.environ.get("MAPPING_SEARCH_FLIGHTS", "3"))
     world = load_world("default")
     means = []
+    rates = []
     keep = os.environ.get("MAPPING_SEARCH_KEEP")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(keep or tmp)
@@ -47,7 +51,9 @@ def run() -> Iterator[dict[str, Any]]:
                 yield {"name": f"map_search_{k}_mean_iou", "value": None, "unit": "IoU",
                        "error": (done.stderr or done.stdout)[-300:]}
                 continue
+            t0 = time.perf_counter()
             result = replay_tlog(tlog)
+            rates.append(result.summary["messages"] / (time.perf_counter() - t0))
             rep = score_map(world, result.map_geojson())
             means.append(rep.mean_iou)
             said = re.findall(r"(\d+) vehicle\(s\) reported a crash", done.stdout)
@@ -56,6 +62,9 @@ def run() -> Iterator[dict[str, Any]]:
                    "found": f"{rep.found}/{rep.total}", "merged": rep.merged, "split": rep.split,
                    "crashes": crashes,
                    "per_obstacle": {o.name: round(o.iou, 3) for o in rep.obstacles}}
+    if rates:
+        yield {"name": "map_search_replay_msgs_per_s", "value": round(float(np.median(rates))), "unit": "messages/s",
+               "flights": len(rates), "min": round(min(rates)), "max": round(max(rates))}
     if means:
         yield {"name": "map_search_mean_iou", "value": round(float(np.mean(means)), 4), "unit": "IoU",
                "flights": len(means), "worst": round(min(means), 4), "best": round(max(means), 4)}

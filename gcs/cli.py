@@ -275,12 +275,14 @@ def _warn_far_items(items: Sequence, t: object, path: Path, sysid: int) -> None:
     a plan of another site (a Boulder plan went up to a vehicle in Zurich without a word).  Only when the
     vehicle has sent its position; the upload goes ahead (a plan made in the office is legitimate)."""
     from .estimation.frames import ground_distance_m
-    from .formats._common import GLOBAL_FRAMES, NAN_XY
+    from .formats._common import GLOBAL_FRAMES, NAN_XY, POSITIONAL_COMMANDS
 
-    if not (math.isfinite(t.lat) and math.isfinite(t.lon)):
-        return
+    if not (math.isfinite(t.lat) and math.isfinite(t.lon)) or (t.lat, t.lon) == (0.0, 0.0):
+        return  # no fix yet: 0, 0 is what autopilots send before one (common.xml: "not available")
     for it in items:
-        if it.frame in GLOBAL_FRAMES and NAN_XY not in (it.x, it.y) and (it.x, it.y) != (0, 0):
+        # a positional command's x/y only: a gimbal's pitch or a camera's trigger distance is no latitude
+        if it.command in POSITIONAL_COMMANDS and it.frame in GLOBAL_FRAMES and NAN_XY not in (it.x, it.y) \
+                and (it.x, it.y) != (0, 0) and abs(it.x) <= 900_000_000 and abs(it.y) <= 1_800_000_000:
             lat, lon = it.x * 1e-7, it.y * 1e-7
             d = ground_distance_m(t.lon, t.lat, lon, lat)
             if d > FAR_ITEM_M:

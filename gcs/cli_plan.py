@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -59,6 +60,7 @@ class _InputError(Exception):
 
 
 # The settings' own names in their messages, as the user typed them
+DEVIATION_STEP_M = 0.5  # the curve's sampling for the legs' measured deviation (`leg_deviation`)
 _OPTION_NAMES = {"max_deviation_m": "--max-deviation", "straight_spacing_m": "--straight-spacing",
                  "acceptance_radius_m": "--acceptance", "altitude_m": "--alt", "spacing_m": "--spacing"}  # in order
 
@@ -68,11 +70,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
     except (_InputError, AreaError, MissionFileError, ValueError) as err:
-        text = str(err)
-        for name, option in _OPTION_NAMES.items():
-            text = text.replace(name, option)
-        print(f"gcs plan: error: {text}", file=sys.stderr)
+        print(f"gcs plan: error: {err}", file=sys.stderr)
         return 2
+
+
+def _as_options(err: ValueError) -> _InputError:
+    """A settings error in the words of the command line (only the settings' own messages: a file
+    path holding "altitude_m" stays as it is)."""
+    text = str(err)
+    for name, option in _OPTION_NAMES.items():
+        text = re.sub(rf"\b{name}\b", option, text)
+    return _InputError(text)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -80,11 +88,14 @@ def _run(args: argparse.Namespace) -> int:
     area = _read_area(args.area, args.radius, args.max_circles or MAX_CIRCLES)
     if not math.isfinite(args.heading):
         raise _InputError(f"--heading must be finite, got {args.heading}")
-    msettings = MissionSettings(
-        altitude_m=args.alt, max_deviation_m=args.max_deviation, spacing_m=args.spacing,
-        straight_spacing_m=args.straight_spacing, acceptance_radius_m=args.acceptance, end=args.end,
-    )
-    msettings.arc_step(args.turn_radius)  # refuse an impossible --spacing before any work
+    try:
+        msettings = MissionSettings(
+            altitude_m=args.alt, max_deviation_m=args.max_deviation, spacing_m=args.spacing,
+            straight_spacing_m=args.straight_spacing, acceptance_radius_m=args.acceptance, end=args.end,
+        )
+        msettings.arc_step(args.turn_radius)  # refuse an impossible --spacing before any work
+    except ValueError as err:
+        raise _as_options(err) from None
     centres = hex_cover(area.polygon, args.radius)
     if len(centres) < args.vehicles:  # the others would get empty missions, refused only at upload
         raise _InputError(f"--vehicles {args.vehicles}: the area takes {len(centres)} circle(s) of R {args.radius:g} m, "
@@ -99,10 +110,12 @@ def _run(args: argparse.Namespace) -> int:
         try:
             missions.append(mission_items(alloc.paths(v), area.frame, msettings) if len(alloc.tours[v]) else ())
         except ValueError as err:
-            raise _InputError(f"vehicle {v + 1}'s mission: {err}") from None
+            raise _as_options(ValueError(f"vehicle {v + 1}'s mission: {err}")) from None
     t_plan = time.perf_counter() - t0
-    devs = [leg_deviation(m, area.frame, alloc.paths(v), step=0.5) for v, m in enumerate(missions) if m]
-    if max(devs, default=0.0) > args.max_deviation + 0.01:  # the check of the whole chain, before any file
+    devs = [leg_deviation(m, area.frame, alloc.paths(v), step=DEVIATION_STEP_M) for v, m in enumerate(missions) if m]
+    # The check of the whole chain, before any file; measured against the curve sampled every
+    # DEVIATION_STEP_M, it reads up to half a step over (a 0.2 m plan read 0.25): allowed for.
+    if max(devs, default=0.0) > args.max_deviation + 0.5 * DEVIATION_STEP_M + 0.01:
         raise _InputError(f"the missions' legs stray {max(devs):.2f} m from the curves, more than --max-deviation "
                           f"{args.max_deviation:g} m (the area too far from home for one flat frame?)")
 
@@ -139,8 +152,9 @@ def _stale_outputs(out: Path, vehicles: int, no_figure: bool) -> list[str]:
     this plan's six was a mission of another plan, ready to upload); the names removed."""
     gone = []
     for path in sorted(out.glob("vehicle_*.*")):
-        stem, _, number = path.stem.partition("_")
-        if path.suffix in (".plan", ".waypoints") and number.isdigit() and int(number) > vehicles:
+        number = path.stem.removeprefix("vehicle_")
+        # only the names this command writes: vehicle_7, not vehicle_007 or vehicle_7.plan.bak
+        if path.suffix in (".plan", ".waypoints") and re.fullmatch(r"[1-9][0-9]*", number) and int(number) > vehicles:
             gone.append(path)
     if no_figure and (out / "plan.png").exists():
         gone.append(out / "plan.png")

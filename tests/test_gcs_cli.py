@@ -210,4 +210,10 @@ def test_an_upload_far_from_the_vehicle_is_warned_of(capsys: pytest.CaptureFixtu
     assert "boulder.plan's item 1 is 8" in err and "km from sysid 1 (47.40000, 8.55000): a plan of another site?" in err
     _warn_far_items(boulder, SimpleNamespace(lat=40.02, lon=-105.27), Path("boulder.plan"), 1)  # on site
     _warn_far_items(boulder, SimpleNamespace(lat=math.nan, lon=math.nan), Path("boulder.plan"), 1)  # no fix yet
+    _warn_far_items(boulder, SimpleNamespace(lat=0.0, lon=0.0), Path("boulder.plan"), 1)  # what comes before one
+    # A gimbal's pitch (92 deg) and a camera's trigger distance in PARAM5 are no position: not read as one
+    # (the pitch had crashed the upload in the distance's arithmetic).
+    gimbal = MissionItemInt(1, 3, 1000, 0, 1, 0.0, 0.0, 0.0, 0.0, 92, 0, 0.0)
+    camera = MissionItemInt(1, 3, 206, 0, 1, 0.0, 0.0, 0.0, 0.0, 1, 0, 0.0)
+    _warn_far_items([gimbal, camera], zurich, Path("gimbal.waypoints"), 1)
     assert capsys.readouterr().err == ""

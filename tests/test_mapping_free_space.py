@@ -275,3 +275,38 @@ def test_a_batch_counted_on_one_raster_holds_what_counting_sample_by_sample_does
     assert dense._tiles.keys() == sparse._tiles.keys()
     assert all(np.array_equal(dense._tiles[t], sparse._tiles[t]) for t in dense._tiles)
     assert dense._marks == sparse._marks
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 12), tile=st.integers(-3, 3))
+def test_rays_on_the_lattice_and_at_tile_edges_count_as_the_outline_samples_them(seed: int, n: int, tile: int) -> None:
+    # Ends on whole cells, and a hair under a tile's edge: the widened raster had no cell of margin past
+    # the last, and a sample an ulp under the edge fell off it (15 of 101 counted).  Every sample is
+    # counted; which of two cells one exactly on their border falls in depends on the raster's origin
+    # in floats (it did before the widening too), so the totals are compared, not the cells.
+    rng = np.random.default_rng(seed)
+    edge = tile * TILE * 0.5
+    starts = np.round(rng.uniform(-40, 40, (n, 2)) * 2) / 2 + edge
+    ends = starts + np.round(rng.uniform(-30, 30, (n, 2)) * 2) / 2
+    starts[0], ends[0] = (np.nextafter(edge, -np.inf), edge - 30.0), (np.nextafter(edge, -np.inf), edge)
+    grid = FreeSpace(0.5)
+    grid.add(starts, ends)
+    lo = np.array([edge - 120.0, edge - 120.0])
+    shape = (480, 480)
+    assert grid.window(lo, shape).sum() == _free_counts(ends, starts, lo, 0.5, shape, 0.0).sum()
+    one = FreeSpace(0.5)
+    one.add(starts[:1], ends[:1])
+    assert one.window(lo, shape).sum() == np.ceil(30.0 / 0.35)
+
+
+def test_two_short_rays_far_apart_are_not_counted_on_a_raster_between_them() -> None:
+    import gcs.mapping.free_space as fs
+
+    calls = []
+    grid = FreeSpace(0.5)
+    sparse = grid._count_sparse
+    grid._count_sparse = lambda *a: (calls.append(1), sparse(*a))  # type: ignore[method-assign]
+    grid.add([[0.0, 0.0], [900.0, 900.0]], [[5.0, 0.0], [905.0, 900.0]])
+    assert grid.rays == 2 and calls == [1]  # 1,800 x 1,800 cells for 30 samples: the per-sample path
+    assert grid.window(np.array([0.0, 0.0]), (1, 12)).sum() == np.ceil(5.0 / 0.35)
+    assert fs.MAX_DENSE_CELLS >= 4 * TILE * TILE

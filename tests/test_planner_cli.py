@@ -87,7 +87,8 @@ def test_world_file_accepted(tmp_path: Path) -> None:
         ("{not json", [], "not JSON"),
         ('{"type": "FeatureCollection", "features": []}', [], "role"),
         ("AREA", ["--radius", "5000"], "smaller than one sensor circle"),
-        ("AREA", ["--spacing", "500"], "strays"),
+        ("AREA", ["--spacing", "500"], "--spacing 500 m on a 30 m turn spans more than a quarter turn, more than --max-deviation 2 m allows"),
+        ("AREA", ["--spacing", "30"], "--spacing 30 m on a 30 m turn strays 3.67 m from the curve"),
         # 3.3e9 circles: refused before the covering allocates 26 GiB of lattice.
         ("AREA", ["--radius", "0.01"], "sensor circles, more than the 20,000 one plan may hold "
                                        "(--max-circles): the smallest radius that fits is"),
@@ -154,7 +155,7 @@ def _variant(area_file: Path, tmp_path: Path, change: str) -> Path:
     ("swapped", [], "the area reaches 5654 km from its home 8.55,47.4, more than 50 km"),
     ("crs", [], "an area must be in lon/lat degrees (RFC 7946, CRS84): reproject it to EPSG:4326"),
     ("none", ["--vehicles", "200", "--radius", "200"], "--vehicles 200: the area takes 14 circle(s) of R 200 m"),
-    ("none", ["--straight-spacing", "0.01"], "vehicle 1's mission: 489496 items, more than a MAVLink mission numbers"),
+    ("none", ["--straight-spacing", "0.01"], "vehicle 1's mission: 489496 items, more than a MAVLink mission holds (65535 with home)"),
     ("none", ["--max-deviation", "0.005"], "--max-deviation must exceed 0.01 m"),  # not the setting's own name
 ])
 def test_plans_that_would_mislead_are_refused_before_any_file(
@@ -181,6 +182,26 @@ def test_a_replan_into_the_same_folder_leaves_no_mission_of_the_last_plan(
     assert sorted(p.name for p in out.iterdir()) == ["coverage.geojson", "vehicle_1.plan", "vehicle_1.waypoints",
                                                      "vehicle_2.plan", "vehicle_2.waypoints"]
     assert "removed vehicle_3.plan, vehicle_3.waypoints, vehicle_4.plan, vehicle_4.waypoints" in capsys.readouterr().out
+    # Names this command never writes are the user's: kept.
+    for name in ("vehicle_007.plan", "vehicle_7.plan.bak", "vehicle_x.waypoints", "vehicle_\u00b2.plan"):
+        (out / name).write_text("mine")
+    args = parse(["--area", str(bom), "--vehicles", "1", "--radius", "60", "--turn-radius", "40", "--out", str(out),
+                  "--no-figure"])
+    assert args.func(args) == 0
+    assert {"vehicle_007.plan", "vehicle_7.plan.bak", "vehicle_x.waypoints", "vehicle_\u00b2.plan"} <= \
+        {p.name for p in out.iterdir()} and not (out / "vehicle_2.plan").exists()
+
+
+def test_a_tight_deviation_is_planned_and_a_path_is_quoted_as_given(
+        tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # The chain's own check measures against the curve sampled every 0.5 m: a 0.2 m plan read 0.25 m.
+    args = parse(["--area", str(area_file), "--vehicles", "2", "--radius", "150", "--turn-radius", "40",
+                  "--max-deviation", "0.2", "--out", str(tmp_path / "o"), "--no-figure"])
+    assert args.func(args) == 0
+    missing = tmp_path / "altitude_m.geojson"  # a settings name in a path is not rewritten to an option's
+    args = parse(["--area", str(missing), "--vehicles", "2", "--radius", "60", "--turn-radius", "40",
+                  "--out", str(tmp_path / "o2"), "--no-figure"])
+    assert args.func(args) == 2 and f"{missing}: no such file" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(("option", "value"), [("--alt", "100000"), ("--acceptance", "1e9"), ("--cruise-speed", "1e9")])

@@ -43,7 +43,7 @@ MAX_PENDING = 100_000  # rays held back before they are counted anyway (memory: 
 # 0.35 m at 0.5 m cells (a vehicle's first 100,000 rays in one pass held 320 MB; 250 km of rays, ~60 MB).
 MAX_COUNT_M = 250_000.0
 MAX_TILE_TABLE = 1 << 16  # tiles in a batch's span numbered by a lookup table (a 16 km square)
-MAX_DENSE_CELLS = 1 << 22  # a batch's raster counted whole (32 MB of counts, a 1 km square at 0.5 m)
+MAX_DENSE_CELLS = 1 << 22  # a batch's raster counted whole (32 MB of counts; about 960 m square at 0.5 m)
 MAX_RAY_M = 1000.0  # longer than any range sensor's reach (OBSTACLE_DISTANCE's cm in uint16: 655 m): a glitch
 
 
@@ -113,11 +113,18 @@ class FreeSpace:
         c = self.cell
         # The batch's raster, widened to whole tiles: samples sit at whole steps from each ray's start
         # wherever a raster cuts it (`samples`), so the wider raster counts the same ones.
-        i0 = np.floor(np.floor(np.minimum(s.min(axis=0), e.min(axis=0)) / c) / TILE).astype(np.int64) * TILE
-        i1 = (np.floor(np.floor(np.maximum(s.max(axis=0), e.max(axis=0)) / c) / TILE).astype(np.int64) + 1) * TILE
+        # A cell of margin past the last (as before the widening): a sample an ulp under a tile's edge can
+        # compute to the next cell, and the raster must hold it.
+        lo_cell = np.floor(np.minimum(s.min(axis=0), e.min(axis=0)) / c).astype(np.int64) - 1
+        hi_cell = np.floor(np.maximum(s.max(axis=0), e.max(axis=0)) / c).astype(np.int64) + 2
+        i0 = lo_cell // TILE * TILE
+        i1 = -(-hi_cell // TILE) * TILE
         nx, ny = (i1 - i0).tolist()
         self._rays += len(s)
-        if nx * ny <= MAX_DENSE_CELLS:
+        # Dense where the samples fill the raster: two short rays a kilometre apart would bincount and
+        # scan 4 M cells for a hundred samples (8.9 ms a flush against 0.5).
+        n_samples = float(np.sum(t1)) / (0.7 * c)
+        if nx * ny <= min(MAX_DENSE_CELLS, 8.0 * n_samples + 4 * TILE * TILE):
             _, flat = samples(s, u, t1, i0 * c, c, (ny, nx))
             if len(flat):
                 # One bincount over the samples, then the raster cut into its tiles: the samples'

@@ -18,6 +18,7 @@ rule.  This is gcs's own reader: gcs must not import ``sitl_stub``.
 from __future__ import annotations
 
 import math
+import re
 import reprlib
 from dataclasses import dataclass
 from typing import Any, Final
@@ -243,9 +244,9 @@ def _home(props: dict[str, Any], fail: Any) -> tuple[float, float, float]:
     return lon, lat, alt
 
 
-#: The old GeoJSON "crs" member's names for lon/lat degrees (RFC 7946 dropped the member: degrees only)
-_LONLAT_CRS: Final = frozenset({"urn:ogc:def:crs:OGC:1.3:CRS84", "urn:ogc:def:crs:OGC::CRS84", "CRS84",
-                                "EPSG:4326", "urn:ogc:def:crs:EPSG::4326", "urn:ogc:def:crs:EPSG:6.6:4326"})
+#: The old GeoJSON "crs" member's names for lon/lat degrees (RFC 7946 dropped the member: degrees only),
+#: in their spellings: urn:ogc:def:crs:OGC:1.3:CRS84, OGC:CRS84, EPSG:4326, epsg::4326, the opengis URLs
+_LONLAT_CRS = re.compile(r"(.*[:/])?(crs84|4326)", re.IGNORECASE)
 
 
 def _check_crs(crs: Any, source: str) -> None:
@@ -255,7 +256,7 @@ def _check_crs(crs: Any, source: str) -> None:
         return
     name = crs.get("properties", {}).get("name") if isinstance(crs, dict) and isinstance(crs.get("properties"), dict) \
         else None
-    if name not in _LONLAT_CRS:
+    if not (isinstance(name, str) and _LONLAT_CRS.fullmatch(name.strip())):
         raise AreaError(f'{source}: "crs" is {_show(name if name is not None else crs)}; an area must be in lon/lat '
                         "degrees (RFC 7946, CRS84): reproject it to EPSG:4326 first")
 

@@ -74,7 +74,7 @@ FRAME_MISSION: Final = 2
 # integers), QGroundControl and Mission Planner write 3, and QGC shows a 6 item's altitude as
 # AMSL and opens it only in raw edit.
 FRAME_GLOBAL_RELATIVE_ALT: Final = 3
-MAX_SEQ: Final = 65535  # MISSION_ITEM_INT.seq is a uint16
+MAX_COUNT: Final = 65535  # MISSION_COUNT.count is a uint16: seq 0..65534
 
 #: Upper bound on how far rounding both ends of a leg to degE7 moves it (m).
 QUANTISATION_M: Final = 0.01
@@ -126,10 +126,14 @@ class MissionSettings:
         if self.spacing_m is None:
             return allowed
         if self.spacing_m > allowed * (1 + 1e-12):
-            dev = sagitta(rho, 2 * rho * math.sin(min(self.spacing_m / (2 * rho), math.pi / 4)))
+            if self.spacing_m <= 0.5 * math.pi * rho:  # a chord of a quarter turn or less: its sagitta
+                dev = sagitta(rho, 2 * rho * math.sin(self.spacing_m / (2 * rho)))
+                what = f"strays {dev:.2f} m from the curve"
+            else:  # past a quarter turn the chord's sagitta is no longer what such a step would stray
+                what = "spans more than a quarter turn"
             raise ValueError(
-                f"spacing {self.spacing_m:g} m on a {rho:g} m turn strays {dev:.2f} m from the curve, more than "
-                f"max_deviation {self.max_deviation_m:g} m allows (at most {allowed:.2f} m)"
+                f"spacing_m {self.spacing_m:g} m on a {rho:g} m turn {what}, more than "
+                f"max_deviation_m {self.max_deviation_m:g} m allows (at most {allowed:.2f} m)"
             )
         return self.spacing_m
 
@@ -200,8 +204,8 @@ def mission_items(paths: DubinsPaths, frame: LocalFrame, settings: MissionSettin
     pts = tour_points(paths, settings)
     if len(pts) == 0:
         raise ValueError("no paths: a vehicle without circles has no mission")
-    if settings.first_seq + len(pts) > MAX_SEQ:  # the last item (loiter or RTL) takes one seq more
-        raise ValueError(f"{len(pts) + 1} items, more than a MAVLink mission numbers (seq up to {MAX_SEQ}): "
+    if settings.first_seq + len(pts) + 1 > MAX_COUNT:  # the last item (loiter or RTL), and home at seq 0
+        raise ValueError(f"{len(pts) + 1} items, more than a MAVLink mission holds ({MAX_COUNT} with home): "
                          "fewer waypoints (a larger straight_spacing_m or max_deviation_m, or more vehicles)")
     lon, lat = frame.to_lonlat(pts[:, 0], pts[:, 1])
     xs, ys = _degE7(lat), _degE7(lon)  # MISSION_ITEM_INT x = latitude, y = longitude
