@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 from . import __version__
 from .event_loop import EventLoopError
@@ -60,8 +60,16 @@ def _add_link_args(p: argparse.ArgumentParser, sysid: bool = True) -> None:
     p.add_argument("--tlog", default=None, help="also write every frame to this .tlog")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (the usage block above it buried the error), naming the
+    --help to read; subcommands' parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs", description="Swarm ground station: missions, telemetry, planning.")
+    p = _Parser(prog="gcs", description="Swarm ground station: missions, telemetry, planning.")
     p.add_argument("--version", action="version", version=f"gcs {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     from .cli_replay import home_option

@@ -217,3 +217,12 @@ def test_an_upload_far_from_the_vehicle_is_warned_of(capsys: pytest.CaptureFixtu
     camera = MissionItemInt(1, 3, 206, 0, 1, 0.0, 0.0, 0.0, 0.0, 1, 0, 0.0)
     _warn_far_items([gimbal, camera], zurich, Path("gimbal.waypoints"), 1)
     assert capsys.readouterr().err == ""
+
+
+def test_an_option_error_is_one_line_that_names_the_help() -> None:
+    # argparse's usage block above it (nine lines for `gcs plan`) buried the one line that mattered.
+    for argv, words in ((["watch", "--interval", "-1"], "gcs watch: error: argument --interval: must be"),
+                        (["plan", "--area", "a.geojson"], "gcs plan: error: the following arguments are required")):
+        r = gcs(*argv)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith(words), r.stderr
+        assert r.stderr.rstrip().endswith(f"(see gcs {argv[0]} --help)")
