@@ -299,6 +299,24 @@ def _warn_far_items(items: Sequence, t: object, path: Path, sysid: int) -> None:
             return
 
 
+def _warn_firmware(path: Path, autopilot: int, sysid: int, name: str) -> None:
+    """Say so when a .plan was made for the other firmware (its ``firmwareType``): ArduPilot and PX4
+    read some commands and the home item differently.  The upload goes ahead."""
+    from .formats import qgc_plan
+
+    if path.suffix.lower() != ".plan":
+        return
+    try:
+        planned = qgc_plan.parse_plan(_text(path), items=False).firmware_type
+    except (FileProblem, ValueError):
+        return  # read whole before the upload already; nothing more to say here
+    names = {v: k for k, v in qgc_plan.FIRMWARE.items()}
+    if planned in (qgc_plan.FIRMWARE["ardupilot"], qgc_plan.FIRMWARE["px4"]) and autopilot in names \
+            and planned != autopilot:
+        print(f"gcs mission: warning: {path} was planned for {names[planned]} (firmwareType {planned}); sysid "
+              f"{sysid} is {name}", file=sys.stderr, flush=True)
+
+
 def format_items(items: Sequence) -> str:
     from .formats._common import xy_to_file
 
@@ -403,6 +421,7 @@ async def _mission(args: argparse.Namespace) -> int:
                 first = v.profile.mission.first_seq(mtype)
                 items = read_mission_file(args.file, first_seq=first, mission_type=mtype)
                 _warn_far_items(items, v.telemetry(), args.file, v.sysid)
+                _warn_firmware(args.file, v.autopilot, v.sysid, v.profile.name)
                 done = await v.upload_mission(items, mission_type=mtype, progress=Progress("upload"))
                 print(f"uploaded {_counted(v, mtype, args.type, done.count)} to sysid {v.sysid} "
                       f"({v.profile.name}), plan id {done.opaque_id}")

@@ -226,3 +226,14 @@ def test_an_option_error_is_one_line_that_names_the_help() -> None:
         r = gcs(*argv)
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith(words), r.stderr
         assert r.stderr.rstrip().endswith(f"(see gcs {argv[0]} --help)")
+
+
+def test_a_plan_for_the_other_firmware_is_warned_of(planned: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs.cli import _warn_firmware
+
+    plan = planned / "vehicle_1.plan"  # `gcs plan`'s default firmware: ArduPilot (3)
+    _warn_firmware(plan, 12, 1, "PX4")
+    assert f"{plan} was planned for ardupilot (firmwareType 3); sysid 1 is PX4" in capsys.readouterr().err
+    _warn_firmware(plan, 3, 1, "ArduPilot")
+    _warn_firmware(planned / "vehicle_1.waypoints", 12, 1, "PX4")  # no firmware in a .waypoints
+    assert capsys.readouterr().err == ""
