@@ -721,9 +721,13 @@ def vehicle_state(lost: bool, system_status: int) -> str:
 
 
 def status_lines(events: list[object]) -> list[str]:
-    """A line per status_text event of warning severity or worse, as the watch prints them."""
-    return [f"vehicle {ev.sysid}: {_SEVERITIES[ev.data['severity']]}: {_printable(ev.data['text'])}"
-            for ev in events if ev.kind == "status_text" and 0 <= ev.data["severity"] <= _TEXT_SEVERITY]
+    """A line per status_text text of warning severity or worse, as the watch prints them (repeats once)."""
+    said: dict[str, int] = {}  # a line, and how often it came since the last table (a failsafe repeats)
+    for ev in events:
+        if ev.kind == "status_text" and 0 <= ev.data["severity"] <= _TEXT_SEVERITY:
+            line = f"vehicle {ev.sysid}: {_SEVERITIES[ev.data['severity']]}: {_printable(ev.data['text'])}"
+            said[line] = said.get(line, 0) + 1
+    return [line if n == 1 else f"{line} (x{n})" for line, n in said.items()]
 
 
 def _printable(text: str) -> str:

@@ -242,12 +242,19 @@ def test_the_watch_shows_a_vehicle_in_emergency_and_what_it_said() -> None:
         if left < 1.0:
             mav.statustext_send(M.MAV_SEVERITY_EMERGENCY, b"Crash: collision detected, vehicle down")
             mav.statustext_send(M.MAV_SEVERITY_INFO, b"Takeoff detected")
+            long = b"Failsafe: battery 9.8 V below BATT_LOW_VOLT 10.5 V, returning to launch"  # two chunks
+            mav.statustext_send(M.MAV_SEVERITY_CRITICAL, long[:50], 42, 0)
+            mav.statustext_send(M.MAV_SEVERITY_CRITICAL, long[50:], 42, 1)
 
     out = _watch_hearing(send)
     rows = [line for line in out.splitlines() if line.split()[:1] == ["7"]]
     assert rows and rows[-1].split()[-1] == "EMERG", out
     assert "vehicle 7: EMERGENCY: Crash: collision detected, vehicle down" in out, out
     assert "Takeoff detected" not in out  # INFO is chatter
+    # A long text is one line, whole, however many chunks it came in (and once, however often it came)
+    lines = [line for line in out.splitlines() if "Failsafe: battery" in line]
+    assert lines and all(line.startswith("vehicle 7: CRITICAL: Failsafe: battery 9.8 V below BATT_LOW_VOLT 10.5 V, "
+                                         "returning to launch") for line in lines), lines
 
 
 def test_the_watch_says_why_a_signed_link_hears_nothing() -> None:
@@ -297,5 +304,7 @@ def test_status_lines_and_states_as_the_table_shows_them() -> None:
             VehicleEvent(2, "status_text", {"severity": 9, "text": "past the enum"}, 0.0),
             VehicleEvent(3, "mode", {"mode": "RTL"}, 0.0)]
     assert status_lines(said) == ["vehicle 2: EMERGENCY: Crash?[2J down"]  # no escape code reaches the terminal
+    again = [VehicleEvent(2, "status_text", {"severity": 2, "text": "Battery failsafe"}, 0.0)] * 5
+    assert status_lines(again + said) == ["vehicle 2: CRITICAL: Battery failsafe (x5)", "vehicle 2: EMERGENCY: Crash?[2J down"]
     assert [vehicle_state(False, s) for s in (0, 3, 4, 5, 6, 42)] == ["ok", "ok", "ok", "CRIT", "EMERG", "ok"]
     assert vehicle_state(True, 6) == "LOST"

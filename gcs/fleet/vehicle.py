@@ -17,6 +17,7 @@ from gcs.protocol.command import CommandInt, CommandLong, CommandResult, Command
 from gcs.protocol.dialect import mavlink as M
 from gcs.protocol.mission import (DownloadDone, MissionClear, MissionDownload, MissionItemInt, MissionUpload,
                                   TransferSettings, UploadDone, ClearDone)
+from gcs.protocol.statustext import StatusTextJoiner
 from gcs.protocol.streams import StreamRateRequest
 
 from .profiles import UNKNOWN, AutopilotProfile
@@ -90,6 +91,7 @@ class Vehicle:
         self.messages_seen = 0
         self._last_seq: dict[int, int] = {}
         self._seq_gaps = 0
+        self._texts = StatusTextJoiner()  # a long STATUSTEXT's chunks, one event per whole text
 
     def __repr__(self) -> str:
         return f"Vehicle(sysid={self.sysid}, {self.profile.name})"
@@ -137,7 +139,9 @@ class Vehicle:
             v["battery_pct"] = msg.battery_remaining
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            self._event("status_text", now, severity=msg.severity, text=text.rstrip("\x00"))
+            for severity, whole in self._texts.feed(msg.severity, text, getattr(msg, "id", 0),
+                                                     getattr(msg, "chunk_seq", 0)):
+                self._event("status_text", now, severity=severity, text=whole)
         else:
             return
         v["t"] = now
