@@ -91,7 +91,7 @@ class Vehicle:
         self.messages_seen = 0
         self._last_seq: dict[int, int] = {}
         self._seq_gaps = 0
-        self._texts = StatusTextJoiner()  # a long STATUSTEXT's chunks, one event per whole text
+        self._texts: dict[int, StatusTextJoiner] = {}  # per component: a long STATUSTEXT's chunks joined
 
     def __repr__(self) -> str:
         return f"Vehicle(sysid={self.sysid}, {self.profile.name})"
@@ -139,8 +139,9 @@ class Vehicle:
             v["battery_pct"] = msg.battery_remaining
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            for severity, whole in self._texts.feed(msg.severity, text, getattr(msg, "id", 0),
-                                                     getattr(msg, "chunk_seq", 0)):
+            joiner = self._texts.setdefault(msg.get_srcComponent(), StatusTextJoiner())  # ids are per component
+            for severity, whole in joiner.feed(msg.severity, text, getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0),
+                                               now):
                 self._event("status_text", now, severity=severity, text=whole)
         else:
             return
