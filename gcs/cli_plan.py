@@ -225,9 +225,10 @@ def _figure(path: Path, area: SearchArea, alloc: Allocation, radius: float) -> N
         raise _InputError("plan.png needs matplotlib (pip install matplotlib), or pass --no-figure") from None
     fig, ax = plt.subplots(figsize=(9, 9))
     cmap = plt.get_cmap("tab20" if len(alloc.tours) > 10 else "tab10")
-    for ring in (area.polygon.exterior, *area.polygon.interiors):
-        x, y = ring.xy
-        ax.plot(x, y, color="black", lw=1.2)
+    for part in getattr(area.polygon, "geoms", (area.polygon,)):  # a MultiPolygon's fields, or the one
+        for ring in (part.exterior, *part.interiors):
+            x, y = ring.xy
+            ax.plot(x, y, color="black", lw=1.2)
     owner = alloc.owner
     colours = [cmap(int(o) % cmap.N) for o in owner]
     patches = [Circle((float(x), float(y)), radius) for x, y in alloc.centres]

@@ -26,7 +26,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "one mission per vehicle (.plan and .waypoints), coverage.geojson and plan.png.",
     )
     p.add_argument("--area", required=True, type=Path,
-                   help="GeoJSON FeatureCollection whose one Polygon feature has properties {\"role\": \"area\", "
+                   help="GeoJSON FeatureCollection whose one Polygon (or MultiPolygon) feature has properties {\"role\": \"area\", "
                         "\"home\": [lon, lat, alt_m]} (the launch site; a world file will do; docs/formats.md)")
     p.add_argument("--vehicles", required=True, type=whole(1, 255, " (one MAVLink system id each)"),
                    help="number of vehicles (1-255)")

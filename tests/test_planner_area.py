@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+import shapely
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -61,8 +62,10 @@ SQ = [[8.54, 47.39], [8.56, 47.39], [8.56, 47.41], [8.54, 47.41], [8.54, 47.39]]
         ({"type": "Feature"}, "FeatureCollection"),
         ({"type": "FeatureCollection", "features": []}, 'no feature with "role": "area"'),
         ({"type": "FeatureCollection", "features": [area_only()["features"][0]] * 2}, "both have role 'area'"),
-        (_with({"type": "MultiPolygon", "coordinates": [[SQ]]}), "must be a Polygon, got 'MultiPolygon'"),
-        (_with({"type": "Point", "coordinates": [8.5, 47.4]}), "must be a Polygon"),
+        (_with({"type": "MultiPolygon", "coordinates": [[SQ], [SQ]]}), "area's polygons overlap"),
+        (_with({"type": "MultiPolygon", "coordinates": [[SQ], [[[8.6, 47.4], [8.61, 47.4], [8.6, 47.4]]]]}),
+         "polygon 1 ring 0 has fewer than 3"),
+        (_with({"type": "Point", "coordinates": [8.5, 47.4]}), "must be a Polygon or MultiPolygon, got 'Point'"),
         (_with({"type": "Polygon", "coordinates": [[[8.54, 47.39], [8.56, 47.41], [8.56, 47.39], [8.54, 47.41], [8.54, 47.39]]]}),
          "not simple"),
         (_with({"type": "Polygon", "coordinates": [[[8.54, 47.39], [8.56, 47.39], [8.54, 47.39]]]}), "fewer than 3"),
@@ -190,3 +193,17 @@ def test_frame_axes_and_scale() -> None:
     assert abs(x - 111319.5 * 0.01 * math.cos(math.radians(47.4))) < 3.0 and abs(y) < 0.1
     with pytest.raises(ValueError, match="lat"):
         LocalFrame(8.0, 95.0)
+
+
+def test_fields_apart_are_one_area_a_multipolygon() -> None:
+    # Two fields 400 m apart: one search, its circles over both, none between.
+    east = [[8.5525, 47.3995], [8.5565, 47.3995], [8.5565, 47.4025], [8.5525, 47.4025], [8.5525, 47.3995]]
+    west = [[8.5435, 47.3995], [8.5475, 47.3995], [8.5475, 47.4025], [8.5435, 47.4025], [8.5435, 47.3995]]
+    a = parse_area(_with({"type": "MultiPolygon", "coordinates": [[east], [west]]}), radius=40.0)
+    assert a.polygon.geom_type == "MultiPolygon" and len(a.polygon.geoms) == 2
+    from gcs.geometry.coverage import coverage_gap, hex_cover
+
+    centres = hex_cover(a.polygon, 40.0)
+    assert coverage_gap(a.polygon, centres, 40.0) <= 1e-6  # both covered
+    gap = a.frame.geom_to_enu(shapely.box(8.5480, 47.3995, 8.5520, 47.4025))
+    assert not shapely.contains_xy(gap.buffer(-40.0 * 0.87), centres[:, 0], centres[:, 1]).any()  # no circle between

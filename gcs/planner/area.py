@@ -1,8 +1,10 @@
 """The search area, from GeoJSON (the world file's ``role: area`` feature), in local ENU metres.
 
 Input (DESIGN.md, "World file"): a FeatureCollection with exactly one
-feature whose ``properties.role`` is ``"area"``: a Polygon (holes allowed)
-with ``properties.home = [lon, lat, alt_m]``, where the vehicles start.  A
+feature whose ``properties.role`` is ``"area"``: a Polygon (holes allowed),
+or a MultiPolygon of fields apart (a gcs extension: the simulator's world
+takes a Polygon), with ``properties.home = [lon, lat, alt_m]``, where the
+vehicles start.  A
 whole world file is accepted: its obstacles are somebody else's truth
 (the planner never reads them, DESIGN.md "Report") and are ignored, as are
 features with any other role.
@@ -25,7 +27,7 @@ from typing import Any, Final
 
 import numpy as np
 import shapely
-from shapely.geometry import Polygon
+from shapely.geometry import MultiPolygon, Polygon
 
 from gcs.estimation.frames import LocalFrame, ground_distance_m
 
@@ -76,8 +78,8 @@ class SearchArea:
     name: str
     home: tuple[float, float, float]
     frame: LocalFrame
-    polygon: Polygon
-    polygon_lonlat: Polygon
+    polygon: Polygon | MultiPolygon
+    polygon_lonlat: Polygon | MultiPolygon
 
     @property
     def area_m2(self) -> float:
@@ -128,7 +130,7 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
                    f"{MAX_HOME_DISTANCE_M / 1000:.0f} km (home of another site, or lon/lat swapped?)")
     frame = LocalFrame(lon=home[0], lat=home[1], alt=home[2])
     poly = frame.geom_to_enu(poly_ll)
-    assert isinstance(poly, Polygon)
+    assert isinstance(poly, Polygon | MultiPolygon)
     if not poly.is_valid:  # valid in degrees, flipped by the projection: only a hair-thin polygon does this
         raise fail(f"area polygon is not valid in local metres: {shapely.is_valid_reason(poly)}")
     size = _diameter(poly)
@@ -261,18 +263,34 @@ def _check_crs(crs: Any, source: str) -> None:
                         "degrees (RFC 7946, CRS84): reproject it to EPSG:4326 first")
 
 
-def _polygon(geom: Any, fail: Any) -> Polygon:
+def _polygon(geom: Any, fail: Any) -> Polygon | MultiPolygon:
+    """The area's Polygon, or MultiPolygon (fields apart: their parts must not overlap)."""
     if not isinstance(geom, dict):
-        raise fail("area has no geometry (it must be a Polygon)")
-    if geom.get("type") != "Polygon":
-        raise fail(f"area must be a Polygon, got {_show(geom.get('type'))}")
+        raise fail("area has no geometry (it must be a Polygon or MultiPolygon)")
+    kind = geom.get("type")
+    if kind not in ("Polygon", "MultiPolygon"):
+        raise fail(f"area must be a Polygon or MultiPolygon, got {_show(kind)}")
     coords = geom.get("coordinates")
     if not isinstance(coords, list) or not coords:
-        raise fail("Polygon coordinates must be a non-empty list of linear rings")
+        raise fail(f"{kind} coordinates must be a non-empty list of {'linear rings' if kind == 'Polygon' else 'polygons'}")
+    if kind == "Polygon":
+        return _one_polygon(coords, fail, "")
+    parts = []
+    for k, rings in enumerate(coords):
+        if not isinstance(rings, list) or not rings:
+            raise fail(f"polygon {k} must be a non-empty list of linear rings")
+        parts.append(_one_polygon(rings, fail, f"polygon {k} "))
+    multi = MultiPolygon(parts)
+    if not multi.is_valid:
+        raise fail(f"area's polygons overlap or touch along an edge: {shapely.is_valid_reason(multi)}")
+    return multi
+
+
+def _one_polygon(coords: list[Any], fail: Any, where: str) -> Polygon:
     rings = []
     for k, ring in enumerate(coords):
         if not isinstance(ring, list):
-            raise fail(f"ring {k} must be a list of [lon, lat] positions")
+            raise fail(f"{where}ring {k} must be a list of [lon, lat] positions")
         pts = []
         for j, p in enumerate(ring):
             if (
@@ -280,23 +298,23 @@ def _polygon(geom: Any, fail: Any) -> Polygon:
                 or len(p) < 2
                 or not all(_finite(v) for v in p[:2])
             ):
-                raise fail(f"ring {k} position {j} must be [lon, lat], two finite numbers, not {_show(p)}")
+                raise fail(f"{where}ring {k} position {j} must be [lon, lat], two finite numbers, not {_show(p)}")
             if abs(p[0]) > 180.0 or abs(p[1]) > 90.0:
-                raise fail(f"ring {k} position {j} {_show(p[:2])} is not lon/lat in degrees")
+                raise fail(f"{where}ring {k} position {j} {_show(p[:2])} is not lon/lat in degrees")
             pts.append((float(p[0]), float(p[1])))
         if len(set(pts)) < 3:
-            raise fail(f"ring {k} has fewer than 3 distinct positions")
+            raise fail(f"{where}ring {k} has fewer than 3 distinct positions")
         rings.append(pts)
     poly = Polygon(rings[0], rings[1:])
     if not poly.is_valid:
         # is_valid_reason says where: "Self-intersection[8.54 47.40]", "Ring Self-intersection", ...
-        raise fail(f"area polygon is not simple (rings must not self-intersect or cross): {shapely.is_valid_reason(poly)}")
+        raise fail(f"area {where}is not simple (rings must not self-intersect or cross): {shapely.is_valid_reason(poly)}")
     if poly.area <= 0.0:
-        raise fail("area polygon encloses no area")
+        raise fail(f"area {where}encloses no area")
     return poly
 
 
-def _diameter(poly: Polygon) -> float:
+def _diameter(poly: Polygon | MultiPolygon) -> float:
     hull = shapely.get_coordinates(poly.convex_hull)
     d = hull[:, None, :] - hull[None, :, :]
     return float(np.sqrt((d * d).sum(axis=-1)).max())
