@@ -123,7 +123,7 @@ class Avoider:
         c = self.client
         if sysid not in c.pos or sysid not in c.heading:
             return
-        seq = c.current.get(sysid, (0, 0, 0))[0]
+        seq, _, state = c.current.get(sysid, (0, 0, 0))
         if seq < 1 and sysid not in self.avoiding:
             return  # still taking off: the climb-out heading is the stub's to choose
         ahead = self._sector(sysid, -50, 50)
@@ -155,7 +155,22 @@ class Avoider:
             if turns >= 4:  # this waypoint is behind something we keep turning away from: give it up
                 c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq + 1, 0, 0, 0, 0, 0, 0)
                 self.skipped += 1
-            c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+            if state == M.MISSION_STATE_COMPLETE:
+                # Turned away on its way home: back to the return, not to a finished mission (a plane
+                # had been left loitering where the demo ended, "mission done").
+                c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0, 0)
+            else:
+                c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+    def release(self) -> None:
+        """Send home the finished vehicles still in an avoidance turn as the demo ends: its end came
+        before their resume, and left them loitering where they turned."""
+        for sysid in list(self.avoiding):
+            if self.client.current.get(sysid, (0, 0, 0))[2] == M.MISSION_STATE_COMPLETE:
+                self.client.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0,
+                                                       0, 0)
+            del self.avoiding[sysid]
 
 
 class Client:
@@ -373,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"demo: ~{sim_t:5.0f} s  items {' '.join(parts)}  range returns "
                       f"{sum(client.returns.values())}", flush=True)
             if len(done) == args.vehicles or sim_t > args.max_sim_time or stub.poll() is not None:
+                avoider.release()
+                client.pump(0.3)  # the stub takes the commands before it is stopped
                 break
     except KeyboardInterrupt:  # the operator stopped the flight: keep what was recorded, and say so
         interrupted = True
