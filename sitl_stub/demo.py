@@ -332,6 +332,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--vehicles {args.vehicles}: world '{world.name}' has room for at most {most} "
                  f"(one {LANE_SPACING_M:g} m lane each at least)")
     try:
+        if args.port:
+            # Asked first without SO_REUSEADDR, which mavutil sets: a mavutil tool holding the port (MAVProxy)
+            # would otherwise share it, each taking part of the datagrams.
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                probe.bind(("127.0.0.1", args.port))
         client = Client(f"udpin:127.0.0.1:{args.port}")
     except OSError as e:
         ap.error(f"--port {args.port}: cannot listen on 127.0.0.1:{args.port} ({e.strerror or e}); "

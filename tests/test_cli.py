@@ -272,10 +272,13 @@ def test_the_demo_refuses_bad_options_before_it_flies(args: list[str], says: str
     assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-def test_the_demo_names_a_port_that_is_taken() -> None:
+@pytest.mark.parametrize("reuse", [False, True])
+def test_the_demo_names_a_port_that_is_taken(reuse: bool) -> None:
     import socket
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        if reuse:  # as mavutil (MAVProxy) holds one: the demo's own mavutil socket would have shared it
+            held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         held.bind(("127.0.0.1", 0))
         port = held.getsockname()[1]
         r = subprocess.run([sys.executable, "-m", "sitl_stub.demo", "--port", str(port)], cwd=ROOT,

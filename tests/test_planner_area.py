@@ -59,7 +59,7 @@ SQ = [[8.54, 47.39], [8.56, 47.39], [8.56, 47.41], [8.54, 47.41], [8.54, 47.39]]
     "data, words",
     [
         ([1, 2], "FeatureCollection"),
-        ({"type": "Feature"}, "FeatureCollection"),
+        ({"type": "Polygon", "coordinates": [SQ]}, "must be a GeoJSON FeatureCollection holding the role 'area' feature"),
         ({"type": "FeatureCollection", "features": []}, 'no feature with "role": "area"'),
         ({"type": "FeatureCollection", "features": [area_only()["features"][0]] * 2}, "both have role 'area'"),
         (_with({"type": "MultiPolygon", "coordinates": [[SQ], [SQ]]}), "area's polygons overlap"),
@@ -207,3 +207,8 @@ def test_fields_apart_are_one_area_a_multipolygon() -> None:
     assert coverage_gap(a.polygon, centres, 40.0) <= 1e-6  # both covered
     gap = a.frame.geom_to_enu(shapely.box(8.5480, 47.3995, 8.5520, 47.4025))
     assert not shapely.contains_xy(gap.buffer(-40.0 * 0.87), centres[:, 0], centres[:, 1]).any()  # no circle between
+
+
+def test_the_area_feature_alone_is_read_as_its_collection() -> None:
+    feature = area_only()["features"][0]
+    assert parse_area(feature).polygon.equals_exact(parse_area(area_only()).polygon, 1e-9)

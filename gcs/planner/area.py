@@ -93,10 +93,12 @@ def parse_area(data: Any, *, radius: float | None = None, source: str = "area") 
     when it is smaller than one circle (`check_radius`).  ``source`` names
     the input in messages (a file name).
     """
+    if isinstance(data, dict) and data.get("type") == "Feature":  # as some tools save one drawn shape
+        data = {"type": "FeatureCollection", "features": [data]}
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
         got = _show(data.get("type")) if isinstance(data, dict) else repr(type(data).__name__)
-        raise AreaError(f"{source}: must be a GeoJSON FeatureCollection holding the role 'area' feature, got {got} "
-                        '(wrap it: {"type": "FeatureCollection", "features": [...]}; docs/formats.md "Search area")')
+        raise AreaError(f"{source}: must be a GeoJSON FeatureCollection holding the role 'area' feature (or that "
+                        f'Feature alone), got {got}: docs/formats.md "Search area"')
     _check_crs(data.get("crs"), source)
     features = data.get("features")
     if not isinstance(features, list):
