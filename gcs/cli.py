@@ -130,7 +130,13 @@ def _text(path: Path) -> str:
 
 
 def read_mission_file(path: Path, first_seq: int = 0, mission_type: int = 0) -> list:
-    """Items as the vehicle numbers them: from 1 where it keeps home in item 0 (ArduPilot), else from 0.
+    """`read_mission`'s items."""
+    return read_mission(path, first_seq, mission_type)[0]
+
+
+def read_mission(path: Path, first_seq: int = 0, mission_type: int = 0) -> tuple[list, int | None]:
+    """Items as the vehicle numbers them, and a .plan's ``firmwareType`` (None for a .waypoints file, which
+    has none): items from 1 where the vehicle keeps home in item 0 (ArduPilot), else from 0.
 
     A .waypoints file holds home in its line 0 (Mission Planner and MAVProxy
     write it so): ArduPilot takes it as item 0; for PX4 it is dropped and
@@ -151,17 +157,18 @@ def read_mission_file(path: Path, first_seq: int = 0, mission_type: int = 0) -> 
             # A fence or rally points come from their own parts: the plan's survey need not be readable.
             plan = qgc_plan.parse_plan(text, first_seq=first_seq, items=mission_type == MISSION)
             if mission_type == FENCE:
-                return fence_rally.fence_items(plan.fence_circles, plan.fence_polygons, plan.breach_return)
+                return fence_rally.fence_items(plan.fence_circles, plan.fence_polygons, plan.breach_return), \
+                    plan.firmware_type
             if mission_type == RALLY:
-                return fence_rally.rally_items(plan.rally_points)
-            return list(plan.items)
+                return fence_rally.rally_items(plan.rally_points), plan.firmware_type
+            return list(plan.items), plan.firmware_type
         items = list(waypoints.parse_waypoints(text, mission_type))
         fence_rally.check_items(items, mission_type)
     except MissionFileError as exc:
         raise FileProblem(f"{path}: {exc}") from None
     if mission_type == MISSION and first_seq == 0 and items and items[0].seq == 0:
         items = [replace(it, seq=k) for k, it in enumerate(items[1:])]
-    return items
+    return items, None
 
 
 def write_mission_file(path: Path, items: Sequence, home: tuple[float, float, float], mission_type: int = 0,
@@ -234,10 +241,15 @@ def _check_writable(path: Path) -> None:
     parent = path.parent
     if not parent.is_dir():
         raise FileProblem(f"{path}: no directory {parent}")
+    _can_write_in(parent, str(path))
+
+
+def _can_write_in(directory: Path, label: str) -> None:
+    """Make and remove a file in ``directory`` (`probe_directory`), or say in a `FileProblem` why not."""
     try:
-        probe_directory(parent)
+        probe_directory(directory)
     except OSError as exc:
-        raise FileProblem(f"{path}: cannot write in {parent} ({exc.strerror or exc})") from None
+        raise FileProblem(f"{label}: cannot write in {directory} ({exc.strerror or exc})") from None
 
 
 def _check_tlog(path: Path) -> None:
@@ -247,9 +259,9 @@ def _check_tlog(path: Path) -> None:
         raise FileProblem(f"--tlog {path}: is a directory")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        probe_directory(path.parent)
     except OSError as exc:
         raise FileProblem(f"--tlog {path}: cannot write in {path.parent} ({exc.strerror or exc})") from None
+    _can_write_in(path.parent, f"--tlog {path}")
 
 
 def _check_map_file(path: Path, tlog: str | Path | None) -> None:
@@ -261,10 +273,7 @@ def _check_map_file(path: Path, tlog: str | Path | None) -> None:
         raise FileProblem(f"--map {path}: no directory {path.parent}")
     if tlog is not None and path.resolve() == Path(tlog).resolve():
         raise FileProblem(f"--map {path}: is the --tlog too")
-    try:
-        probe_directory(path.parent)
-    except OSError as exc:
-        raise FileProblem(f"--map {path}: cannot write in {path.parent}: {exc.strerror or exc}") from None
+    _can_write_in(path.parent, f"--map {path}")
     if path.exists():
         try:
             with open(path, "rb") as f:
@@ -275,44 +284,35 @@ def _check_map_file(path: Path, tlog: str | Path | None) -> None:
             raise FileProblem(f"--map {path}: exists and is not a GeoJSON map; not replaced")
 
 
-FAR_ITEM_M = 50_000.0  # a mission item this far from the vehicle is most likely another site's plan
-
-
 def _warn_far_items(items: Sequence, t: object, path: Path, sysid: int) -> None:
     """Say so, before the upload, when the file's first positioned item is far from where the vehicle is:
     a plan of another site (a Boulder plan went up to a vehicle in Zurich without a word).  Only when the
     vehicle has sent its position; the upload goes ahead (a plan made in the office is legitimate)."""
     from .estimation.frames import ground_distance_m
     from .formats._common import GLOBAL_FRAMES, NAN_XY, POSITIONAL_COMMANDS
+    from .planner.area import MAX_HOME_DISTANCE_M  # where another site begins, as `gcs plan` has it
 
     if not (math.isfinite(t.lat) and math.isfinite(t.lon)) or (t.lat, t.lon) == (0.0, 0.0):
         return  # no fix yet: 0, 0 is what autopilots send before one (common.xml: "not available")
     for it in items:
-        # a positional command's x/y only: a gimbal's pitch or a camera's trigger distance is no latitude
+        # A positional command's x/y only (a gimbal's pitch or a camera's trigger distance is no latitude);
+        # the file's reader has refused one out of range (`check_file_item`).
         if it.command in POSITIONAL_COMMANDS and it.frame in GLOBAL_FRAMES and NAN_XY not in (it.x, it.y) \
-                and (it.x, it.y) != (0, 0) and abs(it.x) <= 900_000_000 and abs(it.y) <= 1_800_000_000:
-            lat, lon = it.x * 1e-7, it.y * 1e-7
-            d = ground_distance_m(t.lon, t.lat, lon, lat)
-            if d > FAR_ITEM_M:
+                and (it.x, it.y) != (0, 0):
+            d = ground_distance_m(t.lon, t.lat, it.y * 1e-7, it.x * 1e-7)
+            if d > MAX_HOME_DISTANCE_M:
                 print(f"gcs mission: warning: {path}'s item {it.seq} is {d / 1000:.0f} km from sysid {sysid} "
                       f"({t.lat:.5f}, {t.lon:.5f}): a plan of another site?", file=sys.stderr, flush=True)
             return
 
 
-def _warn_firmware(path: Path, autopilot: int, sysid: int, name: str) -> None:
-    """Say so when a .plan was made for the other firmware (its ``firmwareType``): ArduPilot and PX4
-    read some commands and the home item differently.  The upload goes ahead."""
-    from .formats import qgc_plan
+def _warn_firmware(path: Path, planned: int | None, autopilot: int, sysid: int, name: str) -> None:
+    """Say so when a .plan was made for the other firmware (its ``firmwareType``, ``planned``): ArduPilot
+    and PX4 read some commands and the home item differently.  The upload goes ahead."""
+    from .formats.qgc_plan import FIRMWARE
 
-    if path.suffix.lower() != ".plan":
-        return
-    try:
-        planned = qgc_plan.parse_plan(_text(path), items=False).firmware_type
-    except (FileProblem, ValueError):
-        return  # read whole before the upload already; nothing more to say here
-    names = {v: k for k, v in qgc_plan.FIRMWARE.items()}
-    if planned in (qgc_plan.FIRMWARE["ardupilot"], qgc_plan.FIRMWARE["px4"]) and autopilot in names \
-            and planned != autopilot:
+    names = {v: k for k, v in FIRMWARE.items()}
+    if planned in (FIRMWARE["ardupilot"], FIRMWARE["px4"]) and autopilot in names and planned != autopilot:
         print(f"gcs mission: warning: {path} was planned for {names[planned]} (firmwareType {planned}); sysid "
               f"{sysid} is {name}", file=sys.stderr, flush=True)
 
@@ -419,9 +419,9 @@ async def _mission(args: argparse.Namespace) -> int:
         try:
             if args.action == "upload":
                 first = v.profile.mission.first_seq(mtype)
-                items = read_mission_file(args.file, first_seq=first, mission_type=mtype)
+                items, planned_for = read_mission(args.file, first_seq=first, mission_type=mtype)
                 _warn_far_items(items, v.telemetry(), args.file, v.sysid)
-                _warn_firmware(args.file, v.autopilot, v.sysid, v.profile.name)
+                _warn_firmware(args.file, planned_for, v.autopilot, v.sysid, v.profile.name)
                 done = await v.upload_mission(items, mission_type=mtype, progress=Progress("upload"))
                 print(f"uploaded {_counted(v, mtype, args.type, done.count)} to sysid {v.sysid} "
                       f"({v.profile.name}), plan id {done.opaque_id}")

@@ -59,8 +59,8 @@ class _InputError(Exception):
     """Bad input: reported on one line, exit status 2."""
 
 
-# The settings' own names in their messages, as the user typed them
 DEVIATION_STEP_M = 0.5  # the curve's sampling for the legs' measured deviation (`leg_deviation`)
+# The settings' own names in their messages, as the user typed them
 _OPTION_NAMES = {"max_deviation_m": "--max-deviation", "straight_spacing_m": "--straight-spacing",
                  "acceptance_radius_m": "--acceptance", "altitude_m": "--alt", "spacing_m": "--spacing"}  # in order
 

@@ -44,8 +44,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    default=10.0, help="waypoint acceptance radius (m, default 10)")
     p.add_argument("--end", choices=("loiter", "rtl"), default="loiter", help="last item: loiter at the end or return to launch")
     p.add_argument("--heading", type=float, default=0.0, help="start heading of every vehicle, compass degrees (default 0, north)")
-    p.add_argument("--firmware", choices=("ardupilot", "px4"), default="ardupilot", help="firmwareType written into .plan (default ardupilot; `gcs mission upload` warns of a plan for "
-                        "the other firmware)")
+    p.add_argument("--firmware", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="firmwareType written into .plan (default ardupilot; `gcs mission upload` warns of a plan "
+                        "for the other firmware)")
     p.add_argument("--frame", choices=("plane", "copter"), default="plane", help="vehicleType written into .plan")
     p.add_argument("--cruise-speed", type=positive_up_to(150.0, "m/s"), default=15.0, help="cruiseSpeed in .plan (m/s)")
     p.add_argument("--headings", choices=("dp", "bisector"), default="dp", help="heading choice along tours")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
-import errno
 import json
 import math
 import os
@@ -258,15 +257,15 @@ def _check_writable(path: Path | None, option: str) -> None:
         raise ValueError(f"{option} {path}: is a directory")
     if not path.parent.is_dir():
         raise ValueError(f"{option} {path}: there is no directory {path.parent}")
+    if path.exists() and not path.is_file():  # a FIFO: its reader takes an open and close for the end
+        if not os.access(path, os.W_OK):
+            raise ValueError(f"{option} {path}: not writable")
+        return
     # Tried, not asked: os.access says yes to root in /sys or /proc, where the write then fails.
     try:
         if path.exists():
-            if not path.is_file():  # a FIFO's reader takes an open and close for the end of what it reads
-                if not os.access(path, os.W_OK):
-                    raise PermissionError(errno.EACCES, "Permission denied")
-            else:
-                with open(path, "ab"):  # appends nothing: the file is as it was
-                    pass
+            with open(path, "ab"):  # appends nothing: the file is as it was
+                pass
         else:
             fd, probe = tempfile.mkstemp(dir=path.parent, prefix=".sitl-stub-probe-")
             os.close(fd)

@@ -123,7 +123,7 @@ class Avoider:
         c = self.client
         if sysid not in c.pos or sysid not in c.heading:
             return
-        seq, _, state = c.current.get(sysid, (0, 0, 0))
+        seq = c.current.get(sysid, (0, 0, 0))[0]
         if seq < 1 and sysid not in self.avoiding:
             return  # still taking off: the climb-out heading is the stub's to choose
         ahead = self._sector(sysid, -50, 50)
@@ -155,22 +155,22 @@ class Avoider:
             if turns >= 4:  # this waypoint is behind something we keep turning away from: give it up
                 c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq + 1, 0, 0, 0, 0, 0, 0)
                 self.skipped += 1
-            if state == M.MISSION_STATE_COMPLETE:
-                # Turned away on its way home: back to the return, not to a finished mission (a plane
-                # had been left loitering where the demo ended, "mission done").
-                c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0, 0)
-            else:
-                c.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+            self._resume(sysid)
 
+    def _resume(self, sysid: int) -> None:
+        """Back to the mission after a turn; or, its mission done, to the return home (MISSION_START on a
+        finished mission had left a plane loitering where the demo ended, "mission done")."""
+        done = self.client.current.get(sysid, (0, 0, 0))[2] == M.MISSION_STATE_COMPLETE
+        cmd = M.MAV_CMD_NAV_RETURN_TO_LAUNCH if done else M.MAV_CMD_MISSION_START
+        self.client.conn.mav.command_long_send(sysid, 1, cmd, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def release(self) -> None:
         """Send home the finished vehicles still in an avoidance turn as the demo ends: its end came
         before their resume, and left them loitering where they turned."""
         for sysid in list(self.avoiding):
-            if self.client.current.get(sysid, (0, 0, 0))[2] == M.MISSION_STATE_COMPLETE:
-                self.client.conn.mav.command_long_send(sysid, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0,
-                                                       0, 0)
             del self.avoiding[sysid]
+            if self.client.current.get(sysid, (0, 0, 0))[2] == M.MISSION_STATE_COMPLETE:
+                self._resume(sysid)
 
 
 class Client:
@@ -326,7 +326,8 @@ def main(argv: list[str] | None = None) -> int:
     # A strip narrower than half a lane spacing may hold no lane (each strip's first lies half a spacing in).
     x0, _, x1, _ = world.area.buffer(-60.0).bounds
     upper = int(2 * (x1 - x0) / LANE_SPACING_M) + 1
-    if args.vehicles > upper or not all(lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M)):
+    plans = lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M) if args.vehicles <= upper else []
+    if not plans or not all(plans):
         most = next(n for n in range(min(args.vehicles, upper), 0, -1)
                     if all(lawnmower(world, n, LANE_SPACING_M, LANE_ALT_M)))
         ap.error(f"--vehicles {args.vehicles}: world '{world.name}' has room for at most {most} "
@@ -367,7 +368,6 @@ def main(argv: list[str] | None = None) -> int:
                 print("demo: the stub sent no heartbeat within 5 s", file=sys.stderr)
                 return 1
             seen.add(hb.get_srcSystem())
-        plans = lawnmower(world, args.vehicles, LANE_SPACING_M, LANE_ALT_M)
         for sysid, wps in enumerate(plans, start=1):
             rows = mission_items(world, wps, args.autopilot)
             ok = client.upload(sysid, rows)

@@ -229,11 +229,13 @@ def test_an_option_error_is_one_line_that_names_the_help() -> None:
 
 
 def test_a_plan_for_the_other_firmware_is_warned_of(planned: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from gcs.cli import _warn_firmware
+    from gcs.cli import _warn_firmware, read_mission
 
     plan = planned / "vehicle_1.plan"  # `gcs plan`'s default firmware: ArduPilot (3)
-    _warn_firmware(plan, 12, 1, "PX4")
+    for_plan = read_mission(plan)[1]
+    _warn_firmware(plan, for_plan, 12, 1, "PX4")
     assert f"{plan} was planned for ardupilot (firmwareType 3); sysid 1 is PX4" in capsys.readouterr().err
-    _warn_firmware(plan, 3, 1, "ArduPilot")
-    _warn_firmware(planned / "vehicle_1.waypoints", 12, 1, "PX4")  # no firmware in a .waypoints
+    _warn_firmware(plan, for_plan, 3, 1, "ArduPilot")
+    wps = planned / "vehicle_1.waypoints"
+    _warn_firmware(wps, read_mission(wps)[1], 12, 1, "PX4")  # no firmware in a .waypoints
     assert capsys.readouterr().err == ""

@@ -139,7 +139,8 @@ class Vehicle:
             v["battery_pct"] = msg.battery_remaining
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            joiner = self._texts.setdefault(msg.get_srcComponent(), StatusTextJoiner())  # ids are per component
+            compid = msg.get_srcComponent()  # chunk ids are per component
+            joiner = self._texts.get(compid) or self._texts.setdefault(compid, StatusTextJoiner())
             for severity, whole in joiner.feed(msg.severity, text, getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0),
                                                now):
                 self._event("status_text", now, severity=severity, text=whole)

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 # The outline's own sampler: a window over a track's own rays holds what sampling them there counts.
-from gcs.mapping.rays import samples, segments
+from gcs.mapping.rays import SAMPLE_STEP, samples, segments
 
 __all__ = ["TILE", "CoarseCounts", "FreeSpace", "RayCounts", "ShiftedFreeSpace", "counts_at"]
 
@@ -123,7 +123,7 @@ class FreeSpace:
         self._rays += len(s)
         # Dense where the samples fill the raster: two short rays a kilometre apart would bincount and
         # scan 4 M cells for a hundred samples (8.9 ms a flush against 0.5).
-        n_samples = float(np.sum(t1)) / (0.7 * c)
+        n_samples = float(np.sum(t1)) / (SAMPLE_STEP * c)
         if nx * ny <= min(MAX_DENSE_CELLS, 8.0 * n_samples + 4 * TILE * TILE):
             _, flat = samples(s, u, t1, i0 * c, c, (ny, nx))
             if len(flat):

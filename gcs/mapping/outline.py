@@ -59,7 +59,7 @@ from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from gcs.mapping.free_space import CoarseCounts, RayCounts
-from gcs.mapping.rays import samples, segments, surround
+from gcs.mapping.rays import SAMPLE_STEP, samples, segments, surround
 
 __all__ = ["OutlineSettings", "Outline", "Region", "outline"]
 
@@ -571,7 +571,7 @@ def _hidden(pts: F64, org: F64, lo: F64, c: float, occb: NDArray[np.bool_], free
     # Free cells right behind a surface are mostly grazing rays' noise (a degree of heading is a
     # metre at 60 m): only free_run_m of them in all (counted since the shadow left the surface's
     # cells, not necessarily in a row) is open space the shadow has come out in.
-    stop = (_running_count(out & occ, start) > 0) | (_running_count(out & free, start) * 0.7 * c >= free_run)
+    stop = (_running_count(out & occ, start) > 0) | (_running_count(out & free, start) * SAMPLE_STEP * c >= free_run)
     hidden.ravel()[cell[~stop]] = True
     return hidden
 

@@ -12,9 +12,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["samples", "segments", "surround"]
+__all__ = ["SAMPLE_STEP", "samples", "segments", "surround"]
 
 F64 = NDArray[np.float64]
+SAMPLE_STEP = 0.7  # cells between a ray's samples (`samples`): every cell it crosses gets one or two
 
 
 def segments(org: F64, end: F64, margin: float) -> tuple[F64, F64, F64]:
@@ -50,7 +51,7 @@ def samples(o: F64, u: F64, t1: F64, lo: F64, c: float,
     with np.errstate(divide="ignore", invalid="ignore"):
         e1 = np.where(u != 0, (lo - o) / u, -np.inf)
         e2 = np.where(u != 0, (hi - o) / u, np.inf)
-    step = 0.7 * c
+    step = SAMPLE_STEP * c
     # Samples sit at whole steps from each segment's start, wherever the raster cuts it: a raster
     # of other bounds (a vehicle's ray grid, `gcs.mapping.free_space`) then counts the same samples.
     t_in = np.ceil(np.maximum(np.max(np.minimum(e1, e2), axis=1), 0.0) / step - 1e-9) * step  # not 57.0000001 -> 58
