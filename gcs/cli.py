@@ -480,13 +480,16 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
     map_failures = 0
     interrupted = False
     failure: Exception | None = None
-    try:
-        async with Fleet(_fleet_settings(args)) as fleet:
-            _say_tlog(fleet)
-            if args.map is not None:
-                from .fleet.mapping import LiveMapper
+    fleet = Fleet(_fleet_settings(args))
+    if args.map is not None:
+        from .fleet.mapping import LiveMapper
 
-                mapper = LiveMapper.attach(fleet, home=args.home)
+        # Before the links open: a datagram read while they still open went into the tlog, and had not
+        # been mapped (the final map was then not the one `gcs replay` of the tlog rebuilds).
+        mapper = LiveMapper.attach(fleet, home=args.home)
+    try:
+        async with fleet:
+            _say_tlog(fleet)
             t0 = last_map = time.monotonic()
             far: set[int] = set()
             texts: list[object] = []  # what the vehicles said since the last table (a crash, a failsafe)
@@ -522,9 +525,13 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
                         print(line, flush=True)
                 except Exception as exc:  # noqa: BLE001 - the reader went away
                     failure = exc
-    except asyncio.CancelledError:  # a Ctrl-C as the links closed
+    except asyncio.CancelledError:  # a Ctrl-C as the links opened or closed
         _uncancel()
         interrupted = True
+    except BaseException:  # a link that would not open: no map to make
+        if mapper is not None:
+            mapper.close()
+        raise
     code = 130 if interrupted else 128 + signal.SIGTERM if stop.is_set() else 0
     if mapper is not None:
         # Fused once the links are closed: the mapper was fed everything the tlog recorded, up to the

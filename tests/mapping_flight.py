@@ -131,9 +131,10 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
     """One vehicle per obstacle cluster (sysid k+1 orbits cluster k) until every mission is done or the vehicle is down."""
     regions = clusters(world, 1.02 * TURN_RADIUS_M if frame == "plane" else COPTER_OFFSET_M)
     n = len(regions) * per_cluster
-    async with Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog))) as fleet:
-        if on_fleet is not None:
-            on_fleet(fleet)
+    fleet = Fleet(FleetSettings(connect=(f"udpin:127.0.0.1:{port}",), tlog=str(tlog)))
+    if on_fleet is not None:
+        on_fleet(fleet)  # before the links open, so that a live mapper sees all the tlog records
+    async with fleet:
         vs = await fleet.wait_for_vehicles(n, timeout=20)
         vs = sorted(vs, key=lambda v: v.sysid)
 

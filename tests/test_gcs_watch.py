@@ -107,14 +107,24 @@ def test_the_live_map_is_built_from_what_its_tlog_recorded(stub, tmp_path: Path,
     from gcs.cli_replay import replay_tlog
     from gcs.mapping.builder import MapBuilder
 
-    slow = MapBuilder.fuse
+    from gcs.link.router import Router
+
+    slow, opening = MapBuilder.fuse, Router.open
 
     def fuse(self: MapBuilder, t: float, *, final: bool = False) -> list[int]:
         if final:
             time.sleep(1.5)  # while the vehicles go on sending
         return slow(self, t, final=final)
 
+    async def open_slowly(self: Router, address: object) -> object:
+        # A link's datagrams read while the fleet still opens (another link, here a wait) had gone into
+        # the tlog before the live mapper subscribed (CI: 4 of 4,174 messages).
+        link = await opening(self, address)
+        await asyncio.sleep(0.5)
+        return link
+
     monkeypatch.setattr(MapBuilder, "fuse", fuse)
+    monkeypatch.setattr(Router, "open", open_slowly)
     s = stub("--speedup", "5", vehicles=2)
     tlog, out = tmp_path / "f.tlog", tmp_path / "m.geojson"
     assert gcs_main(["watch", "--connect", f"udpin:127.0.0.1:{s.port}", "--duration", "2", "--interval", "1",

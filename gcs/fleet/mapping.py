@@ -1,7 +1,8 @@
 """Live estimation and mapping on a running `Fleet`: every received message into a `MappingSession`.
 
-    async with Fleet(settings) as fleet:
-        mapper = LiveMapper.attach(fleet, home=(lon, lat, alt))
+    fleet = Fleet(settings)
+    mapper = LiveMapper.attach(fleet, home=(lon, lat, alt))  # before the links open: see below
+    async with fleet:
         ...
         fc = mapper.map_geojson()     # DESIGN.md map file: the latest fusion done
         pose = mapper.pose(3)         # vehicle 3's EKF pose and covariance
@@ -9,7 +10,9 @@
         mapper.close()                # unsubscribe, stop the mapping thread
 
 It subscribes to the fleet's router, so it sees what the tlog records, in
-the same order: `gcs replay` of that tlog rebuilds the same map, and the
+the same order, if attached before the links open (a datagram read while
+`Fleet.__aenter__` still awaits goes into the tlog before the mapper
+could subscribe): `gcs replay` of that tlog rebuilds the same map, and the
 same intermediate maps (the session refits at the vehicles' waypoints, or
 after 10 s of a vehicle's time without one, fuses where two vehicles'
 obstacles meet and every 10 s, all on *message* time, never on the wall
@@ -206,7 +209,8 @@ class LiveMapper:
     @classmethod
     def attach(cls, fleet: Any, *, home: tuple[float, float, float] | None = None,
                settings: SessionSettings = SessionSettings(), thread: bool = True) -> LiveMapper:
-        """Start mapping everything ``fleet`` receives from now on (``home``: the local frame's origin)."""
+        """Start mapping everything ``fleet`` receives from now on (``home``: the local frame's origin);
+        attached before ``async with fleet``, that is everything its tlog records."""
         mapper = cls(MappingSession(LocalFrame(*home) if home is not None else None, settings), thread=thread)
         mapper._unsubscribe = fleet.router.subscribe(mapper._on_message)
         return mapper
