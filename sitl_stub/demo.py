@@ -17,6 +17,7 @@ import json
 import math
 import os
 import select
+import signal
 import socket
 import struct
 import subprocess
@@ -359,6 +360,15 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--tlog {args.tlog}: cannot write it ({e.strerror or e})")
     stub = subprocess.Popen(cmd)
     interrupted = False
+    terminated: list[int] = []
+
+    def _terminate(signum: int, _frame: object) -> None:
+        # SIGTERM (`kill`, a service manager) ends the flight as Ctrl-C does. By default it killed the
+        # demo alone: its stub flew on, orphaned, and the tlog lost its unwritten tail.
+        terminated.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     avoider: Avoider | None = None
     try:
         seen: set[int] = set()
@@ -398,9 +408,10 @@ def main(argv: list[str] | None = None) -> int:
                 break
     except KeyboardInterrupt:  # the operator stopped the flight: keep what was recorded, and say so
         interrupted = True
-        print(f"\ndemo: interrupted at ~{client.sim_s:.0f} s simulated; "
+        print(f"\ndemo: {'terminated' if terminated else 'interrupted'} at ~{client.sim_s:.0f} s simulated; "
               "stopping the stub", flush=True)
     finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not cut the stopping short
         if stub.poll() is None:
             stub.send_signal(2)
             try:
@@ -431,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"demo: telemetry recorded in {args.tlog}")
         if interrupted:
             print(f"demo: map the flight so far with: gcs replay {args.tlog} --out DIR")
-    return 130 if interrupted else 0
+    return 128 + signal.SIGTERM if terminated else 130 if interrupted else 0
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -225,31 +226,52 @@ def test_a_reader_that_goes_away_stops_the_stub_quietly(speedup: str) -> None:
     assert p.returncode == 128 + 13 and not err, err.decode()
 
 
+def _processes_with(text: str) -> list[str]:
+    """The command lines of this machine's processes that hold ``text``."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if proc.name.isdigit() and text in cmdline:
+            found.append(cmdline)
+    return found
+
+
 @pytest.mark.e2e
-def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path) -> None:
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path, stop: str) -> None:
     import signal
 
-    tlog = tmp_path / "flight.tlog"
+    tlog, scratch = tmp_path / "flight.tlog", tmp_path / "tmp"
+    scratch.mkdir()
     # Another stub already sends to 14550: the demo listens on a free port of its own, and flies only its own.
     decoy = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--vehicles", "3", "--speedup", "1", "--duration", "60",
                               "--gcs", "udp:127.0.0.1:14550", "--quiet"], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     p = subprocess.Popen([sys.executable, "-m", "sitl_stub.demo", "--vehicles", "2", "--tlog", str(tlog)],
-                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "TMPDIR": str(scratch)})
     assert p.stdout is not None
+    port = None
     try:
         for line in p.stdout:  # interrupted in flight, once the missions are up
             if "on udp port" in line:
-                assert "on udp port 14550" not in line, line
+                port = int(line.rsplit(" ", 1)[1])
+                assert port != 14550, line
             if "start ok" in line:
                 break
     finally:
         decoy.kill()
         decoy.wait()
-    p.send_signal(signal.SIGINT)
+    # To the demo alone (Ctrl-C goes to the terminal's whole group; `kill` to one process): SIGTERM had
+    # killed the demo and left its stub flying, and the demo's scratch folder behind.
+    p.send_signal(getattr(signal, stop))
     out, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and "Traceback" not in err, err
-    assert "interrupted at" in out and f"gcs replay {tlog}" in out
+    assert p.returncode == (130 if stop == "SIGINT" else 143) and "Traceback" not in err, err
+    assert ("interrupted at" if stop == "SIGINT" else "terminated at") in out and f"gcs replay {tlog}" in out
+    assert not _processes_with(f"--gcs udp:127.0.0.1:{port} ") and not list(scratch.iterdir())
     # What was received up to the interrupt is in the tlog: both vehicles' positions, decodable.
     from gcs.link.tlog import decode_tlog
 
