@@ -187,6 +187,8 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         # a bad altitude or climb rate, the rest of its message used
         "altitudes_dropped": {str(s): tracker.vehicles[s].ingest.counters.altitudes_dropped
                               for s in tracker.sysids()},
+        "headings_dropped": {str(s): tracker.vehicles[s].ingest.counters.headings_dropped
+                             for s in tracker.sysids()},
         "track_rows": len(tracks),
         # the map's own work: per vehicle its local map's, and the global map's fusions
         "local_maps": {str(s): dict(lm.counters) for s, lm in sorted(builder.local.items())},

@@ -70,6 +70,10 @@ def test_global_position_int_units_and_heading_convention():
     assert o.psi == pytest.approx(0.0)  # compass 90 deg (east) = math 0
     o2 = MessageIngest().observe(gpi(hdg=U16))  # unknown heading: the position is still good
     assert isinstance(o2, GlobalFix) and math.isnan(o2.psi)
+    ing = MessageIngest()
+    o3 = ing.observe(gpi(hdg=36000))  # not a heading: dropped, counted, and the position still good
+    assert isinstance(o3, GlobalFix) and math.isnan(o3.psi) and o3.lat == 47.4
+    assert ing.counters.headings_dropped == 1 and not ing.rejects.as_dict()
 
 
 @pytest.mark.parametrize("kw,reason", [
@@ -79,7 +83,6 @@ def test_global_position_int_units_and_heading_convention():
     ({"lat": 900_000_001}, Reason.OUT_OF_RANGE),
     ({"lon": -1_800_000_001}, Reason.OUT_OF_RANGE),
     ({"vx": 20000}, Reason.OUT_OF_RANGE),
-    ({"hdg": 36000}, Reason.OUT_OF_RANGE),
 ])
 def test_global_position_int_rejections(kw, reason):
     ing = MessageIngest()
@@ -202,6 +205,19 @@ def test_reboot_is_confirmed_by_a_second_message_then_everything_restarts():
     assert ing.observe(att(ms=300)) is not None  # streams restarted: not out of order
 
 
+def test_a_duplicated_old_frame_is_no_reboot():
+    # The candidate's own copy (a duplicating link; PX4's GPS_RAW_INT, stamped 0 until its receiver has
+    # UTC, twice) had confirmed a reboot and wiped the track.
+    ing = MessageIngest()
+    for ms in range(60_000, 70_001, 100):
+        assert ing.observe(gpi(ms=ms)) is not None
+    assert ing.observe(raw(us=0)) is None and ing.observe(raw(us=0)) is None
+    assert ing.observe(gpi(ms=3_000)) is None and ing.observe(gpi(ms=3_000)) is None
+    assert ing.counters.reboots == 0 and ing.rejects[Reason.CLOCK_BACKWARDS] == 2
+    assert ing.rejects[Reason.UNKNOWN] == 2  # a zero time_usec: no stamp
+    assert ing.observe(gpi(ms=70_100)) is not None
+
+
 # ---------------------------------------------------------------- DISTANCE_SENSOR
 
 
@@ -280,9 +296,24 @@ def test_obstacle_distance_increment_f_offset_and_north_frame():
     o = MessageIngest().observe(od(distances=d, inc=10, inc_f=2.5, offset=-10.0))
     assert o.bearing[0] == pytest.approx(math.radians(5.0)) and o.increment == pytest.approx(math.radians(2.5))
     # north-aligned frames: bearing from east; element 2 at 10 deg clockwise from north
-    for frame in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_GLOBAL):
+    for frame in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                  M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):  # the global frames differ in their altitudes only
         o = MessageIngest().observe(od(distances=d, inc=5, frame=frame))
         assert not o.body and o.bearing[0] == pytest.approx(math.pi / 2 - math.radians(10.0))
+    o = MessageIngest().observe(od(distances=d, inc=5, frame=M.MAV_FRAME_BODY_OFFSET_NED))  # "same as BODY_FRD"
+    assert o.body and o.bearing[0] == pytest.approx(-math.radians(10.0))
+
+
+@pytest.mark.parametrize("inc", [0, 5])
+def test_obstacle_distance_negative_increment_f_turns_counter_clockwise(inc: int) -> None:
+    # ArduPilot's SITL lidar: increment 0, increment_f -5 from 180 degrees.  Refused as no increment
+    # (inc 0), or mirrored with the uint8 increment taken instead (inc 5).
+    d = [U16] * 72
+    d[18] = 1000
+    o = MessageIngest().observe(od(distances=d, inc=inc, inc_f=-5.0, offset=180.0))
+    assert isinstance(o, ObstacleSectors) and o.increment == pytest.approx(math.radians(5.0))
+    # 180 - 18 * 5 = 90 degrees clockwise: the right, math -90 degrees from the nose
+    assert math.cos(o.bearing[0] + math.pi / 2) == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("kw,reason", [

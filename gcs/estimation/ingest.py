@@ -345,11 +345,19 @@ class IngestCounters:
     #: an altitude or climb rate NaN or out of range: the message is used without them (the
     #: horizontal fix does not pay for a bad vertical field)
     altitudes_dropped: int = 0
+    #: a GLOBAL_POSITION_INT heading out of range: the fix is used without it
+    headings_dropped: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
 
 
-_NORTH_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED})
-_BODY_FRAMES = frozenset({M.MAV_FRAME_BODY_FRD})
+# OBSTACLE_DISTANCE's frame says what its angles turn from.  The global frames differ in their
+# altitudes only, north-aligned all (GLOBAL_INT is GLOBAL's synonym, common.xml); BODY_OFFSET_NED is
+# "the same as MAV_FRAME_BODY_FRD".  BODY_NED is not taken: it means LOCAL_NED for positions and
+# BODY_FRD for velocities, and a scan's angles are neither.
+_NORTH_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                           M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_LOCAL_NED})
+_BODY_FRAMES = frozenset({M.MAV_FRAME_BODY_FRD, M.MAV_FRAME_BODY_OFFSET_NED})
 
 
 class MessageIngest:
@@ -400,7 +408,9 @@ class MessageIngest:
         s = self.settings
         if not math.isnan(clock) and t < clock - s.reboot_backstep_s:  # clock is not NaN and far ahead
             cand = self._reboot_candidate
-            if cand is not None and cand <= t <= cand + s.reboot_confirm_s:
+            # Strictly after the candidate: a duplicated old frame (or PX4's GPS_RAW_INT stamped 0 before
+            # its receiver has UTC, twice) repeats the candidate's time, and had wiped the track.
+            if cand is not None and cand < t <= cand + s.reboot_confirm_s:
                 # confirmed: the vehicle rebooted.  Start over with this message.
                 self._last.clear()
                 self.clock = t
@@ -430,6 +440,9 @@ class MessageIngest:
         return t
 
     def _usec_time(self, kind: str, key: int, us: int) -> float | None:
+        if us == 0:  # no stamp (PX4 fills GPS_RAW_INT's from UTC, 0 until the receiver has it), not boot time 0
+            self.reject(Reason.UNKNOWN)
+            return None
         t = us / 1e6  # division, correctly rounded: 7600000 us and 7600 ms give the same double
         if t < self.settings.boot_time_max_s:
             return self._boot_time(kind, key, t)
@@ -466,13 +479,11 @@ class MessageIngest:
             return None
         alt, vu = self._vertical(m.alt * 1e-3, -m.vz * 0.01)
         hdg = m.hdg
-        if hdg == UINT16_MAX:
-            psi = math.nan  # heading unknown: the position is still good
-        elif hdg >= 36000:
-            self.reject(Reason.OUT_OF_RANGE)
-            return None
-        else:
-            psi = HALF_PI - math.radians(hdg * 0.01)
+        # UINT16_MAX: unknown (common.xml); past 359.99 degrees, not a heading.  Either way the position
+        # is still good: only the heading is left out (counted when out of range).
+        psi = math.nan if hdg >= 36000 else HALF_PI - math.radians(hdg * 0.01)
+        if 36000 <= hdg < UINT16_MAX:
+            self.counters.headings_dropped += 1
         t = self._boot_time("GLOBAL_POSITION_INT", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
@@ -644,9 +655,10 @@ class MessageIngest:
         if not (math.isfinite(inc_f) and math.isfinite(m.angle_offset)):
             self.reject(Reason.NAN)
             return None
-        # increment_f, when non-zero, replaces the uint8 increment (common.xml)
-        inc_deg = inc_f if inc_f > 0 else float(m.increment)
-        if not 0 < inc_deg <= 360.0:
+        # increment_f, when non-zero, replaces the uint8 increment, and a negative one turns
+        # counter-clockwise (common.xml; ArduPilot's own SITL lidar sends -5 from 180 degrees)
+        inc_deg = inc_f if inc_f != 0 else float(m.increment)
+        if not 0 < abs(inc_deg) <= 360.0:
             self.reject(Reason.BAD_INCREMENT)
             return None
         lo, hi = m.min_distance, m.max_distance
@@ -670,5 +682,5 @@ class MessageIngest:
         if not use.any():
             self.reject(Reason.NO_SECTORS)
             return None
-        return ObstacleSectors(t, beta[use], dist[use], hit[use], body, math.radians(inc_deg), hi * 0.01,
+        return ObstacleSectors(t, beta[use], dist[use], hit[use], body, math.radians(abs(inc_deg)), hi * 0.01,
                                n_unknown, n_invalid)

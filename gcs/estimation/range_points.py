@@ -288,10 +288,14 @@ def obstacle_distance_polar(
 ) -> tuple[F64, F64, NDArray[np.bool_], F64, F64, NDArray[np.bool_]]:
     """OBSTACLE_DISTANCE sectors (72,) -> (beta, range m, hit, sigma_r, sigma_beta, valid) per sector.
 
-    ``increment_deg``: increment_f if non-zero else increment.  Element i
-    looks at ``angle_offset + i * increment`` degrees clockwise (from the
-    nose if ``body``, else from north); UINT16_MAX is unknown (not valid),
-    max_distance + 1 (anything above max) is free space, below min invalid.
+    ``increment_deg``: increment_f if non-zero else increment (negative:
+    counter-clockwise).  Element i looks at ``angle_offset + i * increment``
+    degrees clockwise (from the nose if ``body``, else from north);
+    UINT16_MAX is unknown (not valid), max_distance + 1 (anything above max)
+    is free space, below min invalid.  Below min is also 0, which common.xml
+    calls "practically touching the sensor": not taken, as ArduPilot does not
+    (a driver with no reading sends 0, and a vehicle touching an obstacle
+    has no map left to save).
     """
     st = settings if settings is not None else RangeSettings()
     d = np.asarray(distances_cm, dtype=np.float64).reshape(-1)
@@ -305,6 +309,6 @@ def obstacle_distance_polar(
     rng = np.where(hit, d, max_cm) * 0.01
     sigma_r = np.full(len(d), math.sqrt(st.range_sigma_m ** 2 + st.quantum_m ** 2 / 12.0))
     sb = math.radians(st.beam_sigma_deg)
-    sec = math.radians(increment_deg) * st.sector_sigma_fraction
+    sec = math.radians(abs(increment_deg)) * st.sector_sigma_fraction
     sigma_beta = np.full(len(d), math.sqrt(sb * sb + sec * sec))
     return beta, rng, hit, sigma_r, sigma_beta, valid
