@@ -112,8 +112,13 @@ def local_position_ned(v: SimVehicle, t: float) -> M.MAVLink_message:
 
 
 def attitude(v: SimVehicle, t: float) -> M.MAVLink_message:
+    # Body rates, as autopilots send them (their gyros'): the heading's rate turned into the body's
+    # axes, with roll and pitch held (a bank's yaw rate splits between pitchspeed and yawspeed).
     s = v.state
-    return M.MAVLink_attitude_message(_ms(t), s.roll, s.pitch, _wrap_pi(v.yaw_estimate(t)), 0.0, 0.0, s.yaw_rate)
+    rate = s.yaw_rate
+    sr, cr, sp, cp = math.sin(s.roll), math.cos(s.roll), math.sin(s.pitch), math.cos(s.pitch)
+    return M.MAVLink_attitude_message(_ms(t), s.roll, s.pitch, _wrap_pi(v.yaw_estimate(t)),
+                                      -rate * sp, rate * sr * cp, rate * cr * cp)
 
 
 def vfr_hud(v: SimVehicle, t: float) -> M.MAVLink_message:

@@ -150,10 +150,33 @@ def test_attitude_conventions_and_rejections():
     o = MessageIngest().observe(att(yaw=0.0, yawspeed=0.2))
     assert isinstance(o, AttitudeObs) and o.psi == pytest.approx(math.pi / 2) and o.rate == pytest.approx(-0.2)
     for kw, reason in (({"yaw": math.nan}, Reason.NAN), ({"yawspeed": math.inf}, Reason.NAN),
-                       ({"yaw": 7.0}, Reason.OUT_OF_RANGE)):
+                       ({"yaw": 7.0}, Reason.OUT_OF_RANGE), ({"yawspeed": 60.0}, Reason.OUT_OF_RANGE)):
         ing = MessageIngest()
         assert ing.observe(att(**kw)) is None
         only(ing, reason)
+    for field in ("roll", "pitch", "pitchspeed"):  # the heading's rate needs them too
+        ing = MessageIngest()
+        assert ing.observe(M.MAVLink_attitude_message(1000, *[math.nan if f == field else 0.1 for f in
+                                                              ("roll", "pitch", "yaw", "rollspeed", "pitchspeed",
+                                                               "yawspeed")])) is None
+        only(ing, Reason.NAN)
+
+
+@pytest.mark.parametrize("bank_deg", [0.0, 30.0, -45.0])
+def test_attitude_body_rates_give_the_headings_rate(bank_deg: float) -> None:
+    # A coordinated turn at 15 m/s: the heading turns at g tan(bank) / V, the gyro's z sees only
+    # cos(bank) of it and its y the rest (ArduPilot and PX4 send body rates).  yawspeed alone was
+    # 13 % short at 30 degrees.
+    bank, pitch = math.radians(bank_deg), math.radians(5.0)
+    turn = 9.81 * math.tan(bank) / 15.0
+    p, q, r = -turn * math.sin(pitch), turn * math.sin(bank) * math.cos(pitch), turn * math.cos(bank) * math.cos(pitch)
+    o = MessageIngest().observe(M.MAVLink_attitude_message(1000, bank, pitch, 0.3, p, q, r))
+    assert isinstance(o, AttitudeObs) and o.rate == pytest.approx(-turn, abs=1e-12)
+
+
+def test_attitude_near_vertical_keeps_the_heading_without_a_rate() -> None:
+    o = MessageIngest().observe(M.MAVLink_attitude_message(1000, 0.0, math.radians(85.0), 0.3, 0.0, 0.1, 0.2))
+    assert isinstance(o, AttitudeObs) and o.psi == pytest.approx(math.pi / 2 - 0.3) and math.isnan(o.rate)
 
 
 def test_local_position_ned_to_enu_and_rejections():

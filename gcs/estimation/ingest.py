@@ -82,6 +82,10 @@ TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
 
+MAX_BODY_RATE = 50.0  # rad/s: beyond any airframe's gyro range
+MIN_COS_PITCH = math.cos(math.radians(75.0))  # steeper, the Euler yaw rate is not a heading's rate
+
+
 class Reason(StrEnum):
     """Why a message was refused (the keys of `RejectCounts`)."""
 
@@ -541,16 +545,24 @@ class MessageIngest:
         return math.nan, math.nan
 
     def _attitude(self, m: Any) -> AttitudeObs | None:
-        yaw, rate = m.yaw, m.yawspeed
-        if not (math.isfinite(yaw) and math.isfinite(rate)):
+        roll, pitch, yaw, q, r = m.roll, m.pitch, m.yaw, m.pitchspeed, m.yawspeed
+        if not all(math.isfinite(v) for v in (roll, pitch, yaw, q, r)):
             self.reject(Reason.NAN)
             return None
-        if abs(yaw) > TWO_PI + 1e-3 or abs(rate) > 50.0:
+        if abs(yaw) > TWO_PI + 1e-3 or max(abs(q), abs(r)) > MAX_BODY_RATE or max(abs(roll), abs(pitch)) > TWO_PI + 1e-3:
             self.reject(Reason.OUT_OF_RANGE)
             return None
         t = self._boot_time("ATTITUDE", 0, m.time_boot_ms / 1000)
         if t is None:
             return None
+        # The rates are the body's (ArduPilot: the gyro's z; PX4: vehicle_angular_velocity), the heading's
+        # is the Euler yaw rate, (q sin(roll) + r cos(roll)) / cos(pitch): yawspeed alone was 13 % short
+        # in a 30-degree bank (a heading 3-6 degrees off within seconds).  Near 90 degrees of pitch the
+        # heading is undefined: there the rate is left out (the heading still fused).
+        cp = math.cos(pitch)
+        rate = (q * math.sin(roll) + r * math.cos(roll)) / cp if abs(cp) >= MIN_COS_PITCH else math.nan
+        if abs(rate) > MAX_BODY_RATE:
+            rate = math.nan
         # NED yaw (clockwise from north) -> math heading; the rate about "down" is clockwise too
         return AttitudeObs(t, HALF_PI - yaw, -rate)
 
