@@ -342,6 +342,9 @@ def test_obstacle_distance_negative_increment_f_turns_counter_clockwise(inc: int
 @pytest.mark.parametrize("kw,reason", [
     ({"frame": M.MAV_FRAME_BODY_NED}, Reason.BAD_FRAME),
     ({"inc": 0, "inc_f": 0.0}, Reason.BAD_INCREMENT),
+    ({"inc": 255}, Reason.BAD_INCREMENT),  # 72 sectors read, of 255 degrees each: past one turn
+    ({"inc_f": 200.0}, Reason.BAD_INCREMENT),
+    ({"offset": 1e30}, Reason.OUT_OF_RANGE),
     ({"inc_f": math.nan}, Reason.NAN),
     ({"offset": math.nan}, Reason.NAN),
     ({"lo": 100, "hi": 100}, Reason.BAD_LIMITS),

@@ -315,9 +315,9 @@ def test_stale_late_and_reboot():
     tr.feed(1, _att(10_000))
     tr.feed(1, _gpi(10_100, 1.0, 0.0))
     lon, lat = HOME.to_lonlat(0.0, 0.0)
-    late = GM.MAVLink_gps_raw_int_message(9_950_000, 3, int(float(lat) * 1e7), int(float(lon) * 1e7), 440000, 100, 100,
+    late = GM.MAVLink_gps_raw_int_message(8_600_000, 3, int(float(lat) * 1e7), int(float(lon) * 1e7), 440000, 100, 100,
                                           0, 0, 10, 0, 1000, 1000, 100, 0, 0)
-    assert tr.feed(1, late) is None and tr.rejects(1)[Reason.STALE] == 1  # a new stream, behind the filter
+    assert tr.feed(1, late) is None and tr.rejects(1)[Reason.STALE] == 1  # a new stream, 1.5 s behind the filter
     tr.feed(1, _att(10_100 - 3))  # 3 ms late: fused at the filter's time
     assert tr.vehicles[1].ekf.counters.updates["attitude"] == 2
     # a reboot: clock far back twice -> the filter restarts from the new fixes
@@ -351,6 +351,28 @@ def test_replay_of_a_recorded_two_vehicle_flight_is_deterministic(tmp_path):
     off = np.array(HOME.to_enu(a_tr.frame.lon, a_tr.frame.lat))
     assert np.abs((a.points + off) - b.points).max() < 0.01
     assert b_tr.rejects(1).total == b_tr.rejects(2).total == 0
+
+
+@pytest.mark.parametrize("lag_ms", [40, 200, 900])
+def test_a_late_receiver_fix_is_carried_forward_not_refused(lag_ms: int) -> None:
+    # ArduPilot stamps GPS_RAW_INT with its fix's time: behind the ATTITUDE and GLOBAL_POSITION_INT
+    # already fused, and every one had been refused as stale.  East at 10 m/s.
+    tr = FleetTracker(HOME)
+    for ms in range(10_000, 20_001, 100):
+        gpi = _gpi(ms, 0.01 * ms, 0.0)
+        gpi.vy = 1000  # east, cm/s
+        tr.feed(1, gpi)
+        tr.feed(1, _att(ms, yaw=math.pi / 2))
+        if ms % 200 == 0 and ms - lag_ms > 10_000:
+            fix = ms - lag_ms
+            lon, lat = HOME.to_lonlat(0.01 * fix, 0.0)
+            tr.feed(1, GM.MAVLink_gps_raw_int_message(fix * 1000, 3, round(float(lat) * 1e7), round(float(lon) * 1e7),
+                                                      440000, 100, 100, 1000, 9000, 10, 0, 1500, 2000, 100, 0, 0))
+    ekf = tr.vehicles[1].ekf
+    n = len([ms for ms in range(10_000, 20_001, 200) if ms - lag_ms > 10_000])
+    assert tr.counters.late_fixes == n and not tr.rejects(1).as_dict()
+    assert ekf.counters.updates["gps_raw"] == n and not ekf.counters.gated.get("gps_raw")
+    assert tr.pose(1).x == pytest.approx(200.0, abs=0.5)
 
 
 def test_ekf_gate_and_track_reset():

@@ -670,8 +670,14 @@ class MessageIngest:
         # increment_f, when non-zero, replaces the uint8 increment, and a negative one turns
         # counter-clockwise (common.xml; ArduPilot's own SITL lidar sends -5 from 180 degrees)
         inc_deg = inc_f if inc_f != 0 else float(m.increment)
-        if not 0 < abs(inc_deg) <= 360.0:
+        d = np.asarray(m.distances, dtype=np.float64)
+        read = np.flatnonzero(d != UINT16_MAX)
+        # The sectors read must fit in one turn: 72 of 255 degrees had put one return at 18,360 degrees.
+        if not 0 < abs(inc_deg) <= 360.0 or (len(read) and read[-1] * abs(inc_deg) >= 360.0):
             self.reject(Reason.BAD_INCREMENT)
+            return None
+        if abs(m.angle_offset) > 360.0:
+            self.reject(Reason.OUT_OF_RANGE)
             return None
         lo, hi = m.min_distance, m.max_distance
         if lo >= hi:
@@ -681,7 +687,6 @@ class MessageIngest:
             obstacle_distance_polar,  # one formula for the bearings (range_points)
         )
 
-        d = np.asarray(m.distances, dtype=np.float64)
         beta, dist, hit, _, _, use = obstacle_distance_polar(d, inc_deg, m.angle_offset, lo, hi, body)
         n_unknown = int((d == UINT16_MAX).sum())
         n_invalid = int(len(d) - n_unknown - use.sum())

@@ -20,7 +20,8 @@ its claimed variance.  So, per vehicle:
 * ATTITUDE is the heading source; GLOBAL_POSITION_INT.hdg only without it.
 * GPS_RAW_INT (the receiver) is fused as well (`use_gps_raw`): its white
   noise is independent of the autopilot's smoothing, its bias is the
-  shared bias state.
+  shared bias state.  It comes late (stamped at its fix): up to
+  `late_fix_max_s` it is carried forward to the filter's time.
 * OBSTACLE_DISTANCE is used only while no DISTANCE_SENSOR arrived within
   `supersede_s` (``obstacle_distance="fallback"``; the stub sends both
   from the same scan), or always / never.
@@ -131,6 +132,15 @@ class TrackerSettings:
     #: refused: messages of one autopilot tick may carry stamps a millisecond apart (ms truncation vs
     #: us; the stub does this too), and 5 ms at 15 m/s is 7 cm, far below the noise, s
     late_tolerance_s: float = 0.005
+    #: a GPS_RAW_INT fix at most this much older than the filter is carried forward along its own
+    #: velocity and fused at the filter's time, its noise widened for the lag (`late_fix_accel_mps2`).
+    #: ArduPilot stamps it with the fix's time (`last_fix_time_ms`) and PX4 with the driver's, both
+    #: behind the ATTITUDE and GLOBAL_POSITION_INT already in: every one of ArduPilot's was refused
+    #: as stale, s
+    late_fix_max_s: float = 1.0
+    #: the acceleration a late fix's carrying forward may miss (a plane's 15 m/s turn of 40 m radius
+    #: is 5.6 m/s^2), m/s^2
+    late_fix_accel_mps2: float = 6.0
 
     def __post_init__(self) -> None:
         if self.obstacle_distance not in ("fallback", "always", "never"):
@@ -146,6 +156,7 @@ class TrackerCounters:
     hits: int = 0
     groups: int = 0
     superseded: dict[str, int] = field(default_factory=dict)
+    late_fixes: int = 0  # GPS_RAW_INT fixes carried forward to the filter's time (`late_fix_max_s`)
 
 
 class VehicleTrack:
@@ -281,6 +292,17 @@ class FleetTracker:
             return None
         return t
 
+    def _fix_lag(self, v: VehicleTrack, o: GlobalFix) -> float:
+        """How far a receiver's fix is carried forward to the filter's time: 0 for a fix that is not
+        late past `late_tolerance_s` (or not the receiver's), and for one too late or without a
+        velocity to carry it with (`_when` refuses it as stale)."""
+        lag = v.ekf.t - o.t
+        s = self.settings
+        if o.source != "gps_raw" or not lag > s.late_tolerance_s or lag > s.late_fix_max_s \
+                or not (math.isfinite(o.ve) and math.isfinite(o.vn)):
+            return 0.0
+        return lag
+
     def _superseded(self, v: VehicleTrack, by: str, t: float, what: str) -> bool:
         last = v.last_seen.get(by)
         if last is not None and t - last <= self.settings.supersede_s:
@@ -299,7 +321,8 @@ class FleetTracker:
             self._z0 = o.alt
         if o.source == "gps_raw" and not self.settings.use_gps_raw:
             return
-        t = self._when(v, o.t)
+        lag = self._fix_lag(v, o)
+        t = self._when(v, o.t) if lag == 0.0 else v.ekf.t
         if t is None:
             return
         assert self._enu is not None
@@ -320,6 +343,13 @@ class FleetTracker:
             # autopilot's altitude is mostly its barometer's, the receiver's white noise its own.
             vclaim = o.vdop * es.gps_uere_m if math.isnan(o.v_acc_m) else o.v_acc_m
             sz = math.nan if math.isnan(vclaim) else max(vclaim, es.gps_white_min_m)  # NaN: not used
+            if lag > 0.0:  # carried forward: what the lag's unknown acceleration can have moved
+                a = self.settings.late_fix_accel_mps2
+                x, y = x + o.ve * lag, y + o.vn * lag
+                white = math.hypot(white, sv * lag, 0.5 * a * lag * lag)
+                sv = math.hypot(sv, a * lag)
+                z = sz = math.nan  # no vertical velocity in GPS_RAW_INT to carry it with
+                self.counters.late_fixes += 1
             m = PositionMeasurement(t, x, y, white, o.ve, o.vn, sv, "gps_raw", z, sz)
         v.ekf.update_position(m)
         if o.source == "global" and not math.isnan(o.psi) and not self._superseded(v, "attitude", t, "hdg"):
