@@ -398,6 +398,23 @@ def test_ekf_gate_and_track_reset():
         ekf.predict_to(0.05)  # the filter does not go back
 
 
+@pytest.mark.parametrize("origin_east", [None, 100.0])
+def test_local_position_ned_is_placed_from_the_vehicles_gps_global_origin(origin_east: float | None) -> None:
+    # LOCAL frames are from the autopilot's EKF origin (common.xml), which GPS_GLOBAL_ORIGIN announces;
+    # ArduPilot's is where its EKF first had GPS, not our mission home.  Without one: the settings' origin.
+    tr = FleetTracker(HOME)
+    if origin_east is not None:
+        lon, lat = HOME.to_lonlat(origin_east, 0.0)
+        tr.feed(1, GM.MAVLink_gps_global_origin_message(round(float(lat) * 1e7), round(float(lon) * 1e7),
+                                                        round((HOME.alt + 5.0) * 1000), 0))
+    for ms in range(1000, 3001, 100):
+        tr.feed(1, GM.MAVLink_local_position_ned_message(ms, 0.0, 300.0, -20.0, 0.0, 0.0, 0.0))
+        tr.feed(1, _att(ms))
+    p = tr.pose(1)
+    assert p.x == pytest.approx(300.0 + (origin_east or 0.0), abs=0.01) and p.y == pytest.approx(0.0, abs=0.01)
+    assert p.z == pytest.approx(20.0 + (5.0 if origin_east is not None else 0.0), abs=0.05)
+
+
 def _od(us: int, sectors: dict[int, int], frame: int = GM.MAV_FRAME_BODY_FRD):
     d = [65535] * 72
     for i, v in sectors.items():

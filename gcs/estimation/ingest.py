@@ -230,6 +230,16 @@ class HomeFix:
 
 
 @dataclass(frozen=True, slots=True)
+class OriginFix:
+    """GPS_GLOBAL_ORIGIN: where the vehicle's LOCAL_POSITION_NED has its (0, 0, 0)."""
+
+    t: float
+    lat: float
+    lon: float
+    alt: float
+
+
+@dataclass(frozen=True, slots=True)
 class DistanceReading:
     """One DISTANCE_SENSOR return.
 
@@ -268,7 +278,7 @@ class ObstacleSectors:
     invalid: int
 
 
-Observation = GlobalFix | LocalFix | AttitudeObs | HomeFix | DistanceReading | ObstacleSectors
+Observation = GlobalFix | LocalFix | AttitudeObs | HomeFix | OriginFix | DistanceReading | ObstacleSectors
 
 
 # ---------------------------------------------------------------- orientation
@@ -382,6 +392,7 @@ class MessageIngest:
             "ATTITUDE": self._attitude,
             "LOCAL_POSITION_NED": self._local_position_ned,
             "HOME_POSITION": self._home_position,
+            "GPS_GLOBAL_ORIGIN": self._gps_global_origin,
             "DISTANCE_SENSOR": self._distance_sensor,
             "OBSTACLE_DISTANCE": self._obstacle_distance,
             "HEARTBEAT": self._heartbeat,
@@ -592,6 +603,13 @@ class MessageIngest:
             return None
         # no ordering rules: HOME_POSITION is state, re-sent at will; it carries no boot time of use
         return HomeFix(self.clock, ll[0], ll[1], m.altitude * 1e-3)
+
+    def _gps_global_origin(self, m: Any) -> OriginFix | None:
+        ll = self._latlon(m.latitude, m.longitude)
+        if ll is None:
+            return None
+        # state like HOME_POSITION (re-sent when the autopilot sets a new origin), no ordering rules
+        return OriginFix(self.clock, ll[0], ll[1], m.altitude * 1e-3)
 
     def _heartbeat(self, m: Any) -> None:
         # An autopilot's only: a companion computer's or a gimbal's says MAV_AUTOPILOT_INVALID

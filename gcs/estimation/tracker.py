@@ -15,8 +15,9 @@ its claimed variance.  So, per vehicle:
 
 * GLOBAL_POSITION_INT is the position/velocity source; LOCAL_POSITION_NED
   is used only while no GLOBAL_POSITION_INT arrived within `supersede_s`
-  (its NED origin is assumed to be `local_origin_enu` in our frame, at
-  `local_origin_up` above the frame's altitude).
+  (its NED origin is the vehicle's GPS_GLOBAL_ORIGIN, or until one is
+  heard, `local_origin_enu` in our frame, at `local_origin_up` above the
+  frame's altitude).
 * ATTITUDE is the heading source; GLOBAL_POSITION_INT.hdg only without it.
 * GPS_RAW_INT (the receiver) is fused as well (`use_gps_raw`): its white
   noise is independent of the autopilot's smoothing, its bias is the
@@ -62,6 +63,7 @@ from .ingest import (
     DistanceReading,
     GlobalFix,
     HomeFix,
+    OriginFix,
     IngestSettings,
     LocalFix,
     MessageIngest,
@@ -168,6 +170,8 @@ class VehicleTrack:
         self.ekf = VehicleEkf(settings.ekf)
         self.last_seen: dict[str, float] = {}
         self.reboots_seen = 0
+        #: its LOCAL_POSITION_NED's origin (lat, lon, alt MSL), from GPS_GLOBAL_ORIGIN; None: not heard
+        self.local_origin: tuple[float, float, float] | None = None
         # open groups: t -> list of (beta, range, hit, sigma_r, sigma_beta, body) columns
         self.open: dict[float, list[tuple[float, float, bool, float, float, bool]]] = {}
 
@@ -259,6 +263,8 @@ class FleetTracker:
             self._sectors(v, obs)
         elif isinstance(obs, LocalFix):
             self._local(v, obs)
+        elif isinstance(obs, OriginFix):
+            v.local_origin = (obs.lat, obs.lon, obs.alt)
         elif isinstance(obs, HomeFix):
             if self._frame is None:
                 self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
@@ -363,9 +369,16 @@ class FleetTracker:
             return
         es = v.ekf.settings
         ox, oy = self.settings.local_origin_enu
+        up = self.settings.local_origin_up
+        if v.local_origin is not None and self._enu is not None:
+            # The autopilot's EKF origin (common.xml: LOCAL frames are from it), announced in
+            # GPS_GLOBAL_ORIGIN; ArduPilot's is where its EKF first had GPS, not the mission home.
+            lat, lon, alt = v.local_origin
+            ox, oy = self._enu(lat, lon)
+            up = alt - self._z0 if self._z0 is not None else math.nan
         v.ekf.update_position(PositionMeasurement(t, o.x + ox, o.y + oy, es.fused_pos_sigma_m, o.vx, o.vy,
                                                   es.fused_vel_sigma_mps, "local",
-                                                  o.z + self.settings.local_origin_up, es.fused_alt_sigma_m,
+                                                  o.z + up, es.fused_alt_sigma_m,
                                                   o.vz, es.fused_vz_sigma_mps))
 
     def _attitude(self, v: VehicleTrack, o: AttitudeObs) -> None:
