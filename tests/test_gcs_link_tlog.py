@@ -212,3 +212,46 @@ def test_finding_the_next_record_is_linear_in_the_damage(tmp_path: Path) -> None
     stats = TlogStats()
     assert [r.frame for r in read_records(path, stats)] == frames
     assert stats.bytes_skipped == 800_000 and time.process_time() - t0 < 5.0
+
+
+@pytest.mark.parametrize("fill", [b"\0", b"\xff"])
+def test_a_power_cut_record_made_up_by_the_fill_after_it_is_the_end_not_damage(tmp_path: Path, fill: bytes) -> None:
+    # A last record cut off, then zeros (a power cut) or 0xFF (erased flash): the fill made the cut
+    # frame whole in length, so it was taken as a record and counted as a bad CRC (the replay called
+    # the normal end of a log damage), and after 0xFF the rest counted as bytes in no record.
+    path = tmp_path / "cut.tlog"
+    frames = _write(path, 20)
+    data = path.read_bytes()
+    path.write_bytes(data[:-7] + fill * 5000)
+    stats = TlogStats()
+    assert [m.hdg for _, m in decode_tlog(path, stats)] == list(range(19))
+    assert stats.records == 19 and stats.frames.bad_crc == 0 and stats.bytes_skipped == 0
+    assert stats.bytes_tail == 8 + len(frames[-1]) - 7 + 5000
+    path.write_bytes(data + fill * 5000)  # a whole last record before the fill is kept
+    assert [r.frame for r in read_records(path)] == frames
+
+
+def test_a_whole_record_with_a_wrong_stamp_alone_is_kept(tmp_path: Path) -> None:
+    # One record in 10 stamped 0 between good ones, each record where the last ended: the reader
+    # passed over each of them as damage (and its message was lost), though its frame is whole.
+    path = tmp_path / "glitch.tlog"
+    frames = _write(path, 100)
+    _restamp(path, lambda k, us: 0 if k % 10 == 5 else us)
+    stats = TlogStats()
+    got = list(read_records(path, stats))
+    assert [r.frame for r in got] == frames
+    assert stats.bad_stamps == 10 and stats.bytes_skipped == 0
+    # The glitch takes the last good stamp: `play` keeps the spacing and waits no years.
+    assert all(b.t >= a.t for a, b in zip(got, got[1:])) and got[5].t == got[4].t
+
+
+def test_the_head_of_a_raw_stream_reads_as_half_a_tlog(tmp_path: Path) -> None:
+    from gcs.link.tlog import read_head
+
+    path = tmp_path / "flight.tlog"
+    frames = _write(path, 500)
+    stats, raw = read_head(path.read_bytes())
+    assert stats.frames.received == raw == 500
+    for junk in (b"\x01", frames[0][5:]):  # one junk byte first; or starting mid-frame
+        stats, raw = read_head(junk + b"".join(frames[1:]))
+        assert raw >= 498 and stats.frames.received < raw / 1.5, (stats.frames.received, raw)

@@ -113,13 +113,15 @@ class TlogStats:
     """What a read of a tlog found: its ``records``; ``bytes_skipped``, bytes in none of them before
     the last (damage, or a file that is no tlog); ``bytes_tail``, what the file ends with that is no
     whole record, the normal ends of a log (a last record cut off, the zeros of a preallocated or
-    power-cut file); and the codec's counters of the frames (bad CRCs...)."""
+    power-cut file, the 0xFF of erased flash); ``bad_stamps``, records taken whose time stamp alone
+    was wrong (`read_records`); and the codec's counters of the frames (bad CRCs...)."""
 
     bytes_total: int = 0
     bytes_read: int = 0  # how far the reader has come (progress)
     records: int = 0
     bytes_skipped: int = 0
     bytes_tail: int = 0
+    bad_stamps: int = 0
     frames: LinkCounters = field(default_factory=LinkCounters)
 
 
@@ -130,8 +132,10 @@ def read_records(path: str | Path, stats: TlogStats | None = None) -> Iterator[T
     the file: the reader scans forward for the next place where a record
     plausibly starts, so the good records after the damage still come
     through; a frame that passes this test but is not one is caught by its
-    CRC in the decoder.  A file that ends in a cut-off record or in zeros
-    ends the iteration quietly (``bytes_tail``).
+    CRC in the decoder.  A file that ends in a cut-off record or in fill
+    (zeros, or the 0xFF of erased flash), a record cut off and the fill
+    after it making up its length included, ends the iteration quietly
+    (``bytes_tail``).
 
     A record plausibly starts where a frame's magic byte follows 8 bytes of
     timestamp and its length fits the file, and either its timestamp is
@@ -144,32 +148,67 @@ def read_records(path: str | Path, stats: TlogStats | None = None) -> Iterator[T
     taken on their form alone (a logger's first stamp may be 0).  Random
     bytes pass about once in 10^10 tries; periodic garbage with equal
     "stamps" passes more often, and its frames fail their CRC.
+
+    A record right after a good one whose stamp alone is off (a glitch: the
+    next record is within a day of the last good one, not of it) is taken
+    too, with the last good stamp in place of its own (``bad_stamps``): its
+    frame is whole, and a stamp years off would have `play` wait for years.
     """
-    data = Path(path).read_bytes()
+    yield from _records(Path(path).read_bytes(), stats)
+
+
+def _records(data: bytes, stats: TlogStats | None) -> Iterator[TlogRecord]:
+    """`read_records` of the bytes ``data``."""
     i = 0
     n = len(data)
     last_us: int | None = None
     if stats is None:
         stats = TlogStats()
     stats.bytes_total = n
+    fill = _fill_start(data)
     while i + 8 < n:
         length = _frame_length(data, i + 8)
-        if length is not None and i + 8 + length <= n and _plausible(data, i, length, last_us, after_good=True):
-            last_us = _STAMP.unpack_from(data, i)[0]
-            i += 8 + length
-            stats.records += 1
-            stats.bytes_read = i
-            yield TlogRecord(last_us * 1e-6, data[i - length:i])
-            continue
+        if length is not None and i + 8 + length <= n:
+            us: int | None = None
+            if _plausible(data, i, length, last_us, after_good=True):
+                us = _STAMP.unpack_from(data, i)[0]
+            elif _stray_stamp(data, i, length, last_us):
+                us = last_us
+                stats.bad_stamps += 1
+            if us is not None:
+                if i + 8 + length > fill and not _decodes(data[i + 8:i + 8 + length]):
+                    break  # the last record, cut off, made up to its length by the fill after it
+                last_us = us
+                i += 8 + length
+                stats.records += 1
+                stats.bytes_read = i
+                yield TlogRecord(us * 1e-6, data[i - length:i])
+                continue
         j = _resync(data, i + 1, last_us)
-        if j is None and (_cut_off(data, i, length) or data.count(0, i) == n - i):
-            break  # the log's end: a record cut off, or zeros
+        if j is None and (_cut_off(data, i, length) or i >= fill):
+            break  # the log's end: a record cut off, or fill
         gone = (j if j is not None else n) - i
         stats.bytes_skipped += gone
         if j is None:
             return
         i = j
     stats.bytes_tail = n - i
+
+
+def _fill_start(data: bytes) -> int:
+    """Where the run of one fill byte the file ends with begins: zeros (a preallocated or power-cut
+    file) or 0xFF (erased flash, what a logger's storage reads back past its last write); else its
+    length."""
+    if not data or data[-1] not in (0x00, 0xFF):
+        return len(data)
+    return len(data.rstrip(data[-1:]))
+
+
+def _decodes(frame: bytes) -> bool:
+    """Whether ``frame`` is a sound frame (its CRC holds)."""
+    counters = LinkCounters()
+    FrameDecoder(datagram=True, counters=counters).feed(frame)
+    return counters.received > 0 or counters.unknown_id > 0
 
 
 def _cut_off(data: bytes, i: int, length: int | None) -> bool:
@@ -188,6 +227,15 @@ def _plausible(data: bytes, i: int, length: int, last_us: int | None, *, after_g
         return after_good  # the last record: in a damaged tail, form alone is not enough
     return k + 8 < len(data) and data[k + 8] in (0xFD, 0xFE) \
         and abs(_STAMP.unpack_from(data, k)[0] - us) <= _RESYNC_WINDOW_US
+
+
+def _stray_stamp(data: bytes, i: int, length: int, last_us: int | None) -> bool:
+    """Whether the well-formed record at ``i``, right after a good one, has a wrong stamp alone: the
+    next record starts with a magic byte and is within a day of the last good one (a clock that jumped
+    stays where it jumped, and `_plausible` takes it)."""
+    k = i + 8 + length
+    return last_us is not None and k + 8 < len(data) and data[k + 8] in (0xFD, 0xFE) \
+        and abs(_STAMP.unpack_from(data, k)[0] - last_us) <= _RESYNC_WINDOW_US
 
 
 def _resync(data: bytes, start: int, last_us: int | None) -> int | None:
@@ -209,6 +257,28 @@ def decode_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[tu
     for rec in read_records(path, stats=stats):
         for msg in dec.feed(rec.frame):
             yield rec.t, msg
+
+
+def read_head(head: bytes) -> tuple[TlogStats, int]:
+    """What the first bytes of a file hold: read as a tlog (its `TlogStats`, frames counted), and the
+    frames that decode from them read as a raw MAVLink stream, stamps and all.
+
+    The two tell a tlog from a raw stream (a serial dump, `mavlink-routerd`
+    without --log) whatever its first byte: in a tlog both readings find
+    the same frames (the raw one skips the stamps as junk).  In a raw stream
+    the tlog reading takes the 8 bytes before a frame's magic as its stamp
+    and the frame after them as its record, which in the frames of one
+    kind, alike but for their last bytes, passes for a stamp within a day of
+    the last; every frame taken so hides the one that ended in its "stamp",
+    and the tlog reading finds about half of what the raw one does.
+    """
+    stats = TlogStats()
+    dec = FrameDecoder(datagram=True, counters=stats.frames)
+    for rec in _records(head, stats):
+        dec.feed(rec.frame)
+    raw = LinkCounters()
+    FrameDecoder(datagram=False, counters=raw).feed(head)
+    return stats, raw.received
 
 
 async def play(path: str | Path, speed: float = 1.0) -> AsyncIterator[TlogRecord]:
