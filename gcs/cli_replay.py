@@ -23,12 +23,14 @@ goes to stderr.
 
 Bad input ends with exit status 2 and one line saying what is wrong, and
 nothing written: a file from which no MAVLink frame decodes, or most of
-whose bytes are in no tlog record (not a tlog; a raw MAVLink stream is
-refused from its first byte), a ``--home`` over 100 km from a vehicle's
+whose first 64 kB are in no tlog record (not a tlog), or whose first
+64 kB read as a raw MAVLink stream give far more frames than read as a
+tlog (a capture without time stamps), both checked before the replay, a ``--home`` over 100 km from a vehicle's
 first global fix, or an ``--out`` that is not and cannot be made a writable
 directory, which is checked before the replay.  A damaged tlog is
-replayed from the records that are whole, with a warning saying how many
-bytes and frames were passed over (and ``replay.json`` counting them).
+replayed from the records that are whole, however much of it is damaged
+after a good start, with a warning saying how many bytes and frames were
+passed over (and ``replay.json`` counting them).
 The three outputs are renamed into place one after another once all three
 are written (a Ctrl-C then waits for the renames); an interrupted or
 refused replay leaves the previous ones as they were.
@@ -208,7 +210,13 @@ _POSITION_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POS
 # A vehicle's first global fix farther than this from --home: a wrong home (LON,LAT swapped is
 # hundreds to thousands of km off; a search area is tens of km across).
 MAX_HOME_DISTANCE_M = 100_000.0
-MAX_SKIPPED_SHARE = 0.5  # of a file's bytes in no tlog record: it is not a tlog
+MAX_SKIPPED_SHARE = 0.5  # of a file's first HEAD_BYTES in no tlog record: it is not a tlog
+# Enough for hundreds of frames (the decision is cheap and comes before the replay); a tlog's damage
+# after them is replayed round, however much there is.
+HEAD_BYTES = 1 << 16
+# A raw stream's head read as a tlog gives a quarter to a half of its frames, a tlog's the same as
+# read as a stream (the stamps skipped as junk): far from either.
+RAW_FRAMES_RATIO = 1.5
 
 
 class FarFromHome(ValueError):
@@ -282,11 +290,11 @@ def _run(args: argparse.Namespace) -> int:
     if s["messages"] == 0:
         # Random bytes, an empty file, a .plan: an empty map from them would pass for a flight that saw nothing.
         raise _Refused(f"{args.tlog}: no MAVLink frames in its {s['bytes']} bytes: not a .tlog?")
-    if s["bytes_skipped"] > MAX_SKIPPED_SHARE * s["bytes"]:
-        raise _Refused(f"{args.tlog}: {100 * s['bytes_skipped'] / s['bytes']:.0f} % of its bytes are in no tlog "
-                       f"record (8-byte time stamp + MAVLink frame): not a .tlog?")
+    # No refusal for the share of damage here: the file's head was a tlog (`_check_not_raw`), and its
+    # good records are kept however long the damaged tail after them.
     if s["bytes_skipped"] or s["bad_crc"]:
-        print(f"gcs replay: warning: {args.tlog} is damaged: {s['bytes_skipped']} bytes in no record and "
+        share = f" ({100 * s['bytes_skipped'] / s['bytes']:.0f} % of the file)" if s["bytes_skipped"] else ""
+        print(f"gcs replay: warning: {args.tlog} is damaged: {s['bytes_skipped']} bytes{share} in no record and "
               f"{s['bad_crc']} frame(s) with a bad CRC were passed over; the rest was replayed "
               f"(counted in replay.json)", file=sys.stderr)
     if s["track_rows"] == 0:
@@ -315,17 +323,32 @@ OUTPUTS = ("map.geojson", "tracks.csv", "replay.json")
 
 
 def _check_not_raw(path: Path) -> None:
-    """Refuse a raw MAVLink stream at once: a tlog's first byte is its time stamp's top one, 0 until
-    the year 2540; a frame's magic there is a capture without stamps (`mavlink-routerd` without
-    --log, a serial dump), of which the record reader would make noise."""
+    """Refuse a raw MAVLink stream, or a file that is no tlog, from its first `HEAD_BYTES`, before the
+    replay: a refusal after it threw the work away, and a flight whose log ends in megabytes of
+    damage (a failing card) with it.  A tlog's first byte is its time stamp's top one, 0 until the
+    year 2540; a frame's magic there is a capture without stamps (`mavlink-routerd` without --log, a
+    serial dump).  One that starts with another byte (a junk byte, mid-frame) is told by its frames:
+    read as a raw stream its head gives far more of them than read as a tlog (`read_head`)."""
     try:
         with open(path, "rb") as f:
-            first = f.read(1)
+            head = f.read(HEAD_BYTES)
     except OSError as exc:
         raise _Refused(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if first in (b"\xfd", b"\xfe"):
-        raise _Refused(f"{path}: starts with a MAVLink frame, not a time stamp: a raw MAVLink stream, "
-                       f"not a .tlog (8-byte big-endian microseconds before every frame)")
+    raw_words = "a raw MAVLink stream, not a .tlog (8-byte big-endian microseconds before every frame)"
+    if head[:1] in (b"\xfd", b"\xfe"):
+        raise _Refused(f"{path}: starts with a MAVLink frame, not a time stamp: {raw_words}")
+    from gcs.link.tlog import read_head
+
+    stats, raw_frames = read_head(head)
+    as_tlog = stats.frames.received
+    if raw_frames > RAW_FRAMES_RATIO * as_tlog:
+        raise _Refused(f"{path}: its first {len(head)} bytes hold {raw_frames} MAVLink frames read as a stream "
+                       f"and {as_tlog} read as tlog records: {raw_words}")
+    # None at all is left to the replay, which says so of the whole file.
+    if as_tlog and stats.bytes_skipped > MAX_SKIPPED_SHARE * len(head):
+        of = "its" if len(head) < HEAD_BYTES else f"its first {len(head)}"
+        raise _Refused(f"{path}: {100 * stats.bytes_skipped / len(head):.0f} % of {of} bytes are in no tlog "
+                       f"record (8-byte time stamp + MAVLink frame): not a .tlog?")
 
 
 def _check_out(out: Path) -> None:

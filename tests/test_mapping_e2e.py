@@ -197,29 +197,68 @@ def test_a_tlog_without_a_position_fix_says_its_outputs_are_empty(
     assert "20 messages from 1 vehicle(s)" in cap.out
 
 
+@pytest.mark.parametrize("start", ["frame", "junk byte", "mid-frame"])
 def test_a_raw_mavlink_stream_is_refused_at_once(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                                monkeypatch: pytest.MonkeyPatch) -> None:
-    tlog = _quiet_flight(tmp_path / "flight.tlog")
+                                                monkeypatch: pytest.MonkeyPatch, start: str) -> None:
+    # Not from its first byte alone: with one junk byte first, or cut mid-frame, it was replayed as a
+    # damaged tlog (about half its frames taken, with the frame before each as its "time stamp").
+    tlog = _quiet_flight(tmp_path / "flight.tlog", n=300)
     data, frames, i = tlog.read_bytes(), [], 0
     while i < len(data):  # the same frames without their time stamps: what a serial dump holds
         n = 12 + data[i + 9] + (13 if data[i + 10] & 1 else 0)
         frames.append(data[i + 8:i + 8 + n])
         i += 8 + n
     raw = tmp_path / "flight.mav"
-    raw.write_bytes(b"".join(frames))
+    raw.write_bytes({"frame": b"", "junk byte": b"\x01", "mid-frame": frames[0][5:]}[start]
+                    + b"".join(frames[start != "frame":]))
     monkeypatch.setattr("gcs.cli_replay.replay_tlog", lambda *a, **k: pytest.fail("replayed a raw stream"))
     assert gcs_main(["replay", str(raw), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     assert "a raw MAVLink stream, not a .tlog" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 
-def test_a_file_mostly_of_no_records_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_file_mostly_of_no_records_is_refused_before_the_replay(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     tlog = _quiet_flight(tmp_path / "flight.tlog", n=5)
     junk = tmp_path / "junk.tlog"
     junk.write_bytes(tlog.read_bytes() + bytes(range(1, 256)) * 40)  # ten records, then 10 kB of no tlog
+    monkeypatch.setattr("gcs.cli_replay.replay_tlog", lambda *a, **k: pytest.fail("replayed, then refused"))
     assert gcs_main(["replay", str(junk), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     assert "% of its bytes are in no tlog record" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("tail", ["random", "0xFF"])
+def test_a_good_log_with_a_long_damaged_tail_is_replayed_not_thrown_away(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], tail: str) -> None:
+    # The share of bytes in no record was checked after the whole replay: a flight whose log ends in
+    # more junk than records (a failing card) was refused at the end, its good records lost with it.
+    import random
+
+    tlog = _quiet_flight(tmp_path / "flight.tlog", n=1000)  # 77 kB: the head the replay judges is all tlog
+    good = tlog.read_bytes()
+    junk = random.Random(3).randbytes(2 * len(good)) if tail == "random" else b"\xff" * (2 * len(good))
+    tlog.write_bytes(good + junk)
+    assert gcs_main(["replay", str(tlog), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    cap = capsys.readouterr()
+    assert "2000 messages from 1 vehicle(s)" in cap.out
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    if tail == "random":  # damage, and said with its counts
+        assert f"warning: {tlog} is damaged: " in cap.err and "% of the file) in no record" in cap.err
+        assert summary["bytes_skipped"] > len(good)
+    else:  # erased flash: the log's end, as zeros are
+        assert "damaged" not in cap.err and summary["bytes_skipped"] == 0 and summary["bytes_tail"] == len(junk)
+
+
+def test_a_power_cut_log_is_replayed_without_a_damage_warning(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # Its last record cut off, then zeros: the normal end of a log, which was called damage (a bad CRC).
+    tlog = _quiet_flight(tmp_path / "flight.tlog")
+    tlog.write_bytes(tlog.read_bytes()[:-7] + bytes(5000))
+    assert gcs_main(["replay", str(tlog), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    assert "damaged" not in capsys.readouterr().err
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    assert summary["bad_crc"] == 0 and summary["bytes_skipped"] == 0 and summary["messages"] == 99
 
 
 def test_a_home_far_from_the_vehicles_is_refused_and_nothing_written(
