@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import os
 import time
 from pathlib import Path
@@ -242,7 +243,7 @@ def test_a_whole_record_with_a_wrong_stamp_alone_is_kept(tmp_path: Path) -> None
     assert [r.frame for r in got] == frames
     assert stats.bad_stamps == 10 and stats.bytes_skipped == 0
     # The glitch takes the last good stamp: `play` keeps the spacing and waits no years.
-    assert all(b.t >= a.t for a, b in zip(got, got[1:])) and got[5].t == got[4].t
+    assert all(b.t >= a.t for a, b in itertools.pairwise(got)) and got[5].t == got[4].t
 
 
 def test_the_head_of_a_raw_stream_reads_as_half_a_tlog(tmp_path: Path) -> None:
