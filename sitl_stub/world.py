@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import stat
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -271,19 +272,41 @@ def load_world(source: str | Path) -> World:
     return parse_world(data, name, source=path.name)
 
 
+#: A world or map file is kilobytes to a few MB; more is no GeoJSON we made (or /dev/zero piped in),
+#: and reading it whole would only fill the memory.
+MAX_GEOJSON_BYTES = 64 * 1024 * 1024
+
+#: Where a shell's process substitution, ``<(...)``, and a pipe into stdin name a pipe with a writer.
+_INHERITED_PIPES = ("/dev/fd/", "/proc/self/fd/", "/dev/stdin")
+
+
 def read_geojson(path: Path, error: type[FeatureError], *, what: str) -> Any:
     """Read a JSON file, turning every way it can fail into ``error``."""
     try:
-        text = path.read_text(encoding="utf-8")
+        mode = path.stat().st_mode
     except FileNotFoundError:
         hint = ""
         if what == "world":
             hint = f" (bundled worlds: {', '.join(bundled_worlds())})"
         raise error(f"{path}: {what} file not found{hint}") from None
-    except UnicodeDecodeError as exc:
-        raise error(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
         raise error(f"{path}: cannot read {what} file: {exc.strerror or exc}") from None
+    # A named FIFO with no writer blocks the open for ever, and a device never ends; the pipe of a
+    # process substitution has its writer already, so it is read (up to the size limit).
+    piped = stat.S_ISFIFO(mode) and str(path).startswith(_INHERITED_PIPES)
+    if not stat.S_ISREG(mode) and not piped:
+        raise error(f"{path}: not a regular file (a {what} file is GeoJSON text)")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_GEOJSON_BYTES + 1)
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} file: {exc.strerror or exc}") from None
+    if len(raw) > MAX_GEOJSON_BYTES:
+        raise error(f"{path}: too big for a {what} file (over {MAX_GEOJSON_BYTES // 2**20} MB)")
+    try:
+        text = raw.decode("utf-8-sig")  # a BOM, as some editors on Windows write (docs/formats.md)
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +25,7 @@ from sitl_stub.score import (
     score_files,
     score_map,
 )
+from sitl_stub import world as world_module
 from sitl_stub.world import LocalFrame, World, load_world, parse_world
 
 HOME = (8.55, 47.40, 440.0)
@@ -229,3 +233,47 @@ def test_hausdorff_agrees_with_shapely() -> None:
     b = shapely.box(-25, -28, 31, 22).difference(shapely.box(-5, -5, 5, 5)).boundary
     expected = shapely.hausdorff_distance(shapely.segmentize(a, 0.25), shapely.segmentize(b, 0.25))
     assert hausdorff(a, b) == pytest.approx(expected, abs=1e-9)
+
+
+def test_a_bom_is_skipped(tmp_path: Path, default: World) -> None:
+    # docs/formats.md: a UTF-8 BOM is skipped (gcs reads these files so too)
+    map_path = tmp_path / "map.geojson"
+    map_path.write_bytes(b"\xef\xbb\xbf" + json.dumps(as_map(default, [o.polygon for o in default.obstacles])).encode())
+    world_path = tmp_path / "world.geojson"
+    world_path.write_bytes(b"\xef\xbb\xbf" + (Path(__file__).parents[1] / "sitl_stub/worlds/default.geojson").read_bytes())
+    report = score_files(str(world_path), map_path)
+    assert report.found == report.total
+
+
+@pytest.mark.timeout(20)
+def test_fifos_and_devices_are_refused(tmp_path: Path) -> None:
+    fifo = tmp_path / "map.geojson"
+    os.mkfifo(fifo)  # no writer: opening it would block for ever
+    with pytest.raises(MapError, match="map.geojson: not a regular file"):
+        score_files("default", fifo)
+    with pytest.raises(MapError, match="/dev/zero: not a regular file"):
+        score_files("default", Path("/dev/zero"))
+
+
+@pytest.mark.timeout(20)
+def test_a_process_substitution_pipe_is_read_up_to_a_limit(monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest,
+                                                           default: World) -> None:
+    world_size = (Path(__file__).parents[1] / "sitl_stub/worlds/default.geojson").stat().st_size
+    # padded past the world file, so that the limit below refuses the map only
+    text = json.dumps(as_map(default, [o.polygon for o in default.obstacles])).encode().ljust(2 * world_size)
+
+    def pipe() -> Path:  # what bash's <(cat map.geojson) hands the command
+        r, w = os.pipe()
+        request.addfinalizer(lambda: os.close(r))
+
+        def write() -> None:  # more than a pipe holds: written as it is read
+            with contextlib.suppress(BrokenPipeError), os.fdopen(w, "wb") as f:
+                f.write(text)  # refused as too big: the reader stopped
+
+        threading.Thread(target=write, daemon=True).start()
+        return Path(f"/dev/fd/{r}")
+
+    assert score_files("default", pipe()).found == len(default.obstacles)
+    monkeypatch.setattr(world_module, "MAX_GEOJSON_BYTES", len(text) - 1)
+    with pytest.raises(MapError, match="too big for a map file"):
+        score_files("default", pipe())
