@@ -25,8 +25,9 @@ Bad input ends with exit status 2 and one line saying what is wrong, and
 nothing written: a file from which no MAVLink frame decodes, or most of
 whose first 64 kB are in no tlog record (not a tlog), or whose first
 64 kB read as a raw MAVLink stream give far more frames than read as a
-tlog (a capture without time stamps), both checked before the replay, a ``--home`` over 100 km from a vehicle's
-first global fix, or an ``--out`` that is not and cannot be made a writable
+tlog (a capture without time stamps), both checked before the replay, a
+``--home`` over 100 km from a vehicle's first global fix, or an ``--out``
+that is empty, or is not and cannot be made a writable
 directory, which is checked before the replay.  A damaged tlog is
 replayed from the records that are whole, however much of it is damaged
 after a good start, with a warning saying how many bytes and frames were
@@ -84,10 +85,18 @@ def home_option(text: str) -> tuple[float, float, float]:
     return lon, lat, alt
 
 
+def out_option(text: str) -> Path:
+    """``--out DIR``; an empty one is refused: Path('') is '.', and the replay wrote into the current
+    directory of whatever shell left a variable unset (``--out "$OUT"``)."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty directory name (say . for the current directory)")
+    return Path(text)
+
+
 def add_parser(sub: Any) -> None:
     r = sub.add_parser("replay", help="rebuild tracks and the obstacle map from a .tlog")
     r.add_argument("tlog", type=Path, help="a .tlog (8-byte big-endian microseconds + raw MAVLink frame)")
-    r.add_argument("--out", type=Path, required=True, help="directory for map.geojson, tracks.csv and replay.json")
+    r.add_argument("--out", type=out_option, required=True, help="directory for map.geojson, tracks.csv and replay.json")
     r.add_argument("--home", type=home_option, default=None,
                    help="local frame origin LON,LAT[,ALT] in degrees and metres MSL (ALT default 0; default: "
                         "the first HOME_POSITION or fix heard); refused when a vehicle's first fix is over 100 km "
