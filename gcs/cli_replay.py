@@ -200,6 +200,8 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                               for s in tracker.sysids()},
         "headings_dropped": {str(s): tracker.vehicles[s].ingest.counters.headings_dropped
                              for s in tracker.sysids()},
+        # each restarted the vehicle's track (a flight's tlog appended to another's, a power cycle)
+        "reboots": {str(s): tracker.vehicles[s].ingest.counters.reboots for s in tracker.sysids()},
         "track_rows": len(tracks),
         # the map's own work: per vehicle its local map's, and the global map's fusions
         "local_maps": {str(s): dict(lm.counters) for s, lm in sorted(builder.local.items())},

@@ -4,7 +4,6 @@ vehicles on one sysid, a vehicle far from the map's origin, no global fix, no au
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import pytest
@@ -23,3 +22,31 @@ def test_an_empty_out_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[s
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "argument --out: an empty directory name" in err and err.count("\n") == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def _fixes(w: TlogWriter, enc: M.MAVLink, t0: float, n: int, lat: float = 47.4, boot_ms: int = 0,
+           lon: float = 8.55, local: bool = False) -> None:
+    """``n`` heartbeats and fixes of the vehicle ``enc`` speaks for, 0.1 s apart from boot time ``boot_ms``."""
+    for i in range(n):
+        t_ms = boot_ms + 100 * i
+        fix = M.MAVLink_local_position_ned_message(t_ms, 0.1 * i, 0.0, -20.0, 1.0, 0.0, 0.0) if local else \
+            M.MAVLink_global_position_int_message(t_ms, round((lat + 1e-6 * i) * 1e7), round(lon * 1e7), 490000,
+                                                  50000, 100, 0, 0, 0)
+        for msg in (M.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3), fix):
+            w.write(msg.pack(enc), t0 + i * 0.1)
+            enc.seq = (enc.seq + 1) & 0xFF
+
+
+def _replay(tlog: Path, out: Path, *extra: str) -> int:
+    return gcs_main(["replay", str(tlog), "--out", str(out), "--quiet", *extra])
+
+
+def test_replay_json_counts_each_vehicles_reboots(tmp_path: Path) -> None:
+    tlog = tmp_path / "twice.tlog"
+    enc = M.MAVLink(None, 3, 1)
+    with TlogWriter(tlog) as w:  # one flight, then the vehicle rebooted and flew again
+        _fixes(w, enc, 1e9, 100, boot_ms=60_000)
+        _fixes(w, enc, 1e9 + 20, 100, boot_ms=1_000)
+    assert _replay(tlog, tmp_path / "out") == 0
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    assert summary["reboots"] == {"3": 1}
