@@ -648,9 +648,6 @@ def _warn_far(mapper: LiveMapper, warned: set[int]) -> None:
               f"near it)", file=sys.stderr, flush=True)
 
 
-CLOCK_CLASH = 10  # messages far behind a vehicle's clock: past reboots, two vehicles with one sysid
-
-
 def _say_tlog(fleet: object) -> None:
     tlog = getattr(fleet.router, "tlog", None)  # type: ignore[attr-defined]
     if tlog is None:
@@ -698,18 +695,20 @@ def _write_map(mapper: LiveMapper, path: Path, *, final: bool = False) -> bool:
 
 def _refusals(mapper: LiveMapper) -> str:
     """What the estimation refused, by reason over all vehicles (as `gcs replay`'s replay.json has them per
-    vehicle), and a vehicle whose messages keep landing far behind its clock."""
+    vehicle), and a vehicle whose messages keep landing on another clock than its own (`sysid_clash`,
+    which `gcs replay` says too)."""
     from collections import Counter
+
+    from .cli_replay import sysid_clash
 
     tracker = mapper.session.tracker
     total: Counter[str] = Counter()
     clash = []
     for sysid in tracker.sysids():
-        rejects = tracker.rejects(sysid)
-        total.update(dict(rejects.items()))
-        if rejects.get("clock_backwards", 0) > CLOCK_CLASH:
-            clash.append(f"vehicle {sysid}: {rejects['clock_backwards']} messages far behind its clock "
-                         f"(two vehicles with one sysid?)")
+        total.update(dict(tracker.rejects(sysid).items()))
+        said = sysid_clash(tracker, sysid)
+        if said is not None:
+            clash.append(said)
     out = "; refused: " + ", ".join(f"{k} {n}" for k, n in sorted(total.items()) if n) if sum(total.values()) else ""
     return out + "".join(f"; {c}" for c in clash)
 

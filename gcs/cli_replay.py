@@ -54,6 +54,7 @@ from gcs.cli_files import probe_directory, replace_files
 # The mapping stack (scipy, shapely, filterpy) is imported by the replay itself, not with the parser:
 # every `gcs` command builds the parser, and these took most of a second of its start.
 if TYPE_CHECKING:
+    from gcs.estimation.tracker import FleetTracker
     from gcs.formats.tracks import TrackLog
     from gcs.mapping.local_map import MapSettings
     from gcs.mapping.session import MappingSession
@@ -230,6 +231,33 @@ HEAD_BYTES = 1 << 16
 RAW_FRAMES_RATIO = 1.5
 
 
+# Refusals of a message that came on another clock than the vehicle's: a copy, one from behind its
+# stream's last, one far behind its clock.
+_CLASH_REASONS = ("duplicate", "out_of_order", "clock_backwards")
+# A link duplicates or reorders a frame now and then, and a reboot costs one message; two vehicles on
+# one sysid have a quarter to a half of their messages refused so (a recorded demo flight with one
+# vehicle's sysid rewritten as another's: 47 %; two boot clocks apart: 25 %; that flight appended to
+# itself, a reboot per vehicle: 1 message in 33,000).
+CLASH_SHARE = 0.05
+CLASH_MIN = 10
+
+
+def sysid_clash(tracker: FleetTracker, sysid: int) -> str | None:
+    """What to say of a vehicle whose messages keep landing on another clock than its own, more than a
+    link explains (two vehicles with one sysid, whose mixed messages spoil its track and its map); None
+    for one that is fine.  `gcs watch` says it on each map line, `gcs replay` at the end."""
+    vehicle = tracker.vehicles.get(sysid)
+    if vehicle is None:
+        return None
+    rejects = vehicle.rejects
+    clashed = sum(rejects[r] for r in _CLASH_REASONS)
+    heard = vehicle.ingest.counters.accepted + vehicle.ingest.counters.ignored + rejects.total
+    if clashed <= CLASH_MIN or clashed <= CLASH_SHARE * heard:
+        return None
+    return (f"vehicle {sysid}: {clashed} of its {heard} messages refused as copies, out of order or far behind "
+            f"its clock (two vehicles with one sysid?)")
+
+
 class FarFromHome(ValueError):
     """The ``home`` given is not where the vehicles are (`replay_tlog`)."""
 
@@ -311,6 +339,11 @@ def _run(args: argparse.Namespace) -> int:
     if s["track_rows"] == 0:
         print(f"gcs replay: warning: no vehicle in {args.tlog} gave a usable position fix "
               f"({', '.join(sorted(_POSITION_MESSAGES))}): the map and the tracks are empty", file=sys.stderr)
+    for sysid in s["vehicles"]:
+        clash = sysid_clash(result.tracker, sysid)
+        if clash is not None:
+            print(f"gcs replay: warning: {clash}: its track and map mix two vehicles' (give each its own "
+                  f"sysid, SYSID_THISMAV); the refusals are counted in replay.json", file=sys.stderr)
     failed = {v: c["fit_errors"] for v, c in s["local_maps"].items() if c["fit_errors"]}
     if failed:
         print(f"gcs replay: warning: {sum(failed.values())} refit(s) of vehicle(s) {', '.join(failed)} failed on "

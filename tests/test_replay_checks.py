@@ -50,3 +50,32 @@ def test_replay_json_counts_each_vehicles_reboots(tmp_path: Path) -> None:
     assert _replay(tlog, tmp_path / "out") == 0
     summary = json.loads((tmp_path / "out" / "replay.json").read_text())
     assert summary["reboots"] == {"3": 1}
+
+
+@pytest.mark.parametrize("boot_ms_b", [3_600_000, 0])  # their boot clocks an hour apart, or as one
+def test_two_vehicles_on_one_sysid_are_said(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                            boot_ms_b: int) -> None:
+    tlog = tmp_path / "clash.tlog"
+    a, b = M.MAVLink(None, 1, 1), M.MAVLink(None, 1, 1)
+    with TlogWriter(tlog) as w:
+        for i in range(200):
+            for enc, boot_ms, lat in ((a, 0, 47.40), (b, boot_ms_b, 47.41)):
+                msg = M.MAVLink_global_position_int_message(boot_ms + 100 * i, round(lat * 1e7), 85500000, 490000,
+                                                            50000, 0, 0, 0, 0)
+                w.write(msg.pack(enc), 1e9 + 0.1 * i)
+                enc.seq = (enc.seq + 1) & 0xFF
+    assert _replay(tlog, tmp_path / "out") == 0
+    err = capsys.readouterr().err
+    assert "gcs replay: warning: vehicle 1: " in err and "(two vehicles with one sysid?)" in err
+    assert err.count("\n") == 1
+
+
+def test_a_reboot_is_no_sysid_clash(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = tmp_path / "twice.tlog"
+    enc = M.MAVLink(None, 1, 1)
+    with TlogWriter(tlog) as w:
+        for k in range(12):  # a dozen power cycles: one refused message each
+            _fixes(w, enc, 1e9 + 20 * k, 100, boot_ms=60_000)
+    assert _replay(tlog, tmp_path / "out") == 0
+    assert "sysid" not in capsys.readouterr().err
+    assert json.loads((tmp_path / "out" / "replay.json").read_text())["reboots"] == {"1": 11}
