@@ -631,21 +631,17 @@ def _final_map(mapper: LiveMapper, path: Path, failures: int, tlog: Path | None)
 
 
 def _warn_far(mapper: LiveMapper, warned: set[int]) -> None:
-    """Say once of each vehicle that flies farther from the map's origin than `gcs replay` lets --home be
-    from a vehicle: the map is one flat local frame, and so far out its east and north turn against the
-    vehicle's own."""
-    from .cli_replay import MAX_HOME_DISTANCE_M
+    """Say once of each vehicle that flies too far from the map's origin (`far_from_origin`, which
+    `gcs replay` says too)."""
+    from .cli_replay import far_from_origin
 
     tracker = mapper.session.tracker
-    frame = tracker.frame
     for sysid in tracker.sysids():
-        pose = tracker.pose(sysid)
-        if sysid in warned or frame is None or pose is None or math.hypot(pose.x, pose.y) <= MAX_HOME_DISTANCE_M:
+        said = None if sysid in warned else far_from_origin(tracker, sysid)
+        if said is None:
             continue
         warned.add(sysid)
-        print(f"map: vehicle {sysid} is {math.hypot(pose.x, pose.y) / 1e3:.0f} km from the map's origin "
-              f"{frame.lon:.5f},{frame.lat:.5f}: its map is distorted (map one area per watch, or give --home "
-              f"near it)", file=sys.stderr, flush=True)
+        print(f"map: {said} (map one area per watch, or give --home near it)", file=sys.stderr, flush=True)
 
 
 def _say_tlog(fleet: object) -> None:

@@ -32,6 +32,9 @@ directory, which is checked before the replay.  A damaged tlog is
 replayed from the records that are whole, however much of it is damaged
 after a good start, with a warning saying how many bytes and frames were
 passed over (and ``replay.json`` counting them).
+A vehicle that flew over 100 km from the map's origin (its map is
+distorted), and two vehicles on one sysid (`sysid_clash`), are warned of
+as `gcs watch` warns of them.
 The three outputs are renamed into place one after another once all three
 are written (a Ctrl-C then waits for the renames); an interrupted or
 refused replay leaves the previous ones as they were.
@@ -120,6 +123,7 @@ class ReplayResult:
         self.builder = session.builder
         self.tracks = tracks
         self.summary = summary
+        self.far: dict[int, str] = {}  # `far_from_origin` of each vehicle that flew too far, as first found
 
     def tracks_csv(self) -> str:
         return self.tracks.csv(self.tracker.frame, self.tracker.altitude_datum)
@@ -149,6 +153,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
     last_report = t0
     stats = TlogStats()
     near_home: set[int] = set()  # vehicles whose first global fix was checked against ``home``
+    far: dict[int, str] = {}
     for _, msg in decode_tlog(path, stats):
         sysid = msg.get_srcSystem()
         session.feed(sysid, msg)
@@ -159,6 +164,8 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                 near_home.add(sysid)
                 _check_home(home, sysid, ground_distance_m(home[0], home[1], *lonlat))
         if msg.get_type() in _POSITION_MESSAGES:
+            if sysid not in far and (said := far_from_origin(tracker, sysid)) is not None:
+                far[sysid] = said
             t = tracker.time(sysid)
             if t is not None and tracks.due(sysid, t):
                 pose = tracker.pose(sysid)
@@ -215,7 +222,9 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "sim_time_s": round(session.t_end, 3),
         "wall_time_s": round(wall, 3),
     }
-    return ReplayResult(session, tracks, summary)
+    result = ReplayResult(session, tracks, summary)
+    result.far = far
+    return result
 
 
 _POSITION_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POSITION_NED"})
@@ -240,6 +249,21 @@ _CLASH_REASONS = ("duplicate", "out_of_order", "clock_backwards")
 # itself, a reboot per vehicle: 1 message in 33,000).
 CLASH_SHARE = 0.05
 CLASH_MIN = 10
+
+
+def far_from_origin(tracker: FleetTracker, sysid: int) -> str | None:
+    """What to say of a vehicle farther from the map's origin than --home may be from a vehicle: the map
+    is one flat local frame, and so far out its east and north turn against the vehicle's own (its map
+    is distorted); None while it is nearer.  `gcs watch` and `gcs replay` say it once a vehicle."""
+    frame = tracker.frame
+    pose = tracker.pose(sysid)
+    if frame is None or pose is None:
+        return None
+    dist_m = math.hypot(pose.x, pose.y)
+    if dist_m <= MAX_HOME_DISTANCE_M:
+        return None
+    return (f"vehicle {sysid} is {dist_m / 1e3:.0f} km from the map's origin {frame.lon:.5f},{frame.lat:.5f}: "
+            f"its map is distorted")
 
 
 def sysid_clash(tracker: FleetTracker, sysid: int) -> str | None:
@@ -339,6 +363,8 @@ def _run(args: argparse.Namespace) -> int:
     if s["track_rows"] == 0:
         print(f"gcs replay: warning: no vehicle in {args.tlog} gave a usable position fix "
               f"({', '.join(sorted(_POSITION_MESSAGES))}): the map and the tracks are empty", file=sys.stderr)
+    for said in result.far.values():
+        print(f"gcs replay: warning: {said} (replay one area per tlog, or give --home near it)", file=sys.stderr)
     for sysid in s["vehicles"]:
         clash = sysid_clash(result.tracker, sysid)
         if clash is not None:

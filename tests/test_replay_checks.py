@@ -79,3 +79,15 @@ def test_a_reboot_is_no_sysid_clash(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert _replay(tlog, tmp_path / "out") == 0
     assert "sysid" not in capsys.readouterr().err
     assert json.loads((tmp_path / "out" / "replay.json").read_text())["reboots"] == {"1": 11}
+
+
+def test_a_vehicle_far_from_the_maps_origin_is_said_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = tmp_path / "far.tlog"
+    with TlogWriter(tlog) as w:
+        _fixes(w, M.MAVLink(None, 1, 1), 1e9, 50, lat=47.4)
+        _fixes(w, M.MAVLink(None, 2, 1), 1e9, 50, lat=49.4)  # 222 km north: another area
+    assert _replay(tlog, tmp_path / "out") == 0
+    err = capsys.readouterr().err
+    assert err.count("gcs replay: warning: vehicle 2 is 222 km from the map's origin 8.55000,47.40000: its map "
+                     "is distorted (replay one area per tlog, or give --home near it)\n") == 1
+    assert "vehicle 1" not in err
