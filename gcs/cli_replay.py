@@ -25,16 +25,20 @@ Bad input ends with exit status 2 and one line saying what is wrong, and
 nothing written: a file from which no MAVLink frame decodes, or most of
 whose first 64 kB are in no tlog record (not a tlog), or whose first
 64 kB read as a raw MAVLink stream give far more frames than read as a
-tlog (a capture without time stamps), both checked before the replay, a
-``--home`` over 100 km from a vehicle's first global fix, or an ``--out``
-that is empty, or is not and cannot be made a writable
+tlog (a capture without time stamps), both checked before the replay,
+or whose messages all come from components other than an autopilot (a
+GCS's or a companion's log), a ``--home`` over 100 km from a vehicle's
+first global fix, or an ``--out`` that is empty, or is not and cannot be
+made a writable
 directory, which is checked before the replay.  A damaged tlog is
 replayed from the records that are whole, however much of it is damaged
 after a good start, with a warning saying how many bytes and frames were
 passed over (and ``replay.json`` counting them).
 A vehicle that flew over 100 km from the map's origin (its map is
 distorted), and two vehicles on one sysid (`sysid_clash`), are warned of
-as `gcs watch` warns of them.
+as `gcs watch` warns of them; so is a map of obstacles without a global
+fix to place them (LOCAL_POSITION_NED alone): ``map.geojson`` is empty
+then, and ``--home`` gives it its lon/lat.
 The three outputs are renamed into place one after another once all three
 are written (a Ctrl-C then waits for the renames); an interrupted or
 refused replay leaves the previous ones as they were.
@@ -360,6 +364,17 @@ def _run(args: argparse.Namespace) -> int:
         print(f"gcs replay: warning: {args.tlog} is damaged: {s['bytes_skipped']} bytes{share} in no record and "
               f"{s['bad_crc']} frame(s) with a bad CRC were passed over; the rest was replayed "
               f"(counted in replay.json)", file=sys.stderr)
+    if s["messages"] == s["skipped_other_components"]:
+        # A GCS's or a companion's own log: an empty map from it replaced the flight's, with a warning of
+        # no position fix that sent one looking at the vehicles.
+        raise _Refused(f"{args.tlog}: all {s['messages']} messages came from components other than an autopilot "
+                       f"(compid 1): a GCS, a companion computer; no vehicle to replay")
+    fc = result.map_geojson()
+    if s["frame"] is None and s["obstacles_mapped"]:
+        print(f"gcs replay: warning: no vehicle gave a global position (GLOBAL_POSITION_INT, GPS_RAW_INT, "
+              f"HOME_POSITION), so the map has no lon/lat: map.geojson holds none of the "
+              f"{s['obstacles_mapped']} obstacle(s) mapped (replay.json has them); give --home LON,LAT, the "
+              f"vehicles' EKF origin", file=sys.stderr)
     if s["track_rows"] == 0:
         print(f"gcs replay: warning: no vehicle in {args.tlog} gave a usable position fix "
               f"({', '.join(sorted(_POSITION_MESSAGES))}): the map and the tracks are empty", file=sys.stderr)
@@ -379,11 +394,11 @@ def _run(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _Refused(f"--out {args.out}: cannot create the directory: {exc.strerror or exc}") from None
-    _write_all({args.out / "map.geojson": json.dumps(result.map_geojson()),
+    _write_all({args.out / "map.geojson": json.dumps(fc),
                 args.out / "tracks.csv": result.tracks_csv(),
                 args.out / "replay.json": json.dumps(result.summary, indent=2)})
     print(f"gcs replay: {s['messages']} messages from {len(s['vehicles'])} vehicle(s), {s['hits']} obstacle "
-          f"returns -> {s['obstacles_mapped']} obstacle(s) in {args.out / 'map.geojson'}, "
+          f"returns -> {len(fc['features'])} obstacle(s) in {args.out / 'map.geojson'}, "
           f"{s['track_rows']} track rows in {args.out / 'tracks.csv'} "
           f"({s['wall_time_s']:.1f} s)")
     return 0

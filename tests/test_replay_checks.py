@@ -4,6 +4,7 @@ vehicles on one sysid, a vehicle far from the map's origin, no global fix, no au
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -91,3 +92,54 @@ def test_a_vehicle_far_from_the_maps_origin_is_said_once(tmp_path: Path, capsys:
     assert err.count("gcs replay: warning: vehicle 2 is 222 km from the map's origin 8.55000,47.40000: its map "
                      "is distorted (replay one area per tlog, or give --home near it)\n") == 1
     assert "vehicle 1" not in err
+
+
+def _local_orbit(path: Path, n: int = 1500) -> Path:
+    """A vehicle orbiting a 40 m-radius post at 60 m, seen by its left-looking rangefinder, its position
+    in LOCAL_POSITION_NED only (no global fix: no lon/lat for the map)."""
+    enc = M.MAVLink(None, 1, 1)
+    r, v = 60.0, 15.0
+    with TlogWriter(path) as w:
+        for k in range(n):
+            t = 0.1 * k
+            t_ms, th = 1000 + round(1000 * t), v / r * t
+            hdg = math.atan2(-math.sin(th), math.cos(th))  # the velocity's compass bearing
+            for msg in (M.MAVLink_heartbeat_message(1, 12, 128, 0, 4, 3),  # armed: its ranges are taken
+                        M.MAVLink_local_position_ned_message(t_ms, r * math.sin(th), r * math.cos(th), -40.0,
+                                                             v * math.cos(th), -v * math.sin(th), 0.0),
+                        M.MAVLink_attitude_message(t_ms, 0.0, 0.0, hdg, 0.0, 0.0, 0.0),
+                        M.MAVLink_distance_sensor_message(t_ms, 20, 10000, 2000, 0, 0, 6, 0, 0, 0,
+                                                          [0.0, 0.0, 0.0, 0.0], 0)):
+                w.write(msg.pack(enc), 1e9 + t)
+                enc.seq = (enc.seq + 1) & 0xFF
+    return path
+
+
+def test_obstacles_without_a_global_fix_are_not_claimed_for_the_map_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tlog = _local_orbit(tmp_path / "local.tlog")
+    assert _replay(tlog, tmp_path / "out") == 0
+    cap = capsys.readouterr()
+    summary = json.loads((tmp_path / "out" / "replay.json").read_text())
+    assert summary["frame"] is None and summary["obstacles_mapped"] >= 1
+    assert json.loads((tmp_path / "out" / "map.geojson").read_text())["features"] == []
+    assert "-> 0 obstacle(s) in" in cap.out
+    assert "warning: no vehicle gave a global position" in cap.err and "give --home LON,LAT" in cap.err
+
+
+@pytest.mark.parametrize("sysid, compid", [(255, 190), (1, 191)])  # a GCS's own heartbeats, a companion's
+def test_a_tlog_without_an_autopilot_is_refused_and_nothing_written(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], sysid: int, compid: int) -> None:
+    tlog = tmp_path / "gcs.tlog"
+    enc = M.MAVLink(None, sysid, compid)
+    with TlogWriter(tlog) as w:
+        for i in range(30):
+            w.write(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(enc), 1e9 + i)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "map.geojson").write_text("the flight's map")
+    assert _replay(tlog, out) == 2
+    assert capsys.readouterr().err == (f"gcs replay: {tlog}: all 30 messages came from components other than an "
+                                       f"autopilot (compid 1): a GCS, a companion computer; no vehicle to replay\n")
+    assert sorted(p.name for p in out.iterdir()) == ["map.geojson"] and (out / "map.geojson").read_text() == \
+        "the flight's map"
