@@ -17,6 +17,7 @@ from shapely import affinity
 from shapely.geometry import Point, Polygon, box, mapping
 from shapely.geometry.base import BaseGeometry
 
+from sitl_stub import world as world_module
 from sitl_stub.score import (
     MapError,
     ScoreReport,
@@ -25,7 +26,6 @@ from sitl_stub.score import (
     score_files,
     score_map,
 )
-from sitl_stub import world as world_module
 from sitl_stub.world import LocalFrame, World, load_world, parse_world
 
 HOME = (8.55, 47.40, 440.0)
