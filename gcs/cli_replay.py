@@ -196,6 +196,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         # damage: bytes in no record (passed over to the next good one), frames whose CRC failed
         "bytes_skipped": stats.bytes_skipped,
         "bytes_tail": stats.bytes_tail,  # the log's end: a last record cut off, or zeros (not damage)
+        "bad_stamps": stats.bad_stamps,  # records kept whose time stamp alone was wrong (the message is good)
         "bad_crc": stats.frames.bad_crc,
         "unknown_ids": stats.frames.unknown_id,  # frames of messages the dialect does not define
         "messages": session.counters["messages"],

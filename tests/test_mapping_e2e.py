@@ -181,7 +181,7 @@ def test_a_damaged_tlog_is_replayed_with_a_warning_and_the_damage_counted(
     assert cap.err.startswith(f"gcs replay: warning: {tlog} is damaged: ") and "the rest was replayed" in cap.err
     summary = json.loads((tmp_path / "out" / "replay.json").read_text())
     assert summary["bytes_skipped"] >= 8 + 21 and summary["records"] + 2 >= 100 and summary["messages"] >= 97
-    assert summary["messages"] <= summary["records"] and summary["bytes_tail"] == 0
+    assert summary["messages"] <= summary["records"] and summary["bytes_tail"] == 0 and summary["bad_stamps"] <= 1  # the flip may hit a stamp
     assert not [p for p in (tmp_path / "out").iterdir() if p.name.endswith(".tmp")]
 
 
