@@ -195,7 +195,10 @@ def distance_sensors(v: SimVehicle, t: float, ranges: list[float]) -> list[M.MAV
     min_cm = int(round(cfg.min_range_m * 100))
     sigma_cm = v.range_sigma * 100
     cov = min(254, int(round(sigma_cm * sigma_cm))) if sigma_cm > 0 else 0
-    hfov = math.radians(max(cfg.fov_deg / max(cfg.beams, 1), 0.1))
+    # Each beam is one exact ray: no width for a reading to lie across (common.xml's horizontal_fov is
+    # "the angle where the distance measurement is valid", 0 when not known).  The beam's share of
+    # the scan (22.5 degrees of 16) had been sent, and a reader that took it spread every return.
+    hfov = 0.0
     out = []
     ms = _ms(t)
     for i, (angle, r) in enumerate(zip(v.beam_angles_deg, ranges)):

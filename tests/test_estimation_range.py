@@ -96,6 +96,19 @@ def test_distance_sensor_polar_matches_the_ingest_per_message():
             assert sigma_r[i] == pytest.approx(math.hypot(expect, 0.01 / math.sqrt(12)))
 
 
+def test_a_readings_horizontal_fov_widens_its_bearing_noise():
+    # common.xml: "the angle where the distance measurement is valid", so the return lies anywhere
+    # in it (PX4 sends its driver's; 0, as ArduPilot and the stub send it, leaves the beam's own 0.2 deg).
+    fov = np.array([0.0, 0.04, 0.5])
+    *_, sigma_beta, _ = distance_sensor_polar(np.full(3, 500), 20, 12000, np.zeros(3, dtype=int),
+                                             horizontal_fov=fov)
+    sb = math.radians(RangeSettings().beam_sigma_deg)
+    assert sigma_beta == pytest.approx(np.sqrt(sb * sb + fov * fov / 12.0))
+    o = MessageIngest().observe(M.MAVLink_distance_sensor_message(1000, 20, 12000, 500, 0, 0, 0, 0, 0.5, 0.0,
+                                                                  [0.0] * 4, 100))
+    assert o.fov == 0.5  # and the tracker's own rule is this one (`FleetTracker._distance`)
+
+
 def test_quaternion_bearings_batch_and_orientation_table():
     q = np.array([[1, 0, 0, 0], [0, 0, 0, 0], [math.cos(0.4), 0, 0, math.sin(0.4)], [np.nan, 0, 0, 1]], float)
     b = quaternion_bearings(q)

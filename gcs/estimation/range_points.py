@@ -55,9 +55,11 @@ class RangeSettings:
     #: a beam's own direction error (mounting, timing), deg: the stub's rays are exact, a real lidar
     #: beam diverges by a fraction of a degree
     beam_sigma_deg: float = 0.2
-    #: DISTANCE_SENSOR: treat the return as anywhere in horizontal_fov (uniform: fov / sqrt(12))
-    #: instead of on the beam axis; right for a sonar cone, wrong for a lidar
-    use_fov: bool = False
+    #: DISTANCE_SENSOR: treat the return as anywhere in its horizontal_fov (uniform: fov / sqrt(12)),
+    #: "the angle where the distance measurement is valid" (common.xml; 0 when not known, as
+    #: ArduPilot sends it): a sonar's cone, a lidar's beam (PX4 sends the driver's, 2.3 degrees for a
+    #: TFmini).  Off, every return sits on the beam's axis
+    use_fov: bool = True
     #: OBSTACLE_DISTANCE: the sector's nearest return lies anywhere in its increment: uniform
     sector_sigma_fraction: float = 1.0 / math.sqrt(12.0)
     #: centimetre quantisation of both messages: variance q^2 / 12 added to every range
