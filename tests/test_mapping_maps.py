@@ -651,9 +651,9 @@ def test_a_vehicle_without_global_position_int_still_gets_its_periodic_refits() 
     session = MappingSession(settings=SessionSettings(update_every_s=10.0, fuse_every_s=10.0))
     rec = Recorder()
     session.builder = rec  # type: ignore[assignment]
-    for k in range(301):  # 30 s at 10 Hz
+    for k in range(301):  # 30 s at 10 Hz (time_usec + 1: a time_usec of 0 is no stamp)
         for msg in (GM.MAVLink_attitude_message(k * 100, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-                    GM.MAVLink_gps_raw_int_message(k * 100_000, 3, 474000000 + 100 * k, 85500000, 440000, 100, 100,
+                    GM.MAVLink_gps_raw_int_message(k * 100_000 + 1, 3, 474000000 + 100 * k, 85500000, 440000, 100, 100,
                                                    1500, 0, 12)):
             session.feed(1, dec.decode(bytearray(msg.pack(enc))))
             enc.seq = (enc.seq + 1) & 0xFF
