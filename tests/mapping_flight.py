@@ -150,6 +150,9 @@ async def fly_orbits(port: int, world: World, tlog: Path, *, timeout_s: float = 
                 except MissionError:
                     if attempt == 2:
                         raise
+                    # Past the vehicle's cancel window, and the replies to the failed transfer's late
+                    # requests in: retried at once, a stale "no transfer" NACK ended each new upload.
+                    await asyncio.sleep(6.0)
             await v.arm()
             await v.set_mode("AUTO")
 

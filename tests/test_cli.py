@@ -268,7 +268,12 @@ def test_ctrl_c_in_the_demo_keeps_the_flight_recorded(tmp_path: Path, stop: str)
     # To the demo alone (Ctrl-C goes to the terminal's whole group; `kill` to one process): SIGTERM had
     # killed the demo and left its stub flying, and the demo's scratch folder behind.
     p.send_signal(getattr(signal, stop))
-    out, err = p.communicate(timeout=60)
+    try:
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.terminate()  # the demo stops its stub on SIGTERM: nothing is left flying
+            p.wait(30)
     assert p.returncode == (130 if stop == "SIGINT" else 143) and "Traceback" not in err, err
     assert ("interrupted at" if stop == "SIGINT" else "terminated at") in out and f"gcs replay {tlog}" in out
     assert not _processes_with(f"--gcs udp:127.0.0.1:{port} ") and not list(scratch.iterdir())

@@ -147,7 +147,12 @@ def test_ctrl_c_still_reports_a_final_map_that_could_not_be_written(stub, tmp_pa
     time.sleep(3.0)
     where.rmdir()  # its directory removed mid-run
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:  # not left running past a failed test
+            proc.kill()
+            proc.wait()
     assert proc.returncode == 1, err  # asyncio's cancellation had skipped the report: exit 130, no word
     assert "the final map could not be written" in err and f"gcs replay {tmp_path / 'f.tlog'}" in err
     assert "Traceback" not in err
@@ -218,18 +223,26 @@ def test_ctrl_c_during_the_final_fusion_leaves_the_map_file_at_once(
 
 def _watch_hearing(send: object, *args: str) -> str:
     """`gcs watch` for 4 s on a free port, while ``send(mav)`` is called every 0.2 s for 3 s; its output."""
-    import socket
-
     from pymavlink import mavutil
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    from tests.conftest import free_udp_port
+
+    port = free_udp_port()  # below the ephemeral range: the sender's own socket cannot take it
     watch = subprocess.Popen([sys.executable, "-m", "gcs", "watch", "--connect", f"udpin:127.0.0.1:{port}",
                               "--interval", "0.3", "--duration", "4", *args], cwd=ROOT, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7, source_component=1)
     try:
+        # Sent once the watch listens (its port taken): a slow start (a loaded machine) had eaten into
+        # the 3 s, and the vehicle read LOST before its texts.
+        # (Read from the kernel's table: a probe bind of our own could take the port from the watch.)
+        give_up = time.monotonic() + 30.0
+        bound = f":{port:04X}"  # local_address, hex
+        while watch.poll() is None and time.monotonic() < give_up:
+            if any(line.split()[1].endswith(bound) for line in
+                   Path("/proc/net/udp").read_text().splitlines()[1:]):
+                break
+            time.sleep(0.05)
         end = time.monotonic() + 3.0
         while time.monotonic() < end and watch.poll() is None:
             send(sender.mav, end - time.monotonic())  # type: ignore[operator]

@@ -26,9 +26,10 @@ from tests.mapping_flight import fly_world
 @pytest.mark.e2e
 def test_default_world_is_mapped_live_and_the_replay_gives_the_same_map(tmp_path: Path) -> None:
     live: list[LiveMapper] = []
-    # x10: at x20 the five vehicles' telemetry (16k messages/s of wall time) plus the live mapper
-    # nearly fill a core, and on a loaded machine the stub then cancels uploads it got no answer for.
-    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter", speedup=10.0,
+    # x5: at x20 the five vehicles' telemetry (16k messages/s of wall time) plus the live mapper
+    # nearly fill a core, and on a loaded machine the stub then cancels uploads it got no answer for;
+    # at x10 a ground station given half this machine's CPU fell seconds behind and never uploaded.
+    tlog, info = fly_world("default", tmp_path, "--no-gps-bias", frame="copter", speedup=5.0,
                            on_fleet=lambda fleet: live.append(LiveMapper.attach(fleet)))
     assert all(info["orbits_done"].values()), info["orbits_done"]
     w = load_world("default")

@@ -76,12 +76,14 @@ def test_after_a_stall_the_clock_slips_and_the_run_still_ends_on_time() -> None:
         return out
 
     sim.tick = slow_tick  # type: ignore[method-assign]
-    turns = [0]
+    turns, behind = [0], []
     cap = Horizon.cap
 
     def counted(self, target: int, now: float) -> int:  # type: ignore[no-untyped-def]
         turns[0] += 1
-        return cap(self, target, now)
+        out = cap(self, target, now)
+        behind.append(out - sim.counters.ticks)  # the steps the loop is to run back to back from here
+        return out
 
     start = time.monotonic()
     try:
@@ -91,8 +93,9 @@ def test_after_a_stall_the_clock_slips_and_the_run_still_ends_on_time() -> None:
         Horizon.cap = cap  # type: ignore[method-assign]
     wall = time.monotonic() - start
     assert sim.counters.ticks == 100
-    burst = sum(1 for t in stamps[50:] if t - stamps[49] < 1.05)  # within 50 ms of the stall's end
-    assert 24 <= burst <= 29  # the 25 caught up (and a step or two of the pace), not 49
+    # How far behind its schedule the loop was, from its own targets rather than a wall-clock window
+    # (a 40 ms pause of the test's process under load had pushed the catch-up out of a 50 ms window).
+    assert max(behind) == 25  # the 25 caught up, not the 49 it fell behind
     assert 2.4 < wall < 2.8 and stamps[-1] - start > 2.4  # 1 s late, as slipped; not ended early
     assert turns[0] < 300
 
