@@ -27,6 +27,17 @@ def _ephemeral_low() -> int:
         return 32768  # Linux's default; macOS's range starts higher still
 
 
+def communicate_or_kill(proc: subprocess.Popen[str], timeout: float = 60.0) -> tuple[str, str]:
+    """``proc.communicate(timeout)``, and the process killed if that fails: not left running past a
+    failed test."""
+    try:
+        return proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def free_udp_port(count: int = 1) -> int:
     """A base port with `count` consecutive free UDP ports on loopback.
 

@@ -189,12 +189,9 @@ def test_sigterm_ends_a_watch_with_its_final_map(stub, tmp_path: Path) -> None:
                             stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)
     proc.send_signal(signal.SIGTERM)
-    try:
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:  # not left running past a failed test
-            proc.kill()
-            proc.wait()
+    from tests.conftest import communicate_or_kill
+
+    _, err = communicate_or_kill(proc)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert json.loads(out.read_text())["type"] == "FeatureCollection"
     assert "map:" in err and "Traceback" not in err

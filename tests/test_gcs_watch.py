@@ -147,12 +147,9 @@ def test_ctrl_c_still_reports_a_final_map_that_could_not_be_written(stub, tmp_pa
     time.sleep(3.0)
     where.rmdir()  # its directory removed mid-run
     proc.send_signal(signal.SIGINT)
-    try:
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:  # not left running past a failed test
-            proc.kill()
-            proc.wait()
+    from tests.conftest import communicate_or_kill
+
+    _, err = communicate_or_kill(proc)
     assert proc.returncode == 1, err  # asyncio's cancellation had skipped the report: exit 130, no word
     assert "the final map could not be written" in err and f"gcs replay {tmp_path / 'f.tlog'}" in err
     assert "Traceback" not in err
