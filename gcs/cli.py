@@ -487,8 +487,10 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
         # Before the links open: a datagram read while they still open went into the tlog, and had not
         # been mapped (the final map was then not the one `gcs replay` of the tlog rebuilds).
         mapper = LiveMapper.attach(fleet, home=args.home)
+    opened = False
     try:
         async with fleet:
+            opened = True
             _say_tlog(fleet)
             t0 = last_map = time.monotonic()
             far: set[int] = set()
@@ -533,6 +535,12 @@ async def _watch_fleet(args: argparse.Namespace, stop: asyncio.Event) -> int:
             mapper.close()
         raise
     code = 130 if interrupted else 128 + signal.SIGTERM if stop.is_set() else 0
+    if mapper is not None and not opened:
+        # A Ctrl-C as a link still opened (a TCP connect to a vehicle that drops SYNs hangs for minutes):
+        # nothing was heard, and a final map would have replaced the map file with an empty one.
+        mapper.close()
+        print(f"gcs watch: interrupted before the links opened: {args.map} not touched", file=sys.stderr)
+        mapper = None
     if mapper is not None:
         # Fused once the links are closed: the mapper was fed everything the tlog recorded, up to the
         # last datagram read as they closed (fused while they were open, the replay of the tlog had

@@ -373,7 +373,7 @@ def _run(args: argparse.Namespace) -> int:
     fc = result.map_geojson()
     if s["frame"] is None and s["obstacles_mapped"]:
         print(f"gcs replay: warning: no vehicle gave a global position (GLOBAL_POSITION_INT, GPS_RAW_INT, "
-              f"HOME_POSITION), so the map has no lon/lat: map.geojson holds none of the "
+              f"HOME_POSITION, GPS_GLOBAL_ORIGIN), so the map has no lon/lat: map.geojson holds none of the "
               f"{s['obstacles_mapped']} obstacle(s) mapped (replay.json has them); give --home LON,LAT, the "
               f"vehicles' EKF origin", file=sys.stderr)
     if s["track_rows"] == 0:

@@ -99,14 +99,17 @@ def test_distance_sensor_polar_matches_the_ingest_per_message():
 def test_a_readings_horizontal_fov_widens_its_bearing_noise():
     # common.xml: "the angle where the distance measurement is valid", so the return lies anywhere
     # in it (PX4 sends its driver's; 0, as ArduPilot and the stub send it, leaves the beam's own 0.2 deg).
-    fov = np.array([0.0, 0.04, 0.5])
-    *_, sigma_beta, _ = distance_sensor_polar(np.full(3, 500), 20, 12000, np.zeros(3, dtype=int),
+    fov = np.array([0.0, 0.04, 0.5, 30.0])  # 30: degrees in the radians field, no cone: ignored
+    *_, sigma_beta, _ = distance_sensor_polar(np.full(4, 500), 20, 12000, np.zeros(4, dtype=int),
                                              horizontal_fov=fov)
     sb = math.radians(RangeSettings().beam_sigma_deg)
-    assert sigma_beta == pytest.approx(np.sqrt(sb * sb + fov * fov / 12.0))
+    assert sigma_beta == pytest.approx(np.sqrt(sb * sb + np.where(fov < math.pi, fov, 0.0) ** 2 / 12.0))
     o = MessageIngest().observe(M.MAVLink_distance_sensor_message(1000, 20, 12000, 500, 0, 0, 0, 0, 0.5, 0.0,
                                                                   [0.0] * 4, 100))
     assert o.fov == 0.5  # and the tracker's own rule is this one (`FleetTracker._distance`)
+    o = MessageIngest().observe(M.MAVLink_distance_sensor_message(1000, 20, 12000, 500, 0, 0, 0, 0, 30.0, 0.0,
+                                                                  [0.0] * 4, 100))
+    assert o.fov == 0.0
 
 
 def test_quaternion_bearings_batch_and_orientation_table():

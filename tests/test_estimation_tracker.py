@@ -415,6 +415,17 @@ def test_local_position_ned_is_placed_from_the_vehicles_gps_global_origin(origin
     assert p.z == pytest.approx(20.0 + (5.0 if origin_east is not None else 0.0), abs=0.05)
 
 
+def test_gps_global_origin_gives_the_frame_when_nothing_else_does() -> None:
+    # LOCAL_POSITION_NED and GPS_GLOBAL_ORIGIN alone: the map had no frame (no lon/lat), though the
+    # tlog held the origin.
+    tr = FleetTracker()
+    tr.feed(1, GM.MAVLink_gps_global_origin_message(474000000, 85500000, 440000, 0))
+    tr.feed(1, GM.MAVLink_local_position_ned_message(1000, 10.0, 20.0, -5.0, 0.0, 0.0, 0.0))
+    tr.feed(1, _att(1000))
+    assert tr.frame is not None and (tr.frame.lon, tr.frame.lat) == pytest.approx((8.55, 47.4))
+    assert tr.pose(1).x == pytest.approx(20.0, abs=1e-6) and tr.pose(1).y == pytest.approx(10.0, abs=1e-6)
+
+
 def _od(us: int, sectors: dict[int, int], frame: int = GM.MAV_FRAME_BODY_FRD):
     d = [65535] * 72
     for i, v in sectors.items():

@@ -173,6 +173,32 @@ class _QuietFleet:
         await asyncio.sleep(0)
 
 
+class _HangingFleet(_QuietFleet):
+    """A fleet whose link never opens (a TCP connect to a vehicle that drops SYNs)."""
+
+    async def __aenter__(self) -> _HangingFleet:
+        await asyncio.Event().wait()
+        return self
+
+
+def test_ctrl_c_while_the_links_open_leaves_the_map_file_as_it_was(
+        tmp_path: Path, monkeypatch, capsys: pytest.CaptureFixture[str]) -> None:
+    # The live mapper is attached before the links open; a Ctrl-C then had written its empty final map
+    # over yesterday's.
+    import os
+    import threading
+
+    import gcs.fleet
+
+    monkeypatch.setattr(gcs.fleet, "Fleet", _HangingFleet)
+    out = tmp_path / "m.geojson"
+    yesterday = json.dumps({"type": "FeatureCollection", "features": [], "properties": {"flight": "yesterday"}})
+    out.write_text(yesterday)
+    threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+    assert gcs_main(["watch", "--connect", "tcp:127.0.0.1:1", "--map", str(out)]) == 130
+    assert out.read_text() == yesterday and "not touched" in capsys.readouterr().err
+
+
 def test_a_watch_that_breaks_off_still_writes_its_final_map(tmp_path: Path, monkeypatch) -> None:
     # `gcs watch --map m.geojson | head`: the table's print raised out of the loop, past the final map.
     import gcs.cli

@@ -662,7 +662,9 @@ class MessageIngest:
         cov = m.covariance
         # covariance: cm^2; 0 and UINT8_MAX both mean unknown (common.xml, older and newer wording)
         sigma = math.sqrt(cov) * 0.01 if 0 < cov < 255 else math.nan
-        fov = m.horizontal_fov if math.isfinite(m.horizontal_fov) and m.horizontal_fov > 0 else 0.0
+        # radians; from half a turn up, no cone (a driver's degrees in the radians field, 30 for 30
+        # degrees, had spread a return over 8.7 rad): not known, as 0 says
+        fov = m.horizontal_fov if math.isfinite(m.horizontal_fov) and 0 < m.horizontal_fov < math.pi else 0.0
         t = self._boot_time("DISTANCE_SENSOR", m.id, m.time_boot_ms / 1000)
         if t is None:
             return None

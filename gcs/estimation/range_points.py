@@ -273,7 +273,7 @@ def distance_sensor_polar(
     sb = math.radians(st.beam_sigma_deg)
     if st.use_fov and horizontal_fov is not None:
         fov = np.broadcast_to(np.asarray(horizontal_fov, dtype=np.float64), (n,))
-        sigma_beta = np.sqrt(sb * sb + np.where(np.isfinite(fov) & (fov > 0), fov, 0.0) ** 2 / 12.0)
+        sigma_beta = np.sqrt(sb * sb + np.where(np.isfinite(fov) & (fov > 0) & (fov < math.pi), fov, 0.0) ** 2 / 12.0)
     else:
         sigma_beta = np.full(n, sb)
     return beta, rng, hit, sigma_r, sigma_beta, valid

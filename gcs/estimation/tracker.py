@@ -247,6 +247,7 @@ class FleetTracker:
             v.open.clear()
             v.last_seen.clear()
             v.ekf.reset()
+            v.local_origin = None  # its EKF starts over, and announces its origin again
         if obs is None:
             return None
         t = obs.t
@@ -265,6 +266,8 @@ class FleetTracker:
             self._local(v, obs)
         elif isinstance(obs, OriginFix):
             v.local_origin = (obs.lat, obs.lon, obs.alt)
+            if self._frame is None:  # a frame as HOME_POSITION gives one: LOCAL_POSITION_NED alone then maps
+                self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
         elif isinstance(obs, HomeFix):
             if self._frame is None:
                 self._set_frame(LocalFrame(obs.lon, obs.lat, obs.alt))
