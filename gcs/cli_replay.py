@@ -245,8 +245,9 @@ HEAD_BYTES = 1 << 16
 RAW_FRAMES_RATIO = 1.5
 
 
-# Refusals of a message that came on another clock than the vehicle's: a copy, one from behind its
-# stream's last, one far behind its clock.
+# Refusals of a message that came on another clock than the vehicle's: another frame with its stream's
+# last stamp, one from behind that stamp, one far behind its clock.  Not `copy`, the same frame again:
+# one vehicle heard on two links logs every frame twice.
 _CLASH_REASONS = ("duplicate", "out_of_order", "clock_backwards")
 # A link duplicates or reorders a frame now and then, and a reboot costs one message; two vehicles on
 # one sysid have a quarter to a half of their messages refused so (a recorded demo flight with one
@@ -283,7 +284,7 @@ def sysid_clash(tracker: FleetTracker, sysid: int) -> str | None:
     heard = vehicle.ingest.counters.accepted + vehicle.ingest.counters.ignored + rejects.total
     if clashed <= CLASH_MIN or clashed <= CLASH_SHARE * heard:
         return None
-    return (f"vehicle {sysid}: {clashed} of its {heard} messages refused as copies, out of order or far behind "
+    return (f"vehicle {sysid}: {clashed} of its {heard} messages refused as repeated stamps, out of order or far behind "
             f"its clock (two vehicles with one sysid?)")
 
 

@@ -71,6 +71,23 @@ def test_two_vehicles_on_one_sysid_are_said(tmp_path: Path, capsys: pytest.Captu
     assert err.count("\n") == 1
 
 
+def test_one_vehicle_heard_on_two_links_is_no_sysid_clash(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # `gcs watch --connect A --connect B` (or MAVProxy with two masters) logs each frame once per link:
+    # copies, sequence number and all, had been said to be two vehicles with one sysid.
+    tlog = tmp_path / "two_links.tlog"
+    enc = M.MAVLink(None, 1, 1)
+    with TlogWriter(tlog) as w:
+        for i in range(300):
+            frame = M.MAVLink_global_position_int_message(100 * i, 474000000 + 10 * i, 85500000, 490000, 50000,
+                                                          0, 0, 0, 0).pack(enc)
+            enc.seq = (enc.seq + 1) & 0xFF
+            w.write(frame, 1e9 + 0.1 * i)
+            w.write(frame, 1e9 + 0.1 * i + 0.002)
+    assert _replay(tlog, tmp_path / "out") == 0
+    assert "sysid" not in capsys.readouterr().err
+    assert json.loads((tmp_path / "out" / "replay.json").read_text())["rejected"] == {"1": {"copy": 300}}
+
+
 def test_a_reboot_is_no_sysid_clash(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     tlog = tmp_path / "twice.tlog"
     enc = M.MAVLink(None, 1, 1)

@@ -89,7 +89,8 @@ MIN_COS_PITCH = math.cos(math.radians(75.0))  # steeper, the Euler yaw rate is n
 class Reason(StrEnum):
     """Why a message was refused (the keys of `RejectCounts`)."""
 
-    DUPLICATE = "duplicate"
+    DUPLICATE = "duplicate"  # a stream's time stamp again, in another frame
+    COPY = "copy"  # the same frame again (its CRC too): one vehicle heard on two links, a duplicating radio
     OUT_OF_ORDER = "out_of_order"
     STALE = "stale"  # older than the filter's state (set by the tracker)
     CLOCK_BACKWARDS = "clock_backwards"  # far behind the clock: a stray old frame or the first after a reboot
@@ -383,6 +384,8 @@ class MessageIngest:
         self.counters = IngestCounters()
         self.clock: float = math.nan  # latest accepted boot time, s
         self._last: dict[tuple[str, int], float] = {}
+        self._last_crc: dict[tuple[str, int], int | None] = {}  # the frame each stream's last stamp came in
+        self._crc: int | None = None  # the frame being observed (None: a message not decoded from one)
         self._reboot_candidate: float | None = None
         self._tilt = math.radians(self.settings.max_beam_tilt_deg)
         self.armed: bool | None = None  # from the heartbeats; None before the first
@@ -408,6 +411,7 @@ class MessageIngest:
         if handler is None:
             self.counters.ignored += 1
             return None
+        self._crc = msg.get_crc() if hasattr(msg, "get_crc") else None
         obs = handler(msg)
         if obs is not None:
             c = self.counters
@@ -432,6 +436,7 @@ class MessageIngest:
                 self._reboot_candidate = None
                 self.counters.reboots += 1
                 self._last[(kind, key)] = t
+                self._last_crc[(kind, key)] = self._crc
                 return t
             self._reboot_candidate = t
             self.reject(Reason.CLOCK_BACKWARDS)
@@ -442,12 +447,16 @@ class MessageIngest:
         last = self._last.get((kind, key))
         if last is not None:
             if stamp == last:
-                self.reject(Reason.DUPLICATE)
+                # Told apart for `gcs.cli_replay.sysid_clash`: copies of one frame (sequence number and
+                # all) are one vehicle heard twice, another frame with its stamp may be a second vehicle.
+                crc = self._last_crc.get((kind, key))
+                self.reject(Reason.COPY if crc is not None and crc == self._crc else Reason.DUPLICATE)
                 return None
             if stamp < last:
                 self.reject(Reason.OUT_OF_ORDER)
                 return None
         self._last[(kind, key)] = stamp
+        self._last_crc[(kind, key)] = self._crc
         if stamp == t:  # a boot-time stamp (epoch stamps never equal a boot time)
             if not (self.clock >= t):  # NaN or behind: the clock moves on
                 self.clock = t
