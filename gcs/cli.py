@@ -121,12 +121,12 @@ class FileProblem(Exception):
 
 
 def _text(path: Path) -> str:
+    from .cli_files import InputFileError, read_text_file
+
     try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise FileProblem(f"{path}: not a text file (a .waypoints or .plan file is UTF-8 text)") from None
-    except OSError as exc:
-        raise FileProblem(f"{path}: {exc.strerror or exc}") from None
+        return read_text_file(path, what="a .waypoints or .plan file")
+    except InputFileError as exc:
+        raise FileProblem(str(exc)) from None
 
 
 def read_mission_file(path: Path, first_seq: int = 0, mission_type: int = 0) -> list:

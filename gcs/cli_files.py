@@ -1,4 +1,9 @@
-"""Output files of the `gcs` commands, replaced so that a reader never sees half of one.
+"""The `gcs` commands' files: input text read with limits, output replaced so that a reader never
+sees half of one.
+
+An input (a mission, a search area) is a regular file or the pipe of a
+shell's ``<(...)``, read up to `MAX_INPUT_BYTES`: a named FIFO without a
+writer had hung the command, and /dev/zero filled the memory.
 
 Each text goes to a temporary file of its own beside its path (``mkstemp``:
 two commands writing into one directory never share one), and is renamed
@@ -20,7 +25,42 @@ import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-__all__ = ["probe_directory", "replace_files"]
+__all__ = ["InputFileError", "probe_directory", "read_text_file", "replace_files"]
+
+#: A mission or an area file is kilobytes; more is no file of ours (or /dev/zero piped in).
+MAX_INPUT_BYTES = 64 * 1024 * 1024
+#: Where a shell's process substitution and a pipe into stdin name a pipe that has its writer.
+_INHERITED_PIPES = ("/dev/fd/", "/proc/self/fd/", "/dev/stdin")
+
+
+class InputFileError(ValueError):
+    """An input file that cannot be read as text: the message names it and says why, in one line."""
+
+
+def read_text_file(path: Path, *, what: str) -> str:
+    """The UTF-8 text of ``path`` (a BOM skipped), or `InputFileError`; ``what`` names the file's kind
+    for the messages ("a .plan or .waypoints file")."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(mode):
+        raise InputFileError(f"{path}: is a directory ({what} is a file)")
+    if not stat.S_ISREG(mode) and not (stat.S_ISFIFO(mode) and str(path).startswith(_INHERITED_PIPES)):
+        raise InputFileError(f"{path}: not a regular file ({what} is text in a file)")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_INPUT_BYTES:
+        raise InputFileError(f"{path}: too big for {what} (over {MAX_INPUT_BYTES // 2**20} MB)")
+    try:
+        return raw.decode("utf-8-sig")  # a BOM, as some editors on Windows write
+    except UnicodeDecodeError:
+        raise InputFileError(f"{path}: not a text file ({what} is UTF-8 text)") from None
 
 
 def _read_umask() -> int:

@@ -167,12 +167,12 @@ def _stale_outputs(out: Path, vehicles: int, no_figure: bool) -> list[str]:
 
 
 def _read_area(path: Path, radius: float, max_circles: int) -> SearchArea:
+    from .cli_files import InputFileError, read_text_file
+
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a BOM, as some editors on Windows write
-    except FileNotFoundError:
-        raise _InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise _InputError(f"{path}: cannot read: {err}") from None
+        text = read_text_file(path, what="an area file")
+    except InputFileError as err:
+        raise _InputError(str(err)) from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:

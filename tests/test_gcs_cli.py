@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -152,6 +153,7 @@ def test_a_bad_mission_file_is_one_line_before_any_link_opens(tmp_path: Path) ->
     for name, text in cases.items():
         (tmp_path / name).write_text(text)
     (tmp_path / "binary.plan").write_bytes(bytes(range(256)))
+    os.mkfifo(tmp_path / "fifo.plan")  # no writer: the read had hung
     for f in sorted(tmp_path.iterdir()):
         # udpin on a port nobody sends to: were the file read after the heartbeat wait, this would time out.
         r = gcs("mission", "upload", "--connect", "udpin:127.0.0.1:9", "--timeout", "30", str(f), timeout=20)

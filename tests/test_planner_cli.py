@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,8 @@ def test_world_file_accepted(tmp_path: Path) -> None:
         ("BIGINT", [], "ring 0 position 0 must be [lon, lat], two finite numbers"),
         ("[" * 100_000 + "]" * 100_000, [], "nested too deeply"),
         ('{"type": "FeatureCollection", "features": [' + "1" * 5000 + "]}", [], "not readable"),
+        ("FIFO", [], "not a regular file"),  # without a writer: the read had hung
+        ("DIR", [], "is a directory"),
     ],
 )
 def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.CaptureFixture[str],
@@ -107,6 +110,10 @@ def test_bad_input_exits_2(tmp_path: Path, area_file: Path, capsys: pytest.Captu
         data = json.loads(area_file.read_text())
         data["features"][0]["geometry"]["coordinates"][0][0][0] = 10**400
         path.write_text(json.dumps(data))
+    elif content == "FIFO":
+        os.mkfifo(path)
+    elif content == "DIR":
+        path.mkdir()
     elif content is not None:
         path.write_text(content)
     base = {"--vehicles": "2", "--radius": "40", "--turn-radius": "30"}
