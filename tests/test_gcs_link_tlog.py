@@ -60,6 +60,29 @@ def test_our_reader_and_player(tmp_path: Path) -> None:
     assert n == 120 and 0.2 < dt < 1.0
 
 
+def test_a_clock_jump_or_a_bad_stamp_is_played_without_a_wait(tmp_path: Path) -> None:
+    # A first record stamped 0 before real stamps (54 years to wait), a last one stamped a year ahead, a
+    # logger's clock set back an hour: the gaps between them are no flight to keep.
+    enc = M.MAVLink(None, 3, 1)
+    path = tmp_path / "jumps.tlog"
+    t0 = time.time()
+    stamps = [0.0, *(t0 + 0.01 * i for i in range(1, 30)), *(t0 - 3600 + 0.01 * i for i in range(30)), t0 + 3e7]
+    with TlogWriter(path) as w:
+        for i, t in enumerate(stamps):
+            w.write(M.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3).pack(enc), t)
+            enc.seq = (enc.seq + 1) & 0xFF
+    stats = TlogStats()
+    assert len(list(read_records(path, stats))) == len(stamps) and stats.bad_stamps == 1  # the last one's
+
+    async def replay() -> float:
+        t_start = time.monotonic()
+        async for _ in play(path, speed=1.0):
+            pass
+        return time.monotonic() - t_start
+
+    assert asyncio.run(replay()) < 2.0  # 0.58 s of flight between the jumps
+
+
 def test_a_cut_off_tail_is_ignored(tmp_path: Path) -> None:
     path = tmp_path / "cut.tlog"
     _write(path, 10)

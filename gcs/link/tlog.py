@@ -153,6 +153,9 @@ def read_records(path: str | Path, stats: TlogStats | None = None) -> Iterator[T
     next record is within a day of the last good one, not of it) is taken
     too, with the last good stamp in place of its own (``bad_stamps``): its
     frame is whole, and a stamp years off would have `play` wait for years.
+    So is the file's last record when its stamp is over a day off (no next
+    record to tell a glitch from a jump); `play` also skips any gap over
+    `MAX_PLAY_GAP_S` or backwards (a first record stamped 0).
     """
     yield from _records(Path(path).read_bytes(), stats)
 
@@ -172,6 +175,9 @@ def _records(data: bytes, stats: TlogStats | None) -> Iterator[TlogRecord]:
             us: int | None = None
             if _plausible(data, i, length, last_us, after_good=True):
                 us = _STAMP.unpack_from(data, i)[0]
+                if last_us is not None and i + 8 + length == n and abs(us - last_us) > _RESYNC_WINDOW_US:
+                    us = last_us  # the last record, taken on its form: its stamp alone is off
+                    stats.bad_stamps += 1
             elif _stray_stamp(data, i, length, last_us):
                 us = last_us
                 stats.bad_stamps += 1
@@ -281,16 +287,26 @@ def read_head(head: bytes) -> tuple[TlogStats, int]:
     return stats, raw.received
 
 
+#: `play` keeps gaps up to this long (a link that dropped out for a while); a longer one, or a stamp
+#: going back, is the logger's clock jumping (or a first record stamped 0): played without a wait, s
+MAX_PLAY_GAP_S = 60.0
+
+
 async def play(path: str | Path, speed: float = 1.0) -> AsyncIterator[TlogRecord]:
     """Replay records keeping their spacing divided by ``speed`` (0 or inf: as fast as possible)."""
     loop = asyncio.get_running_loop()
     start_wall = loop.time()
     first: float | None = None
+    prev = 0.0
+    skipped = 0.0  # the clock's jumps so far, left out of the schedule
     for rec in read_records(path):
         if first is None:
             first = rec.t
+        elif not 0.0 <= rec.t - prev <= MAX_PLAY_GAP_S:
+            skipped += rec.t - prev
+        prev = rec.t
         if speed and speed != float("inf"):
-            due = start_wall + (rec.t - first) / speed
+            due = start_wall + (rec.t - skipped - first) / speed
             delay = due - loop.time()
             if delay > 0:
                 await asyncio.sleep(delay)
