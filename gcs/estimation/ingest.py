@@ -411,7 +411,7 @@ class MessageIngest:
         if handler is None:
             self.counters.ignored += 1
             return None
-        self._crc = msg.get_crc() if hasattr(msg, "get_crc") else None
+        self._crc = getattr(msg, "_crc", None)  # pymavlink keeps the frame's CRC on a decoded message
         obs = handler(msg)
         if obs is not None:
             c = self.counters
