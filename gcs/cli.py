@@ -645,7 +645,7 @@ def _warn_far(mapper: LiveMapper, warned: set[int]) -> None:
 
     tracker = mapper.session.tracker
     for sysid in tracker.sysids():
-        said = None if sysid in warned else far_from_origin(tracker, sysid)
+        said = None if sysid in warned else far_from_origin(tracker, sysid, tracker.pose(sysid))
         if said is None:
             continue
         warned.add(sysid)

@@ -61,6 +61,7 @@ from gcs.cli_files import probe_directory, replace_files
 # The mapping stack (scipy, shapely, filterpy) is imported by the replay itself, not with the parser:
 # every `gcs` command builds the parser, and these took most of a second of its start.
 if TYPE_CHECKING:
+    from gcs.estimation.ekf import Pose
     from gcs.estimation.tracker import FleetTracker
     from gcs.formats.tracks import TrackLog
     from gcs.mapping.local_map import MapSettings
@@ -121,13 +122,14 @@ def add_parser(sub: Any) -> None:
 class ReplayResult:
     """What a replay produced: the session (tracker, map builder), the EKF tracks and a summary dict."""
 
-    def __init__(self, session: MappingSession, tracks: TrackLog, summary: dict[str, Any]) -> None:
+    def __init__(self, session: MappingSession, tracks: TrackLog, summary: dict[str, Any],
+                 far: dict[int, str] | None = None) -> None:
         self.session = session
         self.tracker = session.tracker
         self.builder = session.builder
         self.tracks = tracks
         self.summary = summary
-        self.far: dict[int, str] = {}  # `far_from_origin` of each vehicle that flew too far, as first found
+        self.far = far or {}  # `far_from_origin` of each vehicle that flew too far, as first found
 
     def tracks_csv(self) -> str:
         return self.tracks.csv(self.tracker.frame, self.tracker.altitude_datum)
@@ -168,13 +170,13 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
                 near_home.add(sysid)
                 _check_home(home, sysid, ground_distance_m(home[0], home[1], *lonlat))
         if msg.get_type() in _POSITION_MESSAGES:
-            if sysid not in far and (said := far_from_origin(tracker, sysid)) is not None:
-                far[sysid] = said
             t = tracker.time(sysid)
             if t is not None and tracks.due(sysid, t):
-                pose = tracker.pose(sysid)
+                pose = tracker.pose(sysid)  # a pose per track row, not per message (a prediction each)
                 if pose is not None:
                     tracks.offer(sysid, pose)
+                if sysid not in far and (said := far_from_origin(tracker, sysid, pose)) is not None:
+                    far[sysid] = said
         if progress and time.perf_counter() - last_report > 2.0:
             last_report = time.perf_counter()
             n = len(session.tracker.sysids())
@@ -227,9 +229,7 @@ def replay_tlog(path: Path, *, home: tuple[float, float, float] | None = None,
         "sim_time_s": round(session.t_end, 3),
         "wall_time_s": round(wall, 3),
     }
-    result = ReplayResult(session, tracks, summary)
-    result.far = far
-    return result
+    return ReplayResult(session, tracks, summary, far)
 
 
 _POSITION_MESSAGES = frozenset({"GLOBAL_POSITION_INT", "GPS_RAW_INT", "LOCAL_POSITION_NED"})
@@ -257,12 +257,12 @@ CLASH_SHARE = 0.05
 CLASH_MIN = 10
 
 
-def far_from_origin(tracker: FleetTracker, sysid: int) -> str | None:
-    """What to say of a vehicle farther from the map's origin than --home may be from a vehicle: the map
-    is one flat local frame, and so far out its east and north turn against the vehicle's own (its map
-    is distorted); None while it is nearer.  `gcs watch` and `gcs replay` say it once a vehicle."""
+def far_from_origin(tracker: FleetTracker, sysid: int, pose: Pose | None) -> str | None:
+    """What to say of a vehicle farther from the map's origin than --home may be from a vehicle, at
+    ``pose`` (its latest, as its caller has it): the map is one flat local frame, and so far out its
+    east and north turn against the vehicle's own (its map is distorted); None while it is nearer.
+    `gcs watch` and `gcs replay` say it once a vehicle."""
     frame = tracker.frame
-    pose = tracker.pose(sysid)
     if frame is None or pose is None:
         return None
     dist_m = math.hypot(pose.x, pose.y)

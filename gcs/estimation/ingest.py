@@ -383,8 +383,8 @@ class MessageIngest:
         self.rejects = RejectCounts()
         self.counters = IngestCounters()
         self.clock: float = math.nan  # latest accepted boot time, s
-        self._last: dict[tuple[str, int], float] = {}
-        self._last_crc: dict[tuple[str, int], int | None] = {}  # the frame each stream's last stamp came in
+        # per stream, its last stamp and the CRC of the frame it came in (None: a message not decoded)
+        self._last: dict[tuple[str, int], tuple[float, int | None]] = {}
         self._crc: int | None = None  # the frame being observed (None: a message not decoded from one)
         self._reboot_candidate: float | None = None
         self._tilt = math.radians(self.settings.max_beam_tilt_deg)
@@ -435,8 +435,7 @@ class MessageIngest:
                 self.clock = t
                 self._reboot_candidate = None
                 self.counters.reboots += 1
-                self._last[(kind, key)] = t
-                self._last_crc[(kind, key)] = self._crc
+                self._last[(kind, key)] = (t, self._crc)
                 return t
             self._reboot_candidate = t
             self.reject(Reason.CLOCK_BACKWARDS)
@@ -444,19 +443,18 @@ class MessageIngest:
         return self._stream_order(kind, key, t, t)
 
     def _stream_order(self, kind: str, key: int, stamp: float, t: float) -> float | None:
-        last = self._last.get((kind, key))
-        if last is not None:
+        prev = self._last.get((kind, key))
+        if prev is not None:
+            last, crc = prev
             if stamp == last:
                 # Told apart for `gcs.cli_replay.sysid_clash`: copies of one frame (sequence number and
                 # all) are one vehicle heard twice, another frame with its stamp may be a second vehicle.
-                crc = self._last_crc.get((kind, key))
                 self.reject(Reason.COPY if crc is not None and crc == self._crc else Reason.DUPLICATE)
                 return None
             if stamp < last:
                 self.reject(Reason.OUT_OF_ORDER)
                 return None
-        self._last[(kind, key)] = stamp
-        self._last_crc[(kind, key)] = self._crc
+        self._last[(kind, key)] = (stamp, self._crc)
         if stamp == t:  # a boot-time stamp (epoch stamps never equal a boot time)
             if not (self.clock >= t):  # NaN or behind: the clock moves on
                 self.clock = t
@@ -566,7 +564,7 @@ class MessageIngest:
 
     def _attitude(self, m: Any) -> AttitudeObs | None:
         roll, pitch, yaw, q, r = m.roll, m.pitch, m.yaw, m.pitchspeed, m.yawspeed
-        if not all(math.isfinite(v) for v in (roll, pitch, yaw, q, r)):
+        if not math.isfinite(roll + pitch + yaw + q + r):  # any NaN or inf makes the sum so
             self.reject(Reason.NAN)
             return None
         if abs(yaw) > TWO_PI + 1e-3 or max(abs(q), abs(r)) > MAX_BODY_RATE or max(abs(roll), abs(pitch)) > TWO_PI + 1e-3:
